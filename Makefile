@@ -1,0 +1,34 @@
+# Two commands for a newcomer (only Python >= 3.11 and the package index needed):
+#   make demo   set up .venv and run the main job (simulated team encircling a target)
+#   make test   set up .venv and run the test suite
+PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
+	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' && { echo $$p; break; }; done)
+VENV ?= .venv
+BIN := $(VENV)/bin
+OUT ?= out
+export OPENBLAS_NUM_THREADS := 1
+export MPLBACKEND := Agg
+
+.PHONY: demo test bench setup clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	@test -n "$(PYTHON)" || { echo "error: need Python >= 3.11 on PATH (python3.11, python3.12, ...)" >&2; exit 2; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test,plot]'
+	@touch $@
+
+demo: setup
+	$(BIN)/companion simulate configs/scenarios/case2.yaml --plot $(OUT)/case2.png --csv $(OUT)/case2.csv
+
+test: setup
+	$(BIN)/python -m pytest
+
+bench: setup
+	$(BIN)/python benchmarks/control_step.py
+	$(BIN)/python benchmarks/simulate.py
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

@@ -1,0 +1,156 @@
+"""The ``companion`` command.
+
+    companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
+    companion identify DATA.csv [--base MODEL.yaml] [--output MODEL.yaml]
+
+Exit codes: 0 success, 1 the run did not meet its scenario's requirements,
+2 bad configuration, data or usage (one clear message, no traceback).
+This is the only module that configures logging.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: threads only cost
+
+log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def _setup_logging(verbose: int) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from companion import report, simulate
+    from companion.config import load_scenario
+
+    sc = load_scenario(args.scenario)
+    if args.duration_s is not None and not args.duration_s > 0:
+        raise _Usage("--duration-s: expected a positive number of seconds")
+    res = simulate.run(sc, duration_s=args.duration_s)
+    series = report.team_series(res.t_s, res.states, sc.mission)
+    lim = sc.control.mpc.limits
+    rep = report.evaluate(
+        series, sc.mission, sc.requirements, res.inputs, res.accel_cmd, (lim.u_radial_m_s2, lim.u_angular_rad_s2)
+    )
+    duration = float(res.t_s[-1])
+    print(f"scenario {sc.name}: {len(sc.vehicles)} vehicles, {duration:g} s simulated, control period {sc.control.mpc.dt_s:g} s")
+    print(report.format_table(rep, sc.mission))
+    events = {s: e for s, e in res.events.items() if e}
+    if events:
+        print(f"controller events: {events}")
+    if args.csv:
+        report.write_csv(args.csv, res.t_s, res.states)
+        print(f"wrote {args.csv}")
+    if args.plot:
+        report.plot(args.plot, series, res.states, sc.mission, f"{sc.name}: {sc.description.strip()}"[:110])
+        print(f"wrote {args.plot}")
+    if duration <= sc.requirements.after_s:
+        print(f"requirements not judged: the run is not longer than requirements.after_s ({sc.requirements.after_s:g} s)")
+        return EXIT_OK
+    return EXIT_OK if rep.passed else EXIT_FAILED
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from companion import stepdata
+    from companion.config import load_model, model_to_yaml
+    from companion.control.identify import IdentificationError, fit_axis
+    from companion.control.model import VehicleModel
+
+    records = stepdata.read_csv(args.data)
+    base = load_model(args.base) if args.base else None
+    axes = {}
+    for name in stepdata.AXES:
+        if name in records:
+            rec = records[name]
+            try:
+                fit = fit_axis(rec.t_s, rec.setpoint_m, rec.position_m)
+            except IdentificationError as exc:
+                raise _Usage(f"{args.data}: axis {name}: {exc}") from None
+            m = fit.model
+            print(
+                f"{name}: a1 = {m.a1_per_s:.4f} 1/s, a0 = {m.a0_per_s2:.4f} 1/s^2, b = {m.b_per_s2:.4f} 1/s^2 "
+                f"(static gain {m.static_gain:.3f}, damping {m.damping_ratio:.3f}); "
+                f"fit {fit.fit_percent:.1f} %, rms residual {fit.rms_residual_m:.4f} m, {fit.n_samples} samples at {fit.dt_s:.4f} s",
+                file=sys.stderr,
+            )
+            axes[name] = m
+        elif base is not None:
+            axes[name] = base.axis(name)
+            print(f"{name}: no samples, kept from {args.base}", file=sys.stderr)
+        else:
+            raise _Usage(f"{args.data}: no samples for axis {name!r}; record it too, or pass --base MODEL.yaml to keep that axis")
+    model = VehicleModel(north=axes["north"], east=axes["east"])
+    header = (
+        f"Identified by `companion identify {args.data}` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.\n"
+        "xddot = -a1*xdot - a0*x + b*Xd per axis (see configs/qball.yaml)."
+    )
+    text = model_to_yaml(model, header)
+    if args.output:
+        Path(args.output).write_text(text, encoding="utf-8")
+        print(f"wrote {args.output}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
+class _Usage(Exception):
+    pass
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="companion", description="Decentralized multi-UAV dynamic encirclement companion.")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output on stderr (-vv for debug)")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    s = sub.add_parser("simulate", help="run a scenario in-process (N controllers, N emulated plants)")
+    s.add_argument("scenario", type=Path, help="scenario YAML, e.g. configs/scenarios/case2.yaml")
+    s.add_argument("--duration-s", type=float, default=None, help="override the scenario's duration")
+    s.add_argument("--csv", type=Path, default=None, help="write t_s,sysid,north_m,east_m,vn_m_s,ve_m_s per vehicle per step")
+    s.add_argument("--plot", type=Path, default=None, help="write a PNG: trajectories, radius, rate, separations")
+    s.set_defaults(func=_cmd_simulate)
+
+    i = sub.add_parser("identify", help="fit the per-axis second-order model from step-test data")
+    i.add_argument("data", type=Path, help="CSV with columns t_s,axis,setpoint_m,position_m")
+    i.add_argument("--base", type=Path, default=None, help="model YAML supplying any axis the data lacks")
+    i.add_argument("-o", "--output", type=Path, default=None, help="model YAML to write (default: stdout)")
+    i.set_defaults(func=_cmd_identify)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from companion.config import ConfigError
+    from companion.stepdata import DataError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _setup_logging(args.verbose)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"companion: config error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (DataError, _Usage) as exc:
+        print(f"companion: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,402 @@
+"""YAML configuration -> frozen dataclasses, validated once at load.
+
+Every mistake raises ``ConfigError`` whose message names the file, the key
+(dotted path, list items as ``[i]``) and what was expected, e.g.::
+
+    configs/scenarios/case2.yaml: control.mpc.horizon: expected an integer >= 1, got -3
+
+Unknown keys are rejected (a typo never silently falls back to a default).
+Files may reference other files by path (``model: ../qball.yaml``); paths
+are relative to the file that names them.
+
+Where things live:
+
+* vehicle model (a1, a0, b per axis): ``configs/qball.yaml`` (``model:``)
+* controller tuning (horizon, weights, limits, solver, formation gain):
+  ``configs/control.yaml`` (``control:``)
+* the mission (target, radius, angular rate), the team and what a run must
+  achieve: a scenario, e.g. ``configs/scenarios/case2.yaml``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+import yaml
+
+from companion.control.controller import ControllerSettings, Mission, Target
+from companion.control.model import AxisModel, VehicleModel
+from companion.control.mpc import MpcLimits, MpcSettings, MpcWeights, SolverSettings
+from sim_vehicle.dynamics import Disturbance
+
+
+class ConfigError(Exception):
+    """A configuration mistake; ``str()`` is the message to show the user."""
+
+    def __init__(self, file: str | Path, key: str, message: str) -> None:
+        self.file, self.key, self.message = str(file), key, message
+        where = f"{self.file}: {key}: " if key else f"{self.file}: "
+        super().__init__(where + message)
+
+
+# ---------------------------------------------------------------------------
+# Generic builder
+# ---------------------------------------------------------------------------
+
+# Range rules per (dataclass, field): (min, min_inclusive, max, max_inclusive).
+_Rule = tuple[float | None, bool, float | None, bool]
+_POSITIVE: _Rule = (0.0, False, None, False)
+_NONNEG: _Rule = (0.0, True, None, False)
+_RULES: dict[tuple[type, str], _Rule] = {
+    (AxisModel, "a1_per_s"): _POSITIVE,
+    (AxisModel, "a0_per_s2"): _POSITIVE,
+    (AxisModel, "b_per_s2"): _POSITIVE,
+    (MpcSettings, "dt_s"): (0.0, False, 1.0, True),
+    (MpcSettings, "horizon"): (1, True, 100, True),
+    (MpcSettings, "control_horizon"): (1, True, 100, True),
+    (MpcLimits, "u_radial_m_s2"): _POSITIVE,
+    (MpcLimits, "u_angular_rad_s2"): _POSITIVE,
+    (MpcLimits, "radial_speed_m_s"): _POSITIVE,
+    (SolverSettings, "eps_abs"): _POSITIVE,
+    (SolverSettings, "eps_rel"): _NONNEG,
+    (SolverSettings, "max_iter"): (1, True, None, False),
+    (ControllerSettings, "formation_gain"): _NONNEG,
+    (ControllerSettings, "min_radius_m"): _POSITIVE,
+    (ControllerSettings, "max_extrapolation_s"): _NONNEG,
+    (Mission, "radius_m"): _POSITIVE,
+    (Disturbance, "gust_std_m_s2"): _NONNEG,
+    (Disturbance, "gust_tau_s"): _POSITIVE,
+    (Disturbance, "noise_std_m_s2"): _NONNEG,
+}
+for _name in MpcWeights.__dataclass_fields__:
+    _RULES[(MpcWeights, _name)] = _NONNEG
+
+
+def _describe_rule(kind: str, rule: _Rule) -> str:
+    lo, lo_inc, hi, hi_inc = rule
+    parts = []
+    if lo is not None:
+        parts.append(f"{'>=' if lo_inc else '>'} {lo:g}")
+    if hi is not None:
+        parts.append(f"{'<=' if hi_inc else '<'} {hi:g}")
+    return f"{kind} " + " and ".join(parts)
+
+
+def _type_name(tp: Any) -> str:
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is bool:
+        return "true or false"
+    if tp is str:
+        return "a string"
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    return str(tp)
+
+
+def _got(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def build(cls: type, data: Any, file: str | Path, key: str = "") -> Any:
+    """Build dataclass ``cls`` from parsed YAML ``data``; reject unknown keys."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(file, key or "(top level)", f"expected a mapping, got {_got(data)}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = get_type_hints(cls)
+    unknown = [k for k in data if k not in fields]
+    if unknown:
+        k = unknown[0]
+        raise ConfigError(
+            file, _join(key, str(k)), f"unknown key (expected one of: {', '.join(sorted(fields))})"
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        sub = _join(key, name)
+        if name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(file, sub, f"missing required key ({_type_name(hints[name])})")
+            continue
+        kwargs[name] = _value(hints[name], data[name], file, sub, _RULES.get((cls, name)))
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(file, key or "(top level)", str(exc)) from None
+
+
+def _join(key: str, name: str) -> str:
+    return f"{key}.{name}" if key else name
+
+
+def _value(tp: Any, value: Any, file: str | Path, key: str, rule: _Rule | None) -> Any:
+    if tp is Any:  # resolved later by the caller (e.g. a path or an inline section)
+        return value
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        options = get_args(tp)
+        if value is None and type(None) in options:
+            return None
+        inner = [o for o in options if o is not type(None)]
+        return _value(inner[0], value, file, key, rule)
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices:
+            raise ConfigError(file, key, f"expected one of {', '.join(map(repr, choices))}, got {_got(value)}")
+        return value
+    if origin is tuple:
+        (item_tp, _ellipsis) = get_args(tp)
+        if not isinstance(value, list):
+            raise ConfigError(file, key, f"expected a list, got {_got(value)}")
+        return tuple(_value(item_tp, v, file, f"{key}[{i}]", rule) for i, v in enumerate(value))
+    if dataclasses.is_dataclass(tp):
+        return build(tp, value, file, key)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(file, key, f"expected true or false, got {_got(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(file, key, f"expected {_describe_rule('an integer', rule) if rule else 'an integer'}, got {_got(value)}")
+        _check_range(value, file, key, rule, "an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(file, key, f"expected {_describe_rule('a finite number', rule) if rule else 'a finite number'}, got {_got(value)}")
+        _check_range(float(value), file, key, rule, "a number")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(file, key, f"expected a string, got {_got(value)}")
+        return value
+    raise TypeError(f"config type {tp!r} at {key} not supported")  # programming error
+
+
+def _check_range(value: float, file: str | Path, key: str, rule: _Rule | None, kind: str) -> None:
+    if rule is None:
+        return
+    lo, lo_inc, hi, hi_inc = rule
+    bad = (lo is not None and (value < lo or (value == lo and not lo_inc))) or (
+        hi is not None and (value > hi or (value == hi and not hi_inc))
+    )
+    if bad:
+        raise ConfigError(file, key, f"expected {_describe_rule(kind, rule)}, got {_got(value)}")
+
+
+# ---------------------------------------------------------------------------
+# Files
+# ---------------------------------------------------------------------------
+
+
+def read_yaml(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(path, "", "file not found") from None
+    except OSError as exc:
+        raise ConfigError(path, "", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(path, "", f"invalid YAML{where}: {problem}") from None
+
+
+def _only_section(data: Any, path: Path, section: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(path, "(top level)", f"expected a mapping with key '{section}', got {_got(data)}")
+    extra = [k for k in data if k != section]
+    if extra:
+        raise ConfigError(path, str(extra[0]), f"unknown key (expected only '{section}')")
+    if section not in data:
+        raise ConfigError(path, section, "missing required key")
+    return data[section]
+
+
+def _section(value: Any, base: Path, file: Path, key: str, cls: type, section: str) -> Any:
+    """A section given inline (mapping) or as a path to a file holding ``section:``."""
+    if isinstance(value, str):
+        ref = (base.parent / value) if not Path(value).is_absolute() else Path(value)
+        try:
+            return build(cls, _only_section(read_yaml(ref), ref, section), ref, section)
+        except ConfigError as exc:
+            if exc.message == "file not found" and exc.file == str(ref):
+                raise ConfigError(file, key, f"file not found: {ref}") from None
+            raise
+    return build(cls, value, file, key)
+
+
+def load_model(path: str | Path) -> VehicleModel:
+    """A model file: ``model: {north: {a1_per_s, a0_per_s2, b_per_s2}, east: {...}}``."""
+    path = Path(path)
+    return build(VehicleModel, _only_section(read_yaml(path), path, "model"), path, "model")
+
+
+def load_control(path: str | Path) -> ControllerSettings:
+    path = Path(path)
+    return build(ControllerSettings, _only_section(read_yaml(path), path, "control"), path, "control")
+
+
+def model_to_yaml(model: VehicleModel, header: str = "") -> str:
+    body = {
+        "model": {
+            name: {f.name: float(getattr(getattr(model, name), f.name)) for f in dataclasses.fields(AxisModel)}
+            for name in ("north", "east")
+        }
+    }
+    lines = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    return lines + yaml.safe_dump(body, sort_keys=False)
+
+
+# ---------------------------------------------------------------------------
+# Scenarios
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Start:
+    """A start position: Cartesian (north_m, east_m) or polar about the target (radius_m, angle_deg)."""
+
+    north_m: float | None = None
+    east_m: float | None = None
+    radius_m: float | None = None
+    angle_deg: float | None = None
+    vn_m_s: float = 0.0
+    ve_m_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        cart = self.north_m is not None or self.east_m is not None
+        polar = self.radius_m is not None or self.angle_deg is not None
+        if cart == polar:
+            raise ValueError("give either north_m and east_m, or radius_m and angle_deg")
+        if cart and (self.north_m is None or self.east_m is None):
+            raise ValueError("give both north_m and east_m")
+        if polar and (self.radius_m is None or self.angle_deg is None):
+            raise ValueError("give both radius_m and angle_deg")
+        if polar and self.radius_m < 0:
+            raise ValueError("radius_m must be >= 0")
+
+    def position(self, target: Target) -> tuple[float, float]:
+        if self.north_m is not None:
+            return self.north_m, self.east_m  # type: ignore[return-value]
+        a = math.radians(self.angle_deg)  # type: ignore[arg-type]
+        return target.north_m + self.radius_m * math.cos(a), target.east_m + self.radius_m * math.sin(a)  # type: ignore[operator]
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    sysid: int
+    start: Start
+
+
+@dataclass(frozen=True)
+class TeamSettings:
+    share_delay_s: float = 0.0  # age of a teammate's shared angle when it is used
+
+
+@dataclass(frozen=True)
+class Requirements:
+    """What a run must achieve for t >= after_s (checked by simulate and swarm)."""
+
+    after_s: float = 60.0
+    radius_tol_m: float = 0.02
+    rate_tol_rad_s: float = 0.005
+    gap_tol_rad: float = 0.02
+
+    def scaled(self, factor: float) -> "Requirements":
+        return Requirements(self.after_s, self.radius_tol_m * factor, self.rate_tol_rad_s * factor, self.gap_tol_rad * factor)
+
+
+@dataclass(frozen=True)
+class _ScenarioFile:
+    """Schema of a scenario file (model/control as a path or inline)."""
+
+    name: str
+    vehicles: tuple[VehicleSpec, ...]
+    duration_s: float = 120.0
+    description: str = ""
+    model: Any = None
+    plant_model: Any = None
+    control: Any = None
+    mission: Mission = field(default_factory=Mission)
+    team: TeamSettings = field(default_factory=TeamSettings)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    seed: int = 0
+    requirements: Requirements = field(default_factory=Requirements)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration_s: float
+    model: VehicleModel  # what the controllers believe
+    plant_model: VehicleModel  # what the emulated vehicles are
+    control: ControllerSettings
+    mission: Mission
+    vehicles: tuple[VehicleSpec, ...]
+    team: TeamSettings
+    disturbance: Disturbance
+    seed: int
+    requirements: Requirements
+    source: str
+
+
+_RULES.update(
+    {
+        (_ScenarioFile, "duration_s"): _POSITIVE,
+        (VehicleSpec, "sysid"): (1, True, 255, True),
+        (TeamSettings, "share_delay_s"): _NONNEG,
+        (Requirements, "after_s"): _NONNEG,
+        (Requirements, "radius_tol_m"): _POSITIVE,
+        (Requirements, "rate_tol_rad_s"): _POSITIVE,
+        (Requirements, "gap_tol_rad"): _POSITIVE,
+    }
+)
+
+DEFAULT_MODEL = "../qball.yaml"
+DEFAULT_CONTROL = "../control.yaml"
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    raw = build(_ScenarioFile, read_yaml(path), path)
+    if not raw.vehicles:
+        raise ConfigError(path, "vehicles", "expected at least one vehicle")
+    seen: set[int] = set()
+    for i, v in enumerate(raw.vehicles):
+        if v.sysid in seen:
+            raise ConfigError(path, f"vehicles[{i}].sysid", f"duplicate sysid {v.sysid}")
+        seen.add(v.sysid)
+    if raw.requirements.after_s >= raw.duration_s:
+        raise ConfigError(path, "requirements.after_s", f"expected a time before duration_s ({raw.duration_s:g} s), got {raw.requirements.after_s:g}")
+    model = _section(raw.model if raw.model is not None else DEFAULT_MODEL, path, path, "model", VehicleModel, "model")
+    plant = model if raw.plant_model is None else _section(raw.plant_model, path, path, "plant_model", VehicleModel, "model")
+    control = _section(raw.control if raw.control is not None else DEFAULT_CONTROL, path, path, "control", ControllerSettings, "control")
+    return Scenario(
+        name=raw.name,
+        description=raw.description,
+        duration_s=raw.duration_s,
+        model=model,
+        plant_model=plant,
+        control=control,
+        mission=raw.mission,
+        vehicles=raw.vehicles,
+        team=raw.team,
+        disturbance=raw.disturbance,
+        seed=raw.seed,
+        requirements=raw.requirements,
+        source=str(path),
+    )

@@ -1,0 +1,157 @@
+"""One vehicle's encirclement controller: polar transform -> formation law -> LMPC -> FL.
+
+``EncirclementController.step(own, teammates, now_s)`` is the whole control
+step, pure: it sees exactly what a vehicle sees in flight -- its own
+horizontal state and the angles/rates its teammates last shared (with their
+timestamps) -- and returns the position setpoint to send.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from companion.control import formation
+from companion.control.feedback_lin import fl_setpoint
+from companion.control.model import HorizontalState, VehicleModel
+from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference, MpcSettings, MpcSolution
+from companion.control.polar import PolarState, SingularPolarState, to_polar
+
+
+@dataclass(frozen=True)
+class Target:
+    north_m: float = 0.0
+    east_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class Mission:
+    """What the team is asked to do: circle ``target`` at ``radius_m`` and ``rate_rad_s``."""
+
+    target: Target = field(default_factory=Target)
+    radius_m: float = 2.0
+    rate_rad_s: float = 0.15
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    mpc: MpcSettings = field(default_factory=MpcSettings)
+    formation_gain: float = 1.0  # gamma of the generalized eq. (20), 1/s
+    # Below this radius the polar angle is too ill-conditioned to control;
+    # the controller then steers radially out to the circle instead.
+    min_radius_m: float = 0.1
+    # Invert the FL over the control period the setpoint is held for
+    # (sampled-data map) instead of instantaneously; see feedback_lin.
+    sampled_fl: bool = True
+    # Teammate angles are extrapolated with their shared rate by at most this long.
+    max_extrapolation_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class TeammateReport:
+    """A teammate's last shared state (what travels on the team bus)."""
+
+    sysid: int
+    angle_rad: float
+    rate_rad_s: float
+    radius_m: float
+    stamp_s: float  # on the same clock as the controller's ``now_s``
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    setpoint_north_m: float
+    setpoint_east_m: float
+    u_radial_m_s2: float
+    u_angular_rad_s2: float
+    polar: PolarState | None
+    neighbours: formation.Neighbours | None
+    rate_ref_rad_s: float
+    mode: str  # "mpc", "fallback" (solver failed, safe inputs), "singular" (too close to the target)
+    status: str
+
+
+class Mpc(Protocol):
+    def solve(self, x0: np.ndarray, ref: MpcReference) -> MpcSolution: ...
+
+
+class EncirclementController:
+    def __init__(
+        self,
+        sysid: int,
+        mission: Mission,
+        model: VehicleModel,
+        settings: ControllerSettings = ControllerSettings(),
+        mpc: Mpc | None = None,
+    ) -> None:
+        self.sysid = sysid
+        self.mission = mission
+        self.model = model
+        self.settings = settings
+        self.mpc: Mpc = mpc if mpc is not None else FastMpc(settings.mpc)
+        self.events: Counter[str] = Counter()
+        self._x0 = np.zeros(N_STATES)
+
+    @property
+    def dt_s(self) -> float:
+        return self.settings.mpc.dt_s
+
+    def step(self, own: HorizontalState, teammates: Sequence[TeammateReport], now_s: float) -> ControlOutput:
+        if not own.is_finite():
+            raise ValueError(f"non-finite vehicle state {own!r}")
+        m, s = self.mission, self.settings
+        try:
+            polar = to_polar(
+                own.north_m, own.east_m, own.vn_m_s, own.ve_m_s,
+                m.target.north_m, m.target.east_m, min_radius_m=s.min_radius_m,
+            )
+        except SingularPolarState:
+            return self._escape(own)
+
+        members = [self._member_at(t, now_s) for t in teammates if t.sysid != self.sysid]
+        nb = formation.neighbours(formation.Member(self.sysid, polar.angle_rad, polar.rate_rad_s), members)
+        rate_ref = formation.desired_rate(m.rate_rad_s, s.formation_gain, nb)
+        if nb.n_vehicles > 1:
+            sep, w = nb.separation_error_rad, nb.neighbour_rate_rad_s
+        else:
+            sep, w = 0.0, rate_ref  # alone: nothing to space from
+
+        x0 = self._x0
+        x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = (
+            polar.radius_m, polar.angle_rad, polar.radial_speed_m_s, polar.rate_rad_s, sep,
+        )
+        sol = self.mpc.solve(x0, MpcReference(m.radius_m, rate_ref, w))
+        if not sol.ok:
+            self.events[f"mpc_{sol.status}"] += 1
+        sp_n, sp_e = fl_setpoint(
+            self.model, own.north_m, own.east_m, own.vn_m_s, own.ve_m_s,
+            polar, sol.u_radial_m_s2, sol.u_angular_rad_s2,
+            hold_s=self.dt_s if s.sampled_fl else None,
+        )
+        return ControlOutput(
+            sp_n, sp_e, sol.u_radial_m_s2, sol.u_angular_rad_s2, polar, nb, rate_ref,
+            mode="mpc" if sol.ok else "fallback", status=sol.status,
+        )
+
+    def _member_at(self, t: TeammateReport, now_s: float) -> formation.Member:
+        age = min(max(now_s - t.stamp_s, 0.0), self.settings.max_extrapolation_s)
+        return formation.Member(t.sysid, t.angle_rad + t.rate_rad_s * age, t.rate_rad_s)
+
+    def _escape(self, own: HorizontalState) -> ControlOutput:
+        """On (or next to) the target: head radially out to the circle.
+
+        The direction is away from the target, or north when exactly on it.
+        """
+        self.events["singular"] += 1
+        m = self.mission
+        dn, de = own.north_m - m.target.north_m, own.east_m - m.target.east_m
+        d = math.hypot(dn, de)
+        cn, ce = (dn / d, de / d) if d > 1e-9 else (1.0, 0.0)
+        return ControlOutput(
+            m.target.north_m + m.radius_m * cn, m.target.east_m + m.radius_m * ce,
+            0.0, 0.0, None, None, m.rate_rad_s, mode="singular", status="inside_min_radius",
+        )

@@ -1,0 +1,292 @@
+r"""Linear MPC on the feedback-linearized polar model.
+
+Model
+-----
+After feedback linearization (``companion.control.feedback_lin``) the polar
+dynamics are double integrators in r and theta.  As in the paper, the
+angular-separation state is appended so it can enter the cost.  We use
+
+    sep = (gap_ahead - gap_behind) / 2
+
+(half the gap imbalance, 0 when midway between the two neighbours,
+``companion.control.formation``).  Assuming the neighbours keep their
+current rates over the horizon, the midpoint between them moves at
+``w = (rate_ahead + rate_behind) / 2`` and sep obeys sep' = w - thdot.
+The continuous model, state ``x = [r, theta, rdot, thdot, sep]``, inputs
+``u = [u1, u2] = [rddot, thddot]`` and known exogenous input ``w``::
+
+    x' = A x + B u + E w
+
+is discretized exactly (zero-order hold) over ``dt_s``.
+
+QP
+--
+Prediction horizon ``Np`` (default 8), control horizon ``Nc`` (default 2):
+the decision vector is ``z = [u_0, ..., u_{Nc-1}]`` and ``u_k = u_{Nc-1}``
+for ``k >= Nc`` (move blocking).  Cost over k = 1..Np::
+
+    q_r (r_k - R_ref)^2 + q_rd rdot_k^2 + q_w (thdot_k - w_ref)^2 + q_s sep_k^2
+    + sum_j  r_u1 u1_j^2 + r_u2 u2_j^2
+
+with w_ref the formation law's desired rate, held over the horizon.
+Hard constraints: |u1| <= u1_max, |u2| <= u2_max on every move, and
+|rdot_k| <= rd_max on every predicted step.  If the *measured* radial speed
+already exceeds rd_max (a gust, a hand-over from a pilot), the bound at
+step k is relaxed to ``|rdot_0| - k*dt*u1_max`` -- "come back at full
+deceleration" -- so that the hard constraint stays satisfiable instead of
+turning the problem infeasible.
+
+The states are eliminated (condensed form), so the QP has ``2*Nc``
+variables and ``2*Nc + Np`` constraint rows.  ``P`` and ``A`` are fixed;
+each step only ``q``, ``l`` and ``u`` change.  ``FastMpc`` builds the OSQP
+problem once, warm-starts, and checks the solver status on every solve; a
+failed solve returns a defined safe output (brake the radial motion, keep
+the angular rate: within the input limits) and is counted by status.
+``companion.control.mpc_cvxpy.ReferenceMpc`` states the identical problem
+readably in cvxpy (states kept as variables) for cross-checking.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import expm
+
+# State indices of x = [r, theta, rdot, thdot, sep].
+R, THETA, RDOT, THETADOT, SEP = range(5)
+N_STATES = 5
+# Input indices of u = [u1, u2].
+U_RADIAL, U_ANGULAR = range(2)
+N_INPUTS = 2
+# Tracked outputs y = C x, in this order, with their references.
+TRACKED = (R, RDOT, THETADOT, SEP)
+
+
+@dataclass(frozen=True)
+class MpcWeights:
+    radius: float = 2.0  # on (r - R_ref)^2, per m^2
+    radial_speed: float = 2.0  # on rdot^2
+    rate: float = 200.0  # on (thdot - w_ref)^2
+    separation: float = 5.0  # on sep^2
+    u_radial: float = 0.2  # on u1^2
+    u_angular: float = 2.0  # on u2^2
+
+
+@dataclass(frozen=True)
+class MpcLimits:
+    u_radial_m_s2: float = 1.0
+    u_angular_rad_s2: float = 0.5
+    radial_speed_m_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    eps_abs: float = 1e-7
+    eps_rel: float = 1e-7
+    max_iter: int = 4000
+    # OSQP prints to stdout when polishing (even with verbose off): off by default.
+    polishing: bool = False
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    dt_s: float = 0.1
+    horizon: int = 8
+    control_horizon: int = 2
+    weights: MpcWeights = field(default_factory=MpcWeights)
+    limits: MpcLimits = field(default_factory=MpcLimits)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.control_horizon <= self.horizon:
+            raise ValueError(
+                f"control_horizon must be between 1 and horizon ({self.horizon}), got {self.control_horizon}"
+            )
+
+
+@dataclass(frozen=True)
+class MpcReference:
+    """What one solve tracks: radius, desired rate and the neighbours' midpoint rate."""
+
+    radius_m: float
+    rate_rad_s: float
+    neighbour_rate_rad_s: float
+
+
+@dataclass(frozen=True)
+class MpcSolution:
+    u_radial_m_s2: float
+    u_angular_rad_s2: float
+    ok: bool
+    status: str
+
+
+def polar_model() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous (A, B, E) of the linearized polar model with the separation state."""
+    a = np.zeros((N_STATES, N_STATES))
+    a[R, RDOT] = 1.0
+    a[THETA, THETADOT] = 1.0
+    a[SEP, THETADOT] = -1.0
+    b = np.zeros((N_STATES, N_INPUTS))
+    b[RDOT, U_RADIAL] = 1.0
+    b[THETADOT, U_ANGULAR] = 1.0
+    e = np.zeros(N_STATES)
+    e[SEP] = 1.0
+    return a, b, e
+
+
+def discrete_polar_model(dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact ZOH discretization (Ad, Bd, Ed) of ``polar_model`` over ``dt_s``."""
+    a, b, e = polar_model()
+    n, m = N_STATES, N_INPUTS
+    big = np.zeros((n + m + 1, n + m + 1))
+    big[:n, :n] = a
+    big[:n, n : n + m] = b
+    big[:n, n + m] = e
+    phi = expm(big * dt_s)
+    return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m]
+
+
+class MpcProblem:
+    """The condensed QP, built once from the settings.
+
+    Decision vector layout: ``z[self.move(j)]`` is the input of move j.
+    Constraint rows: ``self.rows_input`` bound the moves, ``self.rows_radial_speed``
+    bound rdot at predicted steps 1..Np.
+    """
+
+    def __init__(self, settings: MpcSettings) -> None:
+        s = settings
+        if s.horizon < 1 or not (1 <= s.control_horizon <= s.horizon):
+            raise ValueError("need 1 <= control_horizon <= horizon")
+        self.settings = s
+        self.ad, self.bd, self.ed = discrete_polar_model(s.dt_s)
+        np_, nc = s.horizon, s.control_horizon
+        self.n_z = N_INPUTS * nc
+        self.rows_input = slice(0, self.n_z)
+        self.rows_radial_speed = slice(self.n_z, self.n_z + np_)
+
+        # Stacked prediction x_k = Phi_k x0 + Gam_k z + Lam_k w, k = 1..Np.
+        phi = np.zeros((np_, N_STATES, N_STATES))
+        gam = np.zeros((np_, N_STATES, self.n_z))
+        lam = np.zeros((np_, N_STATES))
+        mx, mz, mw = np.eye(N_STATES), np.zeros((N_STATES, self.n_z)), np.zeros(N_STATES)
+        for k in range(np_):
+            select = np.zeros((N_INPUTS, self.n_z))
+            select[:, self.move(min(k, nc - 1))] = np.eye(N_INPUTS)
+            mx = self.ad @ mx
+            mz = self.ad @ mz + self.bd @ select
+            mw = self.ad @ mw + self.ed
+            phi[k], gam[k], lam[k] = mx, mz, mw
+        self.phi, self.gam, self.lam = phi, gam, lam
+
+        w = s.weights
+        c = np.zeros((len(TRACKED), N_STATES))
+        for row, idx in enumerate(TRACKED):
+            c[row, idx] = 1.0
+        q_diag = np.tile([w.radius, w.radial_speed, w.rate, w.separation], np_)
+        r_diag = np.tile([w.u_radial, w.u_angular], nc)
+        g = np.concatenate([c @ gam[k] for k in range(np_)])  # (Ny, n_z)
+        f = np.concatenate([c @ phi[k] for k in range(np_)])  # (Ny, nx)
+        l = np.concatenate([c @ lam[k] for k in range(np_)])  # (Ny,)
+        self.p = 2.0 * (g.T @ (q_diag[:, None] * g) + np.diag(r_diag))
+        h = 2.0 * g.T * q_diag[None, :]  # (n_z, Ny): q = h @ (y_free - y_ref)
+        y_radius = np.tile([1.0, 0.0, 0.0, 0.0], np_)  # y_ref per unit radius reference
+        y_rate = np.tile([0.0, 0.0, 1.0, 0.0], np_)  # y_ref per unit rate reference
+        # q = q_x @ x0 + q_w * w - q_radius * R_ref - q_rate * w_ref
+        self._q_x = h @ f
+        self._q_w = h @ l
+        self._q_radius = h @ y_radius
+        self._q_rate = h @ y_rate
+        # Free response of rdot at steps 1..Np: rd_x @ x0 + rd_w * w
+        self._rd_x = phi[:, RDOT, :].copy()
+        self._rd_w = lam[:, RDOT].copy()
+
+        self.a = np.vstack([np.eye(self.n_z), gam[:, RDOT, :]])
+        lim = s.limits
+        self._u_max = np.tile([lim.u_radial_m_s2, lim.u_angular_rad_s2], nc)
+        self._decel_m_s = np.arange(1, np_ + 1) * s.dt_s * lim.u_radial_m_s2
+        self._lower = np.empty(self.n_z + np_)
+        self._upper = np.empty(self.n_z + np_)
+        self._lower[self.rows_input] = -self._u_max
+        self._upper[self.rows_input] = self._u_max
+
+    def move(self, j: int) -> slice:
+        return slice(N_INPUTS * j, N_INPUTS * (j + 1))
+
+    def radial_speed_bound(self, rdot0_m_s: float) -> np.ndarray:
+        """|rdot_k| bound per predicted step (relaxed only when already exceeded)."""
+        return np.maximum(self.settings.limits.radial_speed_m_s, abs(rdot0_m_s) - self._decel_m_s)
+
+    def vectors(self, x0: np.ndarray, ref: MpcReference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, l, u) of the QP for this state and reference (l, u are reused buffers)."""
+        w = ref.neighbour_rate_rad_s
+        q = self._q_x @ x0 + self._q_w * w - self._q_radius * ref.radius_m - self._q_rate * ref.rate_rad_s
+        rd_free = self._rd_x @ x0 + self._rd_w * w
+        bound = self.radial_speed_bound(float(x0[RDOT]))
+        np.subtract(-bound, rd_free, out=self._lower[self.rows_radial_speed])
+        np.subtract(bound, rd_free, out=self._upper[self.rows_radial_speed])
+        return q, self._lower, self._upper
+
+    def safe_output(self, x0: np.ndarray, status: str) -> MpcSolution:
+        """Defined output when no valid solution exists: brake radially, keep the rate."""
+        lim = self.settings.limits
+        u1 = -float(x0[RDOT]) / 1.0  # remove the radial speed over ~1 s
+        u1 = min(max(u1, -lim.u_radial_m_s2), lim.u_radial_m_s2) if math.isfinite(u1) else 0.0
+        return MpcSolution(u1, 0.0, ok=False, status=status)
+
+
+class FastMpc:
+    """The production path: OSQP set up once, vectors updated, warm-started."""
+
+    def __init__(self, settings: MpcSettings) -> None:
+        import osqp  # local: keeps ``import companion.control`` light
+
+        self._osqp = osqp
+        self.problem = MpcProblem(settings)
+        pr = self.problem
+        sol = settings.solver
+        q0, l0, u0 = pr.vectors(np.zeros(N_STATES), MpcReference(0.0, 0.0, 0.0))
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            sp.triu(sp.csc_matrix(pr.p), format="csc"),
+            q0,
+            sp.csc_matrix(pr.a),
+            l0,
+            u0,
+            verbose=False,
+            warm_starting=True,
+            polishing=sol.polishing,
+            eps_abs=sol.eps_abs,
+            eps_rel=sol.eps_rel,
+            max_iter=sol.max_iter,
+        )
+        self.failures: Counter[str] = Counter()
+        self.solves = 0
+
+    def solve(self, x0: np.ndarray, ref: MpcReference) -> MpcSolution:
+        self.solves += 1
+        q, lower, upper = self.problem.vectors(x0, ref)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+            return self._fail(x0, "non_finite_input")
+        self._solver.update(q=q, l=lower, u=upper)
+        res = self._solver.solve(raise_error=False)
+        if res.info.status_val != self._osqp.SolverStatus.OSQP_SOLVED:
+            return self._fail(x0, str(res.info.status).lower().replace(" ", "_"))
+        u = res.x[self.problem.move(0)]
+        if not np.all(np.isfinite(u)):
+            return self._fail(x0, "non_finite_solution")
+        lim = self.problem.settings.limits
+        # The solver meets the box to its tolerance; the sent value meets it exactly.
+        u1 = min(max(float(u[U_RADIAL]), -lim.u_radial_m_s2), lim.u_radial_m_s2)
+        u2 = min(max(float(u[U_ANGULAR]), -lim.u_angular_rad_s2), lim.u_angular_rad_s2)
+        return MpcSolution(u1, u2, ok=True, status="solved")
+
+    def _fail(self, x0: np.ndarray, status: str) -> MpcSolution:
+        self.failures[status] += 1
+        self._solver.warm_start(x=np.zeros(self.problem.n_z))
+        return self.problem.safe_output(x0, status)

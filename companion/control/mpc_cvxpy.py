@@ -1,0 +1,87 @@
+"""The LMPC of ``companion.control.mpc`` stated readably in cvxpy.
+
+Same model, horizon, move blocking, cost, limits and radial-speed bound as
+``MpcProblem``; here the predicted states are explicit variables tied by the
+dynamics as equality constraints.  cvxpy Parameters keep the problem
+DPP-compiled once.  This is the reference the fast path is tested against
+and the baseline of ``benchmarks/control_step.py``; it is not used in flight
+(cvxpy costs ~1 s to import and ~1 ms per solve).
+"""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+
+from companion.control.mpc import (
+    N_INPUTS,
+    N_STATES,
+    R,
+    RDOT,
+    SEP,
+    THETADOT,
+    U_ANGULAR,
+    U_RADIAL,
+    MpcProblem,
+    MpcReference,
+    MpcSettings,
+    MpcSolution,
+)
+
+
+class ReferenceMpc:
+    def __init__(self, settings: MpcSettings, solver: str = "CLARABEL") -> None:
+        self.problem = MpcProblem(settings)  # shared discretization and bounds
+        self.solver = solver
+        # Clarabel's defaults (1e-8 gap) left 6e-4 in the applied input on
+        # ill-conditioned steps; a reference must be tighter than the fast path.
+        self.solver_options = (
+            dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, tol_ktratio=1e-10)
+            if solver == "CLARABEL"
+            else {}
+        )
+        s, w, lim = settings, settings.weights, settings.limits
+        np_, nc = s.horizon, s.control_horizon
+        ad, bd, ed = self.problem.ad, self.problem.bd, self.problem.ed
+
+        self.x0 = cp.Parameter(N_STATES)
+        self.radius_ref = cp.Parameter()
+        self.rate_ref = cp.Parameter()
+        self.neighbour_rate = cp.Parameter()
+        self.rd_bound = cp.Parameter(np_, nonneg=True)
+
+        x = cp.Variable((np_ + 1, N_STATES))
+        u = cp.Variable((nc, N_INPUTS))
+        self._u = u
+        cons = [x[0] == self.x0]
+        cost = 0
+        for k in range(np_):
+            uk = u[min(k, nc - 1)]
+            cons.append(x[k + 1] == ad @ x[k] + bd @ uk + ed * self.neighbour_rate)
+            cons += [x[k + 1, RDOT] <= self.rd_bound[k], x[k + 1, RDOT] >= -self.rd_bound[k]]
+            cost += (
+                w.radius * cp.square(x[k + 1, R] - self.radius_ref)
+                + w.radial_speed * cp.square(x[k + 1, RDOT])
+                + w.rate * cp.square(x[k + 1, THETADOT] - self.rate_ref)
+                + w.separation * cp.square(x[k + 1, SEP])
+            )
+        for j in range(nc):
+            cost += w.u_radial * cp.square(u[j, U_RADIAL]) + w.u_angular * cp.square(u[j, U_ANGULAR])
+        cons += [cp.abs(u[:, U_RADIAL]) <= lim.u_radial_m_s2, cp.abs(u[:, U_ANGULAR]) <= lim.u_angular_rad_s2]
+        self._cp = cp.Problem(cp.Minimize(cost), cons)
+        assert self._cp.is_dpp()
+
+    def solve(self, x0: np.ndarray, ref: MpcReference) -> MpcSolution:
+        self.x0.value = np.asarray(x0, dtype=float)
+        self.radius_ref.value = ref.radius_m
+        self.rate_ref.value = ref.rate_rad_s
+        self.neighbour_rate.value = ref.neighbour_rate_rad_s
+        self.rd_bound.value = self.problem.radial_speed_bound(float(x0[RDOT]))
+        try:
+            self._cp.solve(solver=self.solver, **self.solver_options)
+        except cp.SolverError as exc:
+            return self.problem.safe_output(x0, f"solver_error: {exc}")
+        if self._cp.status != cp.OPTIMAL:
+            return self.problem.safe_output(x0, str(self._cp.status))
+        u0 = self._u.value[0]
+        return MpcSolution(float(u0[U_RADIAL]), float(u0[U_ANGULAR]), ok=True, status="solved")

@@ -1,0 +1,224 @@
+"""Convergence metrics, the per-vehicle table, the CSV and the paper-style plot.
+
+Works on any run laid on one time grid (the in-process simulation, or a
+networked swarm's telemetry resampled), so every entry point judges runs the
+same way.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from companion.config import Requirements
+from companion.control.controller import Mission
+from companion.control.formation import TWO_PI, Member, lyapunov, ring_gaps
+
+CSV_COLUMNS = ("t_s", "sysid", "north_m", "east_m", "vn_m_s", "ve_m_s")
+
+
+@dataclass(frozen=True)
+class TeamSeries:
+    """Polar quantities of every vehicle over time."""
+
+    t_s: np.ndarray  # (T,)
+    sysids: tuple[int, ...]
+    radius_m: np.ndarray  # (V, T)
+    angle_rad: np.ndarray  # (V, T), wrapped to [0, 2pi)
+    rate_rad_s: np.ndarray  # (V, T)
+    gap_ahead_rad: np.ndarray  # (V, T): angle forward (+angle) to the next vehicle
+    lyapunov: np.ndarray  # (T,): eq. (16)
+
+
+def team_series(t_s: np.ndarray, states: Mapping[int, np.ndarray], mission: Mission) -> TeamSeries:
+    sysids = tuple(states)
+    px = np.array([states[s][:, 0] - mission.target.north_m for s in sysids])
+    py = np.array([states[s][:, 1] - mission.target.east_m for s in sysids])
+    vx = np.array([states[s][:, 2] for s in sysids])
+    vy = np.array([states[s][:, 3] for s in sysids])
+    r = np.hypot(px, py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.where(r > 1e-9, (px * vy - py * vx) / np.maximum(r, 1e-9) ** 2, 0.0)
+    ang = np.mod(np.arctan2(py, px), TWO_PI)
+    gaps = np.empty_like(ang)
+    lyap = np.empty(len(t_s))
+    for k in range(len(t_s)):
+        members = [Member(s, float(ang[i, k])) for i, s in enumerate(sysids)]
+        for m, g in ring_gaps(members):
+            gaps[sysids.index(m.sysid), k] = g
+        lyap[k] = lyapunov([float(a) for a in ang[:, k]])
+    return TeamSeries(np.asarray(t_s), sysids, r, ang, rate, gaps, lyap)
+
+
+@dataclass(frozen=True)
+class VehicleMetrics:
+    sysid: int
+    final_radius_error_m: float
+    final_rate_error_rad_s: float
+    final_gap_error_rad: float
+    max_radius_error_m: float  # worst for t >= requirements.after_s
+    max_rate_error_rad_s: float
+    max_gap_error_rad: float
+    settling_time_s: float | None  # from then on all three errors stay within tolerance
+    peak_u_radial_m_s2: float
+    peak_u_angular_rad_s2: float
+    peak_accel_m_s2: float
+    passed: bool
+
+
+@dataclass(frozen=True)
+class RunReport:
+    vehicles: tuple[VehicleMetrics, ...]
+    requirements: Requirements
+    limits_ok: bool
+    lyapunov_initial: float
+    lyapunov_final: float
+
+    @property
+    def passed(self) -> bool:
+        return self.limits_ok and all(v.passed for v in self.vehicles)
+
+
+def evaluate(
+    series: TeamSeries,
+    mission: Mission,
+    req: Requirements,
+    inputs: Mapping[int, np.ndarray] | None = None,
+    accel_cmd: Mapping[int, np.ndarray] | None = None,
+    u_limits: tuple[float, float] | None = None,
+) -> RunReport:
+    n = len(series.sysids)
+    gap_d = TWO_PI / n
+    late = series.t_s >= req.after_s
+    out = []
+    limits_ok = True
+    for i, s in enumerate(series.sysids):
+        e_r = np.abs(series.radius_m[i] - mission.radius_m)
+        e_w = np.abs(series.rate_rad_s[i] - mission.rate_rad_s)
+        e_g = np.abs(series.gap_ahead_rad[i] - gap_d) if n > 1 else np.zeros_like(e_r)
+        ok_t = (e_r <= req.radius_tol_m) & (e_w <= req.rate_tol_rad_s) & (e_g <= req.gap_tol_rad)
+        bad = np.nonzero(~ok_t)[0]
+        if bad.size == 0:
+            settle: float | None = float(series.t_s[0])
+        elif bad[-1] + 1 < len(series.t_s):
+            settle = float(series.t_s[bad[-1] + 1])
+        else:
+            settle = None
+        u = inputs[s] if inputs is not None else np.zeros((1, 2))
+        pu1, pu2 = float(np.max(np.abs(u[:, 0]))), float(np.max(np.abs(u[:, 1])))
+        if u_limits is not None and (pu1 > u_limits[0] + 1e-12 or pu2 > u_limits[1] + 1e-12):
+            limits_ok = False
+        peak_acc = float(np.max(accel_cmd[s])) if accel_cmd is not None else math.nan
+        passed = bool(np.any(late) and np.all(ok_t[late]))
+        out.append(
+            VehicleMetrics(
+                s, float(e_r[-1]), float(e_w[-1]), float(e_g[-1]),
+                float(np.max(e_r[late])) if np.any(late) else math.nan,
+                float(np.max(e_w[late])) if np.any(late) else math.nan,
+                float(np.max(e_g[late])) if np.any(late) else math.nan,
+                settle, pu1, pu2, peak_acc, passed,
+            )
+        )
+    return RunReport(tuple(out), req, limits_ok, float(series.lyapunov[0]), float(series.lyapunov[-1]))
+
+
+def format_table(rep: RunReport, mission: Mission) -> str:
+    req = rep.requirements
+    n = len(rep.vehicles)
+    head = (
+        f"R_D = {mission.radius_m:g} m, rate_D = {mission.rate_rad_s:g} rad/s, gap_D = 2pi/{n} = {TWO_PI / n:.4f} rad; "
+        f"bounds for t >= {req.after_s:g} s: |r-R_D| <= {req.radius_tol_m:g} m, "
+        f"|rate-rate_D| <= {req.rate_tol_rad_s:g} rad/s, |gap-gap_D| <= {req.gap_tol_rad:g} rad"
+    )
+    cols = (
+        f"{'sysid':>5} {'r err final':>11} {'r err max':>10} {'rate err final':>14} {'rate err max':>12} "
+        f"{'gap err final':>13} {'gap err max':>11} {'settle s':>8} {'|u1| peak':>9} {'|u2| peak':>9} "
+        f"{'|a| peak':>8} {'ok':>3}"
+    )
+    rows = [head, cols]
+    for v in rep.vehicles:
+        settle = f"{v.settling_time_s:8.1f}" if v.settling_time_s is not None else f"{'never':>8}"
+        rows.append(
+            f"{v.sysid:>5} {v.final_radius_error_m:11.5f} {v.max_radius_error_m:10.5f} "
+            f"{v.final_rate_error_rad_s:14.6f} {v.max_rate_error_rad_s:12.6f} "
+            f"{v.final_gap_error_rad:13.5f} {v.max_gap_error_rad:11.5f} {settle} "
+            f"{v.peak_u_radial_m_s2:9.4f} {v.peak_u_angular_rad_s2:9.4f} {v.peak_accel_m_s2:8.3f} "
+            f"{'yes' if v.passed else 'NO':>3}"
+        )
+    rows.append(
+        f"Lyapunov V (eq. 16): {rep.lyapunov_initial:.4g} -> {rep.lyapunov_final:.4g}; "
+        f"input limits {'respected' if rep.limits_ok else 'EXCEEDED'}; "
+        f"requirements {'MET' if rep.passed else 'NOT MET'}"
+    )
+    return "\n".join(rows)
+
+
+def write_csv(path: str | Path, t_s: np.ndarray, states: Mapping[int, np.ndarray]) -> None:
+    """One row per vehicle per sample: ``t_s,sysid,north_m,east_m,vn_m_s,ve_m_s``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMNS)
+        for k, t in enumerate(t_s):
+            for s, arr in states.items():
+                w.writerow((f"{t:.3f}", s, *(f"{x:.6f}" for x in arr[k])))
+
+
+def plot(path: str | Path, series: TeamSeries, states: Mapping[int, np.ndarray], mission: Mission, title: str) -> None:
+    """One PNG in the spirit of the paper's Figs. 3-8."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(2, 2, figsize=(12, 9))
+    tgt = mission.target
+    th = np.linspace(0, TWO_PI, 361)
+    a = ax[0, 0]
+    a.plot(tgt.east_m + mission.radius_m * np.sin(th), tgt.north_m + mission.radius_m * np.cos(th), "k:", lw=1, label="R_D")
+    for i, s in enumerate(series.sysids):
+        st = states[s]
+        (line,) = a.plot(st[:, 1], st[:, 0], lw=1, label=f"UAV {s}")
+        a.plot(st[0, 1], st[0, 0], "o", color=line.get_color(), ms=5)
+        a.plot(st[-1, 1], st[-1, 0], "D", color=line.get_color(), ms=7)
+    a.plot(tgt.east_m, tgt.north_m, "D", color="orange", ms=9, label="target")
+    a.set_xlabel("east [m]")
+    a.set_ylabel("north [m]")
+    a.set_aspect("equal")
+    a.set_title("trajectories (o start, diamond end)")
+    a.legend(fontsize=8, loc="upper right")
+    a = ax[0, 1]
+    for i, s in enumerate(series.sysids):
+        a.plot(series.t_s, series.radius_m[i], lw=1, label=f"UAV {s}")
+    a.axhline(mission.radius_m, color="k", ls=":", lw=1)
+    a.set_xlabel("t [s]")
+    a.set_ylabel("radius [m]")
+    a.set_title("radius of encirclement")
+    a = ax[1, 0]
+    for i, s in enumerate(series.sysids):
+        a.plot(series.t_s, series.rate_rad_s[i], lw=1, label=f"UAV {s}")
+    a.axhline(mission.rate_rad_s, color="k", ls=":", lw=1)
+    a.set_xlabel("t [s]")
+    a.set_ylabel("angular rate [rad/s]")
+    a.set_title("angular rate")
+    a = ax[1, 1]
+    for i, s in enumerate(series.sysids):
+        a.plot(series.t_s, series.gap_ahead_rad[i], lw=1, label=f"UAV {s} -> next")
+    if len(series.sysids) > 1:
+        a.axhline(TWO_PI / len(series.sysids), color="k", ls=":", lw=1)
+    a.set_xlabel("t [s]")
+    a.set_ylabel("separation to next vehicle [rad]")
+    a.set_title("angular separation")
+    a.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,33 @@
+# Controller tuning: the LMPC on the feedback-linearized polar model and the
+# formation law.  These are also the built-in defaults (a test keeps the two
+# equal), so a scenario may point here or leave `control:` out.
+control:
+  # gamma of the formation law thdot_Di = thdot_D + gamma/N * (gap_ahead - gap_behind) [1/s]
+  formation_gain: 1.0
+  # Closer than this to the target the polar angle is ill-defined: steer radially out.
+  min_radius_m: 0.1
+  # Invert the feedback linearization over the control period the setpoint is
+  # held for (exact for the sampled plant) rather than instantaneously.
+  sampled_fl: true
+  # Teammate angles are moved forward by their shared rate for at most this long.
+  max_extrapolation_s: 1.0
+  mpc:
+    dt_s: 0.1            # control period = prediction step [s]
+    horizon: 8           # prediction horizon Np (paper: 8)
+    control_horizon: 2   # control horizon Nc (paper: 2); moves after Nc are held
+    weights:             # stage cost, summed over the Np predicted steps
+      radius: 2.0        # (r - R_D)^2
+      radial_speed: 2.0  # rdot^2 (damping)
+      rate: 200.0        # (thdot - thdot_Di)^2
+      separation: 5.0    # ((gap_ahead - gap_behind)/2)^2
+      u_radial: 0.2      # u1^2 = rddot^2, per move
+      u_angular: 2.0     # u2^2 = thddot^2, per move
+    limits:              # hard limits
+      u_radial_m_s2: 1.0       # |rddot|
+      u_angular_rad_s2: 0.5    # |thddot|
+      radial_speed_m_s: 0.5    # |rdot| over the horizon
+    solver:              # OSQP, called directly (companion/control/mpc.py)
+      eps_abs: 1.0e-7
+      eps_rel: 1.0e-7
+      max_iter: 4000
+      polishing: false   # true prints a line to stdout per solve (OSQP, even when quiet)
