@@ -52,7 +52,7 @@ def resample(t_s: np.ndarray, setpoint_m: np.ndarray, position_m: np.ndarray) ->
     dt = float(np.median(np.diff(t)))
     grid = t[0] + dt * np.arange(int(math.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
     x_g = np.interp(grid, t, x)
-    idx = np.searchsorted(t, grid, side="right") - 1
+    idx = np.searchsorted(t, grid + 1e-6 * dt, side="right") - 1  # tolerate rounding in the grid
     u_g = u[np.clip(idx, 0, t.size - 1)]
     return dt, u_g, x_g
 

@@ -197,14 +197,23 @@ class MpcProblem:
         h = 2.0 * g.T * q_diag[None, :]  # (n_z, Ny): q = h @ (y_free - y_ref)
         y_radius = np.tile([1.0, 0.0, 0.0, 0.0], np_)  # y_ref per unit radius reference
         y_rate = np.tile([0.0, 0.0, 1.0, 0.0], np_)  # y_ref per unit rate reference
-        # q = q_x @ x0 + q_w * w - q_radius * R_ref - q_rate * w_ref
-        self._q_x = h @ f
-        self._q_w = h @ l
-        self._q_radius = h @ y_radius
-        self._q_rate = h @ y_rate
-        # Free response of rdot at steps 1..Np: rd_x @ x0 + rd_w * w
-        self._rd_x = phi[:, RDOT, :].copy()
-        self._rd_w = lam[:, RDOT].copy()
+        # Everything that changes per step is affine in the parameter vector
+        # p = [x0 (5), w, R_ref, w_ref]; one matvec gives q and rdot's free response:
+        #   q       = h @ (f x0 + l w - y_radius R_ref - y_rate w_ref)
+        #   rd_free = phi[:, RDOT] x0 + lam[:, RDOT] w        (rdot at steps 1..Np, z = 0)
+        self.param_x = slice(0, N_STATES)
+        self.param_w, self.param_radius, self.param_rate = N_STATES, N_STATES + 1, N_STATES + 2
+        self._rows_q = slice(0, self.n_z)
+        self._rows_rd = slice(self.n_z, self.n_z + np_)
+        m = np.zeros((self.n_z + np_, N_STATES + 3))
+        m[self._rows_q, self.param_x] = h @ f
+        m[self._rows_q, self.param_w] = h @ l
+        m[self._rows_q, self.param_radius] = -h @ y_radius
+        m[self._rows_q, self.param_rate] = -h @ y_rate
+        m[self._rows_rd, self.param_x] = phi[:, RDOT, :]
+        m[self._rows_rd, self.param_w] = lam[:, RDOT]
+        self._affine = m
+        self._param = np.zeros(N_STATES + 3)
 
         self.a = np.vstack([np.eye(self.n_z), gam[:, RDOT, :]])
         lim = s.limits
@@ -223,10 +232,17 @@ class MpcProblem:
         return np.maximum(self.settings.limits.radial_speed_m_s, abs(rdot0_m_s) - self._decel_m_s)
 
     def vectors(self, x0: np.ndarray, ref: MpcReference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, l, u) of the QP for this state and reference (l, u are reused buffers)."""
-        w = ref.neighbour_rate_rad_s
-        q = self._q_x @ x0 + self._q_w * w - self._q_radius * ref.radius_m - self._q_rate * ref.rate_rad_s
-        rd_free = self._rd_x @ x0 + self._rd_w * w
+        """(q, l, u) of the QP for this state and reference (l, u are reused buffers).
+
+        Non-finite inputs give non-finite vectors; the caller checks.
+        """
+        p = self._param
+        p[self.param_x] = x0
+        p[self.param_w] = ref.neighbour_rate_rad_s
+        p[self.param_radius] = ref.radius_m
+        p[self.param_rate] = ref.rate_rad_s
+        both = self._affine @ p
+        q, rd_free = both[self._rows_q], both[self._rows_rd]
         bound = self.radial_speed_bound(float(x0[RDOT]))
         np.subtract(-bound, rd_free, out=self._lower[self.rows_radial_speed])
         np.subtract(bound, rd_free, out=self._upper[self.rows_radial_speed])
@@ -238,6 +254,40 @@ class MpcProblem:
         u1 = -float(x0[RDOT]) / 1.0  # remove the radial speed over ~1 s
         u1 = min(max(u1, -lim.u_radial_m_s2), lim.u_radial_m_s2) if math.isfinite(u1) else 0.0
         return MpcSolution(u1, 0.0, ok=False, status=status)
+
+
+class _OsqpHandle:
+    """The two calls of the hot loop, without ``osqp.OSQP``'s per-call Python overhead.
+
+    ``osqp.OSQP.update``/``solve`` spend ~25 us per step in Python (argument
+    validation, constant look-ups, building an info namespace) around a ~6 us
+    C solve.  The pybind extension object they wrap takes the same vectors
+    directly; we use it when present (osqp 1.x) and fall back to the public
+    API otherwise.  Status and solution come from the same C structs either way.
+    """
+
+    def __init__(self, solver) -> None:
+        self._public = solver
+        ext = getattr(solver, "_solver", None)
+        self._ext = ext if ext is not None and hasattr(ext, "update_data_vec") and hasattr(ext, "solution") else None
+
+    def update(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+        if self._ext is not None:
+            self._ext.update_data_vec(q=q, l=lower, u=upper)
+        else:
+            self._public.update(q=q, l=lower, u=upper)
+
+    def solve(self) -> tuple[int, str, np.ndarray]:
+        """(status_val, status text, x)."""
+        if self._ext is not None:
+            self._ext.solve()
+            info = self._ext.info
+            return info.status_val, info.status, self._ext.solution.x
+        res = self._public.solve(raise_error=False)
+        return res.info.status_val, res.info.status, res.x
+
+    def warm_start(self, x: np.ndarray) -> None:
+        self._public.warm_start(x=x)
 
 
 class FastMpc:
@@ -265,22 +315,28 @@ class FastMpc:
             eps_rel=sol.eps_rel,
             max_iter=sol.max_iter,
         )
+        self._handle = _OsqpHandle(self._solver)
+        self._solved = osqp.SolverStatus.OSQP_SOLVED
         self.failures: Counter[str] = Counter()
         self.solves = 0
+        self.last_plan: np.ndarray | None = None  # z of the last successful solve
 
     def solve(self, x0: np.ndarray, ref: MpcReference) -> MpcSolution:
         self.solves += 1
         q, lower, upper = self.problem.vectors(x0, ref)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+        # q, l, u are finite exactly when the state and reference are (fixed
+        # finite matrices); one reduction catches NaN and inf anywhere.
+        if not math.isfinite(float(x0.sum()) + ref.radius_m + ref.rate_rad_s + ref.neighbour_rate_rad_s):
             return self._fail(x0, "non_finite_input")
-        self._solver.update(q=q, l=lower, u=upper)
-        res = self._solver.solve(raise_error=False)
-        if res.info.status_val != self._osqp.SolverStatus.OSQP_SOLVED:
-            return self._fail(x0, str(res.info.status).lower().replace(" ", "_"))
-        u = res.x[self.problem.move(0)]
-        if not np.all(np.isfinite(u)):
+        self._handle.update(q, lower, upper)
+        status_val, status, x = self._handle.solve()
+        if status_val != self._solved:
+            return self._fail(x0, str(status).lower().replace(" ", "_"))
+        if not math.isfinite(float(x.sum())):
             return self._fail(x0, "non_finite_solution")
+        self.last_plan = x.copy()
         lim = self.problem.settings.limits
+        u = x[self.problem.move(0)]
         # The solver meets the box to its tolerance; the sent value meets it exactly.
         u1 = min(max(float(u[U_RADIAL]), -lim.u_radial_m_s2), lim.u_radial_m_s2)
         u2 = min(max(float(u[U_ANGULAR]), -lim.u_angular_rad_s2), lim.u_angular_rad_s2)
@@ -288,5 +344,5 @@ class FastMpc:
 
     def _fail(self, x0: np.ndarray, status: str) -> MpcSolution:
         self.failures[status] += 1
-        self._solver.warm_start(x=np.zeros(self.problem.n_z))
+        self._handle.warm_start(np.zeros(self.problem.n_z))
         return self.problem.safe_output(x0, status)

@@ -1,0 +1,104 @@
+"""Time one full control step (polar + formation + LMPC + FL), fast path vs cvxpy.
+
+The inputs are the states and shares of a real closed-loop run (Case 2 and
+the 6-vehicle scenario), replayed in order per vehicle so warm starting is
+exercised as in flight.  Both controllers see identical inputs; the applied
+inputs (u1, u2) are compared.
+
+    python benchmarks/control_step.py [--steps N]
+
+Last line: JSON with fast_step_us_median, fast_step_us_p99,
+cvxpy_step_us_median, speedup, max_abs_diff.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from companion import simulate  # noqa: E402
+from companion.config import load_scenario  # noqa: E402
+from companion.control.controller import EncirclementController, TeammateReport  # noqa: E402
+from companion.control.model import HorizontalState  # noqa: E402
+from companion.control.mpc_cvxpy import ReferenceMpc  # noqa: E402
+from companion.control.polar import to_polar  # noqa: E402
+
+
+def recorded_steps(scenario_name: str, duration_s: float):
+    """(sysid, own state, teammate reports, t) for every vehicle and step of a run."""
+    sc = load_scenario(REPO / "configs" / "scenarios" / f"{scenario_name}.yaml")
+    res = simulate.run(sc, duration_s=duration_s)
+    tgt = sc.mission.target
+    steps = []
+    for k, t in enumerate(res.t_s[:-1]):
+        shares = {}
+        for s, arr in res.states.items():
+            p = to_polar(*arr[k], tgt.north_m, tgt.east_m)
+            shares[s] = TeammateReport(s, p.angle_rad, p.rate_rad_s, p.radius_m, float(t))
+        for s, arr in res.states.items():
+            steps.append((s, HorizontalState(*map(float, arr[k])), [r for o, r in shares.items() if o != s], float(t)))
+    return sc, steps
+
+
+def time_controllers(sc, steps, mpc_factory):
+    ctrls = {v.sysid: EncirclementController(v.sysid, sc.mission, sc.model, sc.control,
+                                             mpc_factory(sc.control.mpc) if mpc_factory else None)
+             for v in sc.vehicles}
+    times = np.empty(len(steps))
+    outs = np.empty((len(steps), 2))
+    clock = time.perf_counter_ns
+    for i, (s, own, mates, t) in enumerate(steps):
+        c = ctrls[s]
+        t0 = clock()
+        out = c.step(own, mates, t)
+        times[i] = (clock() - t0) / 1000.0
+        outs[i] = (out.u_radial_m_s2, out.u_angular_rad_s2)
+    return times, outs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=2400, help="steps per scenario (>= 2000 in all)")
+    args = ap.parse_args()
+    all_fast, all_ref, worst = [], [], 0.0
+    print(f"python {platform.python_version()} on {platform.machine()}, {os.cpu_count()} cores")
+    for name in ("case2", "hex6"):
+        sc, steps = recorded_steps(name, 120.0)
+        steps = steps[: args.steps]
+        time_controllers(sc, steps[:200], None)  # warm up imports and caches
+        fast_t, fast_u = time_controllers(sc, steps, None)
+        ref_t, ref_u = time_controllers(sc, steps, ReferenceMpc)
+        diff = float(np.max(np.abs(fast_u - ref_u)))
+        worst = max(worst, diff)
+        all_fast.append(fast_t)
+        all_ref.append(ref_t)
+        print(
+            f"{name}: {len(steps)} steps  fast median {np.median(fast_t):.1f} us p99 {np.percentile(fast_t, 99):.1f} us  "
+            f"cvxpy median {np.median(ref_t):.1f} us  max |du| {diff:.2e}"
+        )
+    fast = np.concatenate(all_fast)
+    ref = np.concatenate(all_ref)
+    result = {
+        "fast_step_us_median": round(float(np.median(fast)), 2),
+        "fast_step_us_p99": round(float(np.percentile(fast, 99)), 2),
+        "cvxpy_step_us_median": round(float(np.median(ref)), 2),
+        "speedup": round(float(np.median(ref) / np.median(fast)), 1),
+        "max_abs_diff": float(f"{worst:.3e}"),
+        "steps": int(fast.size),
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

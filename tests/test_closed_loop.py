@@ -1,0 +1,103 @@
+"""Closed-loop runs of the pure core (a for-loop over step calls, no network)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion import report, simulate
+from companion.config import Requirements, Start, VehicleSpec, load_scenario
+from companion.control.mpc_cvxpy import ReferenceMpc
+from sim_vehicle.dynamics import Disturbance
+from tests.conftest import SCENARIOS
+
+MODERATE_NOISE = Disturbance(noise_std_m_s2=0.05, gust_std_m_s2=0.02, gust_tau_s=2.0)
+
+
+def judge(sc, res, req: Requirements):
+    series = report.team_series(res.t_s, res.states, sc.mission)
+    lim = sc.control.mpc.limits
+    rep = report.evaluate(series, sc.mission, req, res.inputs, res.accel_cmd, (lim.u_radial_m_s2, lim.u_angular_rad_s2))
+    return series, rep
+
+
+def assert_bounds(rep, req):
+    for v in rep.vehicles:
+        assert v.max_radius_error_m <= req.radius_tol_m, v
+        assert v.max_rate_error_rad_s <= req.rate_tol_rad_s, v
+        assert v.max_gap_error_rad <= req.gap_tol_rad, v
+    assert rep.limits_ok
+    assert rep.passed
+
+
+@pytest.mark.parametrize("name", ["case1", "case2", "hex6"])
+def test_noise_free_meets_the_paper_bounds(name):
+    sc = load_scenario(SCENARIOS / f"{name}.yaml")
+    req = Requirements(after_s=60.0, radius_tol_m=0.02, rate_tol_rad_s=0.005, gap_tol_rad=0.02)
+    assert sc.requirements == req  # the shipped scenario asks for exactly the paper's bounds
+    res = simulate.run(sc)
+    assert res.t_s[-1] == pytest.approx(120.0)
+    series, rep = judge(sc, res, req)
+    assert_bounds(rep, req)
+    lim = sc.control.mpc.limits
+    for s in res.inputs:
+        assert np.max(np.abs(res.inputs[s][:, 0])) <= lim.u_radial_m_s2
+        assert np.max(np.abs(res.inputs[s][:, 1])) <= lim.u_angular_rad_s2
+        assert res.modes[s] == {"mpc": len(res.t_s) - 1}  # no fallback was needed
+    if series.lyapunov[0] > 1e-6:  # case1 starts evenly spread: V(0) = 0
+        assert series.lyapunov[-1] < 0.01 * series.lyapunov[0]
+        assert np.max(series.lyapunov[series.t_s >= 60]) < 0.01 * series.lyapunov[0]
+
+
+@pytest.mark.parametrize("name", ["case1", "case2", "hex6"])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_moderate_noise_meets_five_times_looser_bounds(name, seed):
+    sc = dataclasses.replace(load_scenario(SCENARIOS / f"{name}.yaml"), seed=seed)
+    res = simulate.run(sc, disturbance=MODERATE_NOISE)
+    req = sc.requirements.scaled(5.0)
+    _, rep = judge(sc, res, req)
+    assert_bounds(rep, req)
+
+
+def test_lyapunov_falls_along_the_run():
+    sc = load_scenario(SCENARIOS / "hex6.yaml")
+    series, _ = judge(sc, simulate.run(sc, duration_s=60), sc.requirements)
+    v = series.lyapunov
+    assert v[0] > 0.5
+    # sampled every 5 s, V never grows back
+    samples = v[:: int(round(5 / sc.control.mpc.dt_s))]
+    assert np.all(np.diff(samples) <= 1e-9)
+    assert v[-1] < 0.01 * v[0]
+
+
+def test_one_vehicle_flies_a_plain_orbit():
+    sc = load_scenario(SCENARIOS / "case2.yaml")
+    sc = dataclasses.replace(sc, vehicles=(VehicleSpec(7, Start(radius_m=3.0, angle_deg=45.0)),))
+    res = simulate.run(sc)
+    _, rep = judge(sc, res, sc.requirements)
+    assert_bounds(rep, sc.requirements)
+
+
+def test_converges_with_delayed_shares():
+    sc = load_scenario(SCENARIOS / "case2.yaml")
+    sc = dataclasses.replace(sc, team=dataclasses.replace(sc.team, share_delay_s=0.3))
+    _, rep = judge(sc, simulate.run(sc), sc.requirements)
+    assert_bounds(rep, sc.requirements)
+
+
+def test_start_on_the_target_escapes_and_joins():
+    sc = load_scenario(SCENARIOS / "case2.yaml")
+    vehicles = sc.vehicles[:2] + (VehicleSpec(3, Start(north_m=0.0, east_m=0.0)),)
+    sc = dataclasses.replace(sc, vehicles=vehicles)
+    res = simulate.run(sc)
+    assert res.modes[3].get("singular", 0) >= 1
+    _, rep = judge(sc, res, sc.requirements)
+    assert_bounds(rep, sc.requirements)
+
+
+def test_cvxpy_reference_flies_the_same_trajectory():
+    sc = load_scenario(SCENARIOS / "case2.yaml")
+    fast = simulate.run(sc, duration_s=10.0)
+    ref = simulate.run(sc, duration_s=10.0, mpc_factory=ReferenceMpc)
+    for s in fast.states:
+        assert np.max(np.abs(fast.states[s] - ref.states[s])) < 1e-4

@@ -1,0 +1,136 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from companion.config import load_model
+from companion.control.identify import IdentificationError, fit_axis
+from companion.control.model import AxisModel, HorizontalState, VehicleModel
+from companion.stepdata import AxisRecord, read_csv, write_csv
+from sim_vehicle.dynamics import Disturbance, Plant
+from tests.conftest import CONFIGS
+
+TRUE = VehicleModel(AxisModel(1.23, 1.23, 1.23), AxisModel(1.30, 1.20, 1.20))
+
+
+def step_test(model, seed, dt=0.02, duration=15.0, irregular=False, meas_noise_m=0.01):
+    """Fly a 1 m step on each axis of the emulated plant, with process and measurement noise."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for axis in ("north", "east"):
+        p = Plant(model, HorizontalState(0, 0, 0, 0), Disturbance(noise_std_m_s2=0.05), seed=seed)
+        ts, sps, xs = [], [], []
+        t = 0.0
+        while t < duration:
+            sp = 1.0 if t >= 1.0 else 0.0
+            st = p.state
+            ts.append(t)
+            sps.append(sp)
+            xs.append((st.north_m if axis == "north" else st.east_m) + rng.normal(0, meas_noise_m))
+            h = dt * rng.uniform(0.7, 1.3) if irregular else dt
+            p.step(sp if axis == "north" else 0.0, sp if axis == "east" else 0.0, h)
+            t += h
+        out[axis] = AxisRecord(np.array(ts), np.array(sps), np.array(xs))
+    return out
+
+
+def rel_err(got: AxisModel, want: AxisModel) -> float:
+    return max(
+        abs(got.a1_per_s / want.a1_per_s - 1),
+        abs(got.a0_per_s2 / want.a0_per_s2 - 1),
+        abs(got.b_per_s2 / want.b_per_s2 - 1),
+    )
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_recovers_parameters_within_5_percent_from_noisy_steps(seed):
+    data = step_test(TRUE, seed)
+    for axis in ("north", "east"):
+        rec = data[axis]
+        fit = fit_axis(rec.t_s, rec.setpoint_m, rec.position_m)
+        assert rel_err(fit.model, TRUE.axis(axis)) < 0.05, (axis, fit)
+        assert fit.fit_percent > 90
+
+
+def test_irregular_sampling_is_resampled():
+    data = step_test(TRUE, 11, irregular=True)
+    fit = fit_axis(data["north"].t_s, data["north"].setpoint_m, data["north"].position_m)
+    assert rel_err(fit.model, TRUE.north) < 0.05
+
+
+def test_clean_data_is_fitted_exactly():
+    # no noise at all, a static gain != 1 and an overdamped axis
+    model = VehicleModel(AxisModel(2.0, 3.0, 2.5), AxisModel(1.6, 0.5, 0.5))
+    fits = {}
+    for axis in ("north", "east"):
+        p = Plant(model, HorizontalState(0, 0, 0, 0))
+        t = np.arange(0, 20, 0.05)
+        sp = np.where(t >= 1.0, 1.0, 0.0)
+        x = []
+        for k, tk in enumerate(t):
+            x.append(p.state.north_m if axis == "north" else p.state.east_m)
+            p.step(sp[k] if axis == "north" else 0.0, sp[k] if axis == "east" else 0.0, 0.05)
+        fits[axis] = fit_axis(t, sp, np.array(x))
+    assert rel_err(fits["north"].model, model.north) < 1e-6
+    assert rel_err(fits["east"].model, model.east) < 1e-6
+
+
+def test_no_excitation_is_a_clear_error():
+    t = np.arange(0, 5, 0.02)
+    with pytest.raises(IdentificationError, match="nothing to identify"):
+        fit_axis(t, np.zeros_like(t), np.zeros_like(t))
+    with pytest.raises(IdentificationError, match="at least 20"):
+        fit_axis(t[:5], t[:5], t[:5])
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "companion", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_identify_cli_writes_a_model_the_configs_accept(tmp_path):
+    csv_path, out = tmp_path / "step.csv", tmp_path / "model.yaml"
+    write_csv(csv_path, step_test(TRUE, 3))
+    r = run_cli("identify", str(csv_path), "--output", str(out))
+    assert r.returncode == 0, r.stderr
+    m = load_model(out)
+    assert rel_err(m.north, TRUE.north) < 0.05 and rel_err(m.east, TRUE.east) < 0.05
+    assert "fit" in r.stderr and "north" in r.stderr
+
+
+def test_identify_one_axis_needs_a_base(tmp_path):
+    csv_path = tmp_path / "north.csv"
+    write_csv(csv_path, {"north": step_test(TRUE, 4)["north"]})
+    r = run_cli("identify", str(csv_path))
+    assert r.returncode == 2
+    assert "no samples for axis 'east'" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("identify", str(csv_path), "--base", str(CONFIGS / "qball.yaml"), "-o", str(tmp_path / "m.yaml"))
+    assert r.returncode == 0, r.stderr
+    m = load_model(tmp_path / "m.yaml")
+    assert m.east == load_model(CONFIGS / "qball.yaml").east
+
+
+@pytest.mark.parametrize(
+    "body,expect",
+    [
+        ("t,axis,sp,x\n", "line 1: expected header"),
+        ("t_s,axis,setpoint_m,position_m\n0,up,0,0\n", "line 2: axis"),
+        ("t_s,axis,setpoint_m,position_m\n0,north,zero,0\n", "line 2: expected numbers"),
+        ("t_s,axis,setpoint_m,position_m\n0,north,nan,0\n", "line 2: non-finite"),
+        ("t_s,axis,setpoint_m,position_m\n0,north,0\n", "line 2: expected 4 fields"),
+    ],
+)
+def test_bad_csv_names_file_and_line(tmp_path, body, expect):
+    p = tmp_path / "bad.csv"
+    p.write_text(body)
+    r = run_cli("identify", str(p))
+    assert r.returncode == 2
+    assert str(p) in r.stderr and expect in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_csv_round_trip(tmp_path):
+    data = step_test(TRUE, 5, duration=2.0)
+    write_csv(tmp_path / "d.csv", data)
+    back = read_csv(tmp_path / "d.csv")
+    assert np.allclose(back["east"].position_m, data["east"].position_m, atol=1e-6)
