@@ -1,5 +1,7 @@
 """The ``companion`` command.
 
+    companion --sysid N [--config PATH] [--tlog PATH]        the per-vehicle daemon
+    companion swarm SCENARIO.yaml [--speedup K] [--csv PATH] [--plot PATH]
     companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
     companion identify DATA.csv [--base MODEL.yaml] [--output MODEL.yaml]
 
@@ -32,6 +34,32 @@ def _setup_logging(verbose: int) -> None:
     )
 
 
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "companion.yaml"
+
+
+def _run_daemon(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from companion.config import load_companion
+    from companion.daemon import Daemon
+
+    if not 1 <= args.sysid <= 255:
+        raise _Usage(f"--sysid: expected 1-255, got {args.sysid}")
+    cfg = load_companion(args.config)
+    daemon = Daemon(args.sysid, cfg, tlog_path=str(args.tlog) if args.tlog else None)
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await daemon.run(stop)
+
+    asyncio.run(main())
+    return EXIT_OK
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from companion import report, simulate
     from companion.config import load_scenario
@@ -42,8 +70,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     res = simulate.run(sc, duration_s=args.duration_s)
     series = report.team_series(res.t_s, res.states, sc.mission)
     lim = sc.control.mpc.limits
+    req = sc.requirements.for_duration(float(res.t_s[-1]), sc.duration_s)
     rep = report.evaluate(
-        series, sc.mission, sc.requirements, res.inputs, res.accel_cmd, (lim.u_radial_m_s2, lim.u_angular_rad_s2)
+        series, sc.mission, req, res.inputs, res.accel_cmd, (lim.u_radial_m_s2, lim.u_angular_rad_s2)
     )
     duration = float(res.t_s[-1])
     print(f"scenario {sc.name}: {len(sc.vehicles)} vehicles, {duration:g} s simulated, control period {sc.control.mpc.dt_s:g} s")
@@ -57,10 +86,26 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.plot:
         report.plot(args.plot, series, res.states, sc.mission, f"{sc.name}: {sc.description.strip()}"[:110])
         print(f"wrote {args.plot}")
-    if duration <= sc.requirements.after_s:
-        print(f"requirements not judged: the run is not longer than requirements.after_s ({sc.requirements.after_s:g} s)")
-        return EXIT_OK
     return EXIT_OK if rep.passed else EXIT_FAILED
+
+
+def _cmd_swarm(args: argparse.Namespace) -> int:
+    from companion import swarm
+    from companion.config import load_scenario
+
+    sc = load_scenario(args.scenario)
+    if not args.speedup > 0:
+        raise _Usage("--speedup: expected a number > 0")
+    opts = swarm.SwarmOptions(
+        speedup=args.speedup,
+        duration_s=args.duration_s,
+        base_port=args.base_port,
+        gcs_port=args.gcs_port,
+        bus_port=args.bus_port,
+        log_dir=args.log_dir or Path("out") / f"swarm-{sc.name}",
+        tolerance_scale=args.tolerance_scale,
+    )
+    return swarm.run(sc, opts, csv_path=args.csv, plot_path=args.plot)
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
@@ -113,6 +158,9 @@ class _Usage(Exception):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion", description="Decentralized multi-UAV dynamic encirclement companion.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output on stderr (-vv for debug)")
+    p.add_argument("--sysid", type=int, default=None, help="run the daemon for the vehicle with this MAVLink system id")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="daemon config (default: configs/companion.yaml)")
+    p.add_argument("--tlog", type=Path, default=None, help="record the vehicle link to this .tlog")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     s = sub.add_parser("simulate", help="run a scenario in-process (N controllers, N emulated plants)")
@@ -121,6 +169,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--csv", type=Path, default=None, help="write t_s,sysid,north_m,east_m,vn_m_s,ve_m_s per vehicle per step")
     s.add_argument("--plot", type=Path, default=None, help="write a PNG: trajectories, radius, rate, separations")
     s.set_defaults(func=_cmd_simulate)
+
+    w = sub.add_parser("swarm", help="run a scenario as separate sim-vehicle + companion processes over MAVLink/UDP")
+    w.add_argument("scenario", type=Path)
+    w.add_argument("--speedup", type=float, default=3.0, help="emulator clock rate relative to wall time (default 3)")
+    w.add_argument("--duration-s", type=float, default=None, help="override the scenario's duration (after engagement)")
+    w.add_argument("--csv", type=Path, default=None)
+    w.add_argument("--plot", type=Path, default=None)
+    w.add_argument("--base-port", type=int, default=14540, help="offboard port of sysid 1 (sysid N: base + N - 1)")
+    w.add_argument("--gcs-port", type=int, default=None, help="ground-station port the vehicles stream to (default 14550)")
+    w.add_argument("--bus-port", type=int, default=14660, help="team broadcast port")
+    w.add_argument("--log-dir", type=Path, default=None, help="process logs and generated configs (default out/swarm-NAME)")
+    w.add_argument("--tolerance-scale", type=float, default=1.0, help="judge with the scenario's bounds times this")
+    w.set_defaults(func=_cmd_swarm)
 
     i = sub.add_parser("identify", help="fit the per-axis second-order model from step-test data")
     i.add_argument("data", type=Path, help="CSV with columns t_s,axis,setpoint_m,position_m")
@@ -132,24 +193,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from companion.config import ConfigError
+    from companion.link.transport import LinkError
     from companion.stepdata import DataError
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    _setup_logging(args.verbose)
-    if args.command is None:
+    daemon = args.command is None and args.sysid is not None
+    _setup_logging(args.verbose + (1 if daemon else 0))  # a daemon logs its state changes by default
+    if args.command is None and not daemon:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     try:
-        return args.func(args)
+        return _run_daemon(args) if daemon else args.func(args)
     except ConfigError as exc:
         print(f"companion: config error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (DataError, _Usage) as exc:
+    except (DataError, LinkError, _Usage) as exc:
         print(f"companion: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         return 130
+    except OSError as exc:  # e.g. the vehicle port is taken, the serial device is missing
+        print(f"companion: {exc}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

@@ -318,6 +318,15 @@ class Requirements:
     def scaled(self, factor: float) -> "Requirements":
         return Requirements(self.after_s, self.radius_tol_m * factor, self.rate_tol_rad_s * factor, self.gap_tol_rad * factor)
 
+    def for_duration(self, duration_s: float, scenario_duration_s: float) -> "Requirements":
+        """The same share of a shortened (or lengthened) run: after_s scales with the duration."""
+        return dataclasses.replace(self, after_s=self.after_s * duration_s / scenario_duration_s)
+
+
+# What a run through real processes and sockets must achieve: the loop then
+# carries transport latency, scheduling jitter and the emulators' clock slips.
+NETWORKED_REQUIREMENTS = Requirements(after_s=60.0, radius_tol_m=0.05, rate_tol_rad_s=0.01, gap_tol_rad=0.05)
+
 
 @dataclass(frozen=True)
 class _ScenarioFile:
@@ -335,6 +344,7 @@ class _ScenarioFile:
     disturbance: Disturbance = field(default_factory=Disturbance)
     seed: int = 0
     requirements: Requirements = field(default_factory=Requirements)
+    swarm_requirements: Requirements = field(default_factory=lambda: NETWORKED_REQUIREMENTS)
 
 
 @dataclass(frozen=True)
@@ -350,7 +360,8 @@ class Scenario:
     team: TeamSettings
     disturbance: Disturbance
     seed: int
-    requirements: Requirements
+    requirements: Requirements  # in-process (companion simulate)
+    swarm_requirements: Requirements  # over MAVLink/UDP between processes (companion swarm)
     source: str
 
 
@@ -380,8 +391,10 @@ def load_scenario(path: str | Path) -> Scenario:
         if v.sysid in seen:
             raise ConfigError(path, f"vehicles[{i}].sysid", f"duplicate sysid {v.sysid}")
         seen.add(v.sysid)
-    if raw.requirements.after_s >= raw.duration_s:
-        raise ConfigError(path, "requirements.after_s", f"expected a time before duration_s ({raw.duration_s:g} s), got {raw.requirements.after_s:g}")
+    for key in ("requirements", "swarm_requirements"):
+        after = getattr(raw, key).after_s
+        if after >= raw.duration_s:
+            raise ConfigError(path, f"{key}.after_s", f"expected a time before duration_s ({raw.duration_s:g} s), got {after:g}")
     model = _section(raw.model if raw.model is not None else DEFAULT_MODEL, path, path, "model", VehicleModel, "model")
     plant = model if raw.plant_model is None else _section(raw.plant_model, path, path, "plant_model", VehicleModel, "model")
     control = _section(raw.control if raw.control is not None else DEFAULT_CONTROL, path, path, "control", ControllerSettings, "control")
@@ -398,5 +411,172 @@ def load_scenario(path: str | Path) -> Scenario:
         disturbance=raw.disturbance,
         seed=raw.seed,
         requirements=raw.requirements,
+        swarm_requirements=raw.swarm_requirements,
         source=str(path),
     )
+
+
+# ---------------------------------------------------------------------------
+# The emulated vehicle (sim-vehicle)
+# ---------------------------------------------------------------------------
+
+from sim_vehicle.autopilot import OffboardRules  # noqa: E402
+from sim_vehicle.dynamics import AltitudeModel  # noqa: E402
+from sim_vehicle.server import SimVehicleSettings  # noqa: E402
+
+
+@dataclass(frozen=True)
+class _SimVehicleFile:
+    model: Any = None
+    offboard_remote: str = "127.0.0.1:{offboard_port}"
+    gcs_remote: str | None = "127.0.0.1:14550"
+    physics_rate_hz: float = 100.0
+    position_rate_hz: float = 50.0
+    heartbeat_rate_hz: float = 1.0
+    altitude: AltitudeModel = field(default_factory=AltitudeModel)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    offboard: OffboardRules = field(default_factory=OffboardRules)
+
+
+@dataclass(frozen=True)
+class SimVehicleConfig:
+    model: VehicleModel
+    settings: SimVehicleSettings
+    offboard_remote: str  # HOST:PORT, "{offboard_port}" = 14540 + sysid - 1
+    gcs_remote: str | None
+    source: str
+
+
+_RULES.update(
+    {
+        (_SimVehicleFile, "physics_rate_hz"): (1.0, True, 10000.0, True),
+        (_SimVehicleFile, "position_rate_hz"): (0.1, True, 1000.0, True),
+        (_SimVehicleFile, "heartbeat_rate_hz"): (0.1, True, 100.0, True),
+        (AltitudeModel, "time_constant_s"): _POSITIVE,
+        (AltitudeModel, "max_rate_m_s"): _POSITIVE,
+        (OffboardRules, "min_stream_rate_hz"): _POSITIVE,
+        (OffboardRules, "min_stream_duration_s"): _NONNEG,
+        (OffboardRules, "loss_timeout_s"): _POSITIVE,
+    }
+)
+
+
+def offboard_port(sysid: int, base: int = 14540) -> int:
+    """PX4 SITL convention: instance i (sysid i+1) talks offboard on 14540 + i."""
+    return base + sysid - 1
+
+
+def expand_address(template: str, sysid: int, file: str | Path, key: str) -> str:
+    try:
+        return template.format(offboard_port=offboard_port(sysid), sysid=sysid)
+    except (KeyError, ValueError, IndexError) as exc:
+        raise ConfigError(file, key, f"bad placeholder in {template!r} (use {{offboard_port}} or {{sysid}}): {exc}") from None
+
+
+def parse_host_port(text: str, file: str | Path, key: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(file, key, f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def load_sim_vehicle(path: str | Path) -> SimVehicleConfig:
+    path = Path(path)
+    raw = build(_SimVehicleFile, _only_section(read_yaml(path), path, "sim_vehicle"), path, "sim_vehicle")
+    model = _section(raw.model if raw.model is not None else "qball.yaml", path, path, "sim_vehicle.model", VehicleModel, "model")
+    settings = SimVehicleSettings(
+        physics_rate_hz=raw.physics_rate_hz,
+        position_rate_hz=raw.position_rate_hz,
+        heartbeat_rate_hz=raw.heartbeat_rate_hz,
+        altitude=raw.altitude,
+        disturbance=raw.disturbance,
+        offboard=raw.offboard,
+    )
+    return SimVehicleConfig(model, settings, raw.offboard_remote, raw.gcs_remote, str(path))
+
+
+# ---------------------------------------------------------------------------
+# The daemon (companion --sysid N)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VehicleLinkSettings:
+    """How the daemon talks to its own vehicle."""
+
+    url: str = "udpin:127.0.0.1:{offboard_port}"  # pymavlink-style; {offboard_port} = 14540 + sysid - 1
+    engage: Literal["auto", "manual"] = "auto"  # manual: wait for the pilot to select OFFBOARD and arm
+    altitude_m: float = 2.0  # encirclement altitude above the local origin
+    setpoint_rate_hz: float = 20.0  # SET_POSITION_TARGET_LOCAL_NED stream (vehicle clock)
+    heartbeat_rate_hz: float = 1.0
+    prestream_s: float = 1.5  # hold setpoints streamed before asking for OFFBOARD (PX4 needs ~1 s)
+    command_retries: int = 10  # per command (mode change, arming), each confirmed from HEARTBEAT
+    command_retry_interval_s: float = 1.0
+    climb_tolerance_m: float = 0.15
+    climb_timeout_s: float = 30.0  # vehicle time
+    max_setpoint_offset_m: float = 5.0  # a setpoint farther than this from the vehicle is clipped and counted
+
+
+@dataclass(frozen=True)
+class TeamBusSettings:
+    name: str = "encircle"  # DEBUG_VECT name; <= 10 ASCII characters
+    broadcast_address: str = "127.255.255.255"  # one host; on a mesh: the subnet broadcast address
+    port: int = 14660
+    bind_address: str = "0.0.0.0"
+    stale_after_s: float = 1.0  # a teammate unheard this long leaves N
+
+
+@dataclass(frozen=True)
+class _CompanionFile:
+    vehicle: VehicleLinkSettings = field(default_factory=VehicleLinkSettings)
+    team: TeamBusSettings = field(default_factory=TeamBusSettings)
+    mission: Mission = field(default_factory=Mission)
+    model: Any = None
+    control: Any = None
+    status_interval_s: float = 5.0
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    vehicle: VehicleLinkSettings
+    team: TeamBusSettings
+    mission: Mission
+    model: VehicleModel
+    control: ControllerSettings
+    status_interval_s: float
+    source: str
+
+
+_RULES.update(
+    {
+        (VehicleLinkSettings, "altitude_m"): (0.0, False, 500.0, True),
+        (VehicleLinkSettings, "setpoint_rate_hz"): (2.5, True, 200.0, True),
+        (VehicleLinkSettings, "heartbeat_rate_hz"): (0.2, True, 50.0, True),
+        (VehicleLinkSettings, "prestream_s"): (1.0, True, 60.0, True),
+        (VehicleLinkSettings, "command_retries"): (1, True, 1000, True),
+        (VehicleLinkSettings, "command_retry_interval_s"): (0.05, True, 60.0, True),
+        (VehicleLinkSettings, "climb_tolerance_m"): _POSITIVE,
+        (VehicleLinkSettings, "climb_timeout_s"): _POSITIVE,
+        (VehicleLinkSettings, "max_setpoint_offset_m"): _POSITIVE,
+        (TeamBusSettings, "port"): (1, True, 65535, True),
+        (TeamBusSettings, "stale_after_s"): _POSITIVE,
+        (_CompanionFile, "status_interval_s"): _POSITIVE,
+    }
+)
+
+
+def load_companion(path: str | Path) -> CompanionConfig:
+    path = Path(path)
+    raw = build(_CompanionFile, read_yaml(path), path)
+    name = raw.team.name
+    if not name or len(name) > 10 or not name.isascii() or not name.isprintable():
+        raise ConfigError(path, "team.name", f"expected 1-10 printable ASCII characters, got {name!r}")
+    from companion.link.transport import LinkError, parse_url
+
+    try:
+        parse_url(raw.vehicle.url.replace("{offboard_port}", "14540").replace("{sysid}", "1"))
+    except LinkError as exc:
+        raise ConfigError(path, "vehicle.url", str(exc)) from None
+    model = _section(raw.model if raw.model is not None else "qball.yaml", path, path, "model", VehicleModel, "model")
+    control = _section(raw.control if raw.control is not None else "control.yaml", path, path, "control", ControllerSettings, "control")
+    return CompanionConfig(raw.vehicle, raw.team, raw.mission, model, control, raw.status_interval_s, str(path))

@@ -78,6 +78,7 @@ class RunReport:
     limits_ok: bool
     lyapunov_initial: float
     lyapunov_final: float
+    limits_checked: bool = True
 
     @property
     def passed(self) -> bool:
@@ -109,8 +110,10 @@ def evaluate(
             settle = float(series.t_s[bad[-1] + 1])
         else:
             settle = None
-        u = inputs[s] if inputs is not None else np.zeros((1, 2))
-        pu1, pu2 = float(np.max(np.abs(u[:, 0]))), float(np.max(np.abs(u[:, 1])))
+        if inputs is not None:  # what the controllers commanded, where the runner saw it
+            pu1, pu2 = float(np.max(np.abs(inputs[s][:, 0]))), float(np.max(np.abs(inputs[s][:, 1])))
+        else:
+            pu1 = pu2 = math.nan
         if u_limits is not None and (pu1 > u_limits[0] + 1e-12 or pu2 > u_limits[1] + 1e-12):
             limits_ok = False
         peak_acc = float(np.max(accel_cmd[s])) if accel_cmd is not None else math.nan
@@ -124,7 +127,7 @@ def evaluate(
                 settle, pu1, pu2, peak_acc, passed,
             )
         )
-    return RunReport(tuple(out), req, limits_ok, float(series.lyapunov[0]), float(series.lyapunov[-1]))
+    return RunReport(tuple(out), req, limits_ok, float(series.lyapunov[0]), float(series.lyapunov[-1]), u_limits is not None)
 
 
 def format_table(rep: RunReport, mission: Mission) -> str:
@@ -143,17 +146,18 @@ def format_table(rep: RunReport, mission: Mission) -> str:
     rows = [head, cols]
     for v in rep.vehicles:
         settle = f"{v.settling_time_s:8.1f}" if v.settling_time_s is not None else f"{'never':>8}"
+        peaks = " ".join(f"{x:{w}.{d}f}" if math.isfinite(x) else f"{'-':>{w}}" for x, w, d in (
+            (v.peak_u_radial_m_s2, 9, 4), (v.peak_u_angular_rad_s2, 9, 4), (v.peak_accel_m_s2, 8, 3)))
         rows.append(
             f"{v.sysid:>5} {v.final_radius_error_m:11.5f} {v.max_radius_error_m:10.5f} "
             f"{v.final_rate_error_rad_s:14.6f} {v.max_rate_error_rad_s:12.6f} "
-            f"{v.final_gap_error_rad:13.5f} {v.max_gap_error_rad:11.5f} {settle} "
-            f"{v.peak_u_radial_m_s2:9.4f} {v.peak_u_angular_rad_s2:9.4f} {v.peak_accel_m_s2:8.3f} "
+            f"{v.final_gap_error_rad:13.5f} {v.max_gap_error_rad:11.5f} {settle} {peaks} "
             f"{'yes' if v.passed else 'NO':>3}"
         )
     rows.append(
         f"Lyapunov V (eq. 16): {rep.lyapunov_initial:.4g} -> {rep.lyapunov_final:.4g}; "
-        f"input limits {'respected' if rep.limits_ok else 'EXCEEDED'}; "
-        f"requirements {'MET' if rep.passed else 'NOT MET'}"
+        + (f"input limits {'respected' if rep.limits_ok else 'EXCEEDED'}; " if rep.limits_checked else "")
+        + f"requirements {'MET' if rep.passed else 'NOT MET'}"
     )
     return "\n".join(rows)
 

@@ -3,7 +3,7 @@
 # equal), so a scenario may point here or leave `control:` out.
 control:
   # gamma of the formation law thdot_Di = thdot_D + gamma/N * (gap_ahead - gap_behind) [1/s]
-  formation_gain: 1.0
+  formation_gain: 0.5
   # Closer than this to the target the polar angle is ill-defined: steer radially out.
   min_radius_m: 0.1
   # Invert the feedback linearization over the control period the setpoint is

@@ -1,40 +1,36 @@
 """The ``sim-vehicle`` command.
 
-    sim-vehicle --step-response [--config configs/qball.yaml] [--step-m 1] [--csv PATH]
+    sim-vehicle --sysid N [--config PATH] [--start NORTH_M,EAST_M] [--speedup K] [--seed S]
+                [--offboard HOST:PORT] [--gcs HOST:PORT|off]
+    sim-vehicle --step-response [--config PATH] [--step-m 1] [--csv PATH]
 
-prints the configured model's step response per axis (rise time, overshoot,
-settling time), the numbers documented in ``configs/qball.yaml``, and can
-write the sampled response as a step-test CSV for ``companion identify``.
+The first runs one emulated Qball as a PX4-like MAVLink vehicle until
+SIGINT/SIGTERM (exit 0; a final stats line goes to stderr).  The second
+prints the configured model's step response per axis (the numbers
+documented in ``configs/qball.yaml``) and can write it as a step-test CSV.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import logging
+import os
+import signal
 import sys
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "sim_vehicle.yaml"
 
 
-def main(argv: list[str] | None = None) -> int:
-    from companion.config import ConfigError, load_model
+def _step_response(args, model) -> int:
+    import numpy as np
+
     from companion.control.model import step_characteristics, step_response
     from companion.stepdata import AxisRecord, write_csv
 
-    p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 vehicle.")
-    p.add_argument("--config", type=Path, default=Path("configs/qball.yaml"), help="model YAML")
-    p.add_argument("--step-response", action="store_true", help="print the model's step response per axis")
-    p.add_argument("--step-m", type=float, default=1.0)
-    p.add_argument("--csv", type=Path, default=None, help="also write the sampled responses (t_s,axis,setpoint_m,position_m)")
-    args = p.parse_args(argv)
-    if not args.step_response:
-        p.print_help(sys.stderr)
-        return 2
-    try:
-        model = load_model(args.config)
-    except ConfigError as exc:
-        print(f"sim-vehicle: config error: {exc}", file=sys.stderr)
-        return 2
     records = {}
     for name in ("north", "east"):
         ax = model.axis(name)
@@ -55,6 +51,71 @@ def main(argv: list[str] | None = None) -> int:
     if args.csv:
         write_csv(args.csv, records)
         print(f"wrote {args.csv}")
+    return 0
+
+
+async def _serve(server) -> None:
+    from sim_vehicle.server import print_final_stats
+
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    await server.open()
+    try:
+        await server.run(stop)
+    finally:
+        server.close()
+        print_final_stats(server)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from companion.config import ConfigError, expand_address, load_model, load_sim_vehicle, parse_host_port
+
+    p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4.")
+    p.add_argument("--sysid", type=int, help="MAVLink system id (1-255)")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="sim-vehicle YAML (default: configs/sim_vehicle.yaml)")
+    p.add_argument("--start", default="0,0", help="start position NORTH_M,EAST_M in the local frame (default 0,0; write --start=-1,2 for negatives)")
+    p.add_argument("--speedup", type=float, default=1.0, help="emulator clock rate relative to wall time")
+    p.add_argument("--seed", type=int, default=0, help="seed of the disturbance noise")
+    p.add_argument("--offboard", default=None, help="offboard endpoint HOST:PORT (default from the config: 127.0.0.1:14540+N-1)")
+    p.add_argument("--gcs", default=None, help="ground-station endpoint HOST:PORT, or 'off'")
+    p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
+    p.add_argument("--step-m", type=float, default=1.0)
+    p.add_argument("--csv", type=Path, default=None, help="with --step-response: write t_s,axis,setpoint_m,position_m")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose > 1 else logging.INFO if args.verbose else logging.WARNING,
+                        stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        if args.step_response:
+            # accepts a model file or a sim-vehicle file
+            try:
+                model = load_model(args.config)
+            except ConfigError:
+                model = load_sim_vehicle(args.config).model
+            return _step_response(args, model)
+        if args.sysid is None or not 1 <= args.sysid <= 255:
+            p.error("--sysid N (1-255) is required")
+        if not (args.speedup > 0):
+            p.error("--speedup must be > 0")
+        cfg = load_sim_vehicle(args.config)
+        try:
+            north, east = (float(v) for v in args.start.split(","))
+        except ValueError:
+            p.error(f"--start: expected NORTH_M,EAST_M, got {args.start!r}")
+        offboard = parse_host_port(args.offboard or expand_address(cfg.offboard_remote, args.sysid, cfg.source, "sim_vehicle.offboard_remote"), "--offboard", "")
+        gcs_text = args.gcs if args.gcs is not None else cfg.gcs_remote
+        gcs = None if gcs_text in (None, "off") else parse_host_port(gcs_text, "--gcs", "")
+    except ConfigError as exc:
+        print(f"sim-vehicle: config error: {exc}", file=sys.stderr)
+        return 2
+    from companion.control.model import HorizontalState
+    from sim_vehicle.server import Endpoints, SimVehicleServer
+
+    server = SimVehicleServer(args.sysid, cfg.model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
+                              cfg.settings, args.speedup, args.seed)
+    asyncio.run(_serve(server))
     return 0
 
 

@@ -71,6 +71,11 @@ class Plant:
             float(self._north[0]), float(self._east[0]), float(self._north[1]), float(self._east[1])
         )
 
+    def stop(self) -> None:
+        """Zero the velocity (the vehicle is held, e.g. sitting on the ground)."""
+        self._north[1] = 0.0
+        self._east[1] = 0.0
+
     def _sample_disturbance(self, dt_s: float) -> tuple[float, float]:
         dist = self.disturbance
         if dist.is_zero:
@@ -95,3 +100,63 @@ class Plant:
         self._north = dn.ad @ self._north + dn.bd * setpoint_north_m + dn.ed * d_north
         self._east = de.ad @ self._east + de.bd * setpoint_east_m + de.ed * d_east
         return self.state
+
+
+@dataclass(frozen=True)
+class AltitudeModel:
+    """Altitude follows its setpoint to first order, with a climb-rate limit."""
+
+    time_constant_s: float = 1.0
+    max_rate_m_s: float = 1.0
+
+
+class EmulatedVehicle:
+    """Horizontal plant + altitude + ground contact: the whole emulated airframe.
+
+    ``step(dt_s, target)``: ``target`` is (north_m, east_m, down_m, vn_ff, ve_ff) to
+    track, or None (disarmed: motors off).  On the ground with a target at or
+    below ground level the vehicle stays put (landed); otherwise the horizontal
+    setpoint drives the second-order model, with velocity feed-forward entering
+    as damping relative to the commanded velocity.
+    """
+
+    def __init__(
+        self,
+        model: VehicleModel,
+        initial: HorizontalState,
+        altitude: AltitudeModel = AltitudeModel(),
+        disturbance: Disturbance = Disturbance(),
+        seed: int = 0,
+    ) -> None:
+        self.model = model
+        self.plant = Plant(model, initial, disturbance, seed)
+        self.altitude = altitude
+        self.down_m = 0.0
+        self.vd_m_s = 0.0
+
+    @property
+    def landed(self) -> bool:
+        return self.down_m >= -0.05
+
+    @property
+    def state(self) -> HorizontalState:
+        return self.plant.state
+
+    def step(self, dt_s: float, target: tuple[float, float, float, float, float] | None) -> HorizontalState:
+        if target is None or (self.landed and target[2] >= -0.05):
+            # motors off or sitting on the ground: no motion
+            self.plant.stop()
+            self.vd_m_s = 0.0
+            if target is not None:
+                self.down_m = min(0.0, self.down_m)
+            return self.plant.state
+        north, east, down, vn_ff, ve_ff = target
+        n, e = self.model.north, self.model.east
+        sp_n = north + n.a1_per_s * vn_ff / n.b_per_s2
+        sp_e = east + e.a1_per_s * ve_ff / e.b_per_s2
+        self.plant.step(sp_n, sp_e, dt_s)
+        rate = (down - self.down_m) / self.altitude.time_constant_s
+        rate = max(-self.altitude.max_rate_m_s, min(self.altitude.max_rate_m_s, rate))
+        self.vd_m_s = rate
+        self.down_m = min(0.0, self.down_m + rate * dt_s)
+        return self.plant.state

@@ -36,6 +36,7 @@ def test_simulate_exits_1_when_requirements_are_not_met(tmp_path):
     data["control"] = str(CONFIGS / "control.yaml")
     data["duration_s"] = 20
     data["requirements"] = {"after_s": 2, "radius_tol_m": 0.02, "rate_tol_rad_s": 0.005, "gap_tol_rad": 0.02}
+    data["swarm_requirements"] = data["requirements"]
     p = tmp_path / "hard.yaml"
     p.write_text(yaml.safe_dump(data))
     r = run("simulate", str(p))

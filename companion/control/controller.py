@@ -40,7 +40,7 @@ class Mission:
 @dataclass(frozen=True)
 class ControllerSettings:
     mpc: MpcSettings = field(default_factory=MpcSettings)
-    formation_gain: float = 1.0  # gamma of the generalized eq. (20), 1/s
+    formation_gain: float = 0.5  # gamma of the generalized eq. (20), 1/s
     # Below this radius the polar angle is too ill-conditioned to control;
     # the controller then steers radially out to the circle instead.
     min_radius_m: float = 0.1

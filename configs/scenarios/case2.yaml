@@ -18,3 +18,8 @@ requirements:
   radius_tol_m: 0.02
   rate_tol_rad_s: 0.005
   gap_tol_rad: 0.02
+swarm_requirements:      # through `companion swarm` (processes, UDP, MAVLink), last half of the run
+  after_s: 60
+  radius_tol_m: 0.05
+  rate_tol_rad_s: 0.01
+  gap_tol_rad: 0.05

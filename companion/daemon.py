@@ -1,0 +1,432 @@
+"""The per-vehicle daemon: vehicle link + team bus + control core.
+
+Clock.  The control clock is the vehicle's own ``time_boot_ms`` from
+LOCAL_POSITION_NED.  Each position sample that crosses the next control
+deadline (every ``control.mpc.dt_s``) runs one control step and one share on
+the team bus.  Each sample that crosses the next stream deadline (every
+1/``setpoint_rate_hz``) sends the current setpoint.  So the daemon behaves
+the same at any emulator ``--speedup``, and when telemetry stops, setpoints
+stop too: the autopilot's own offboard-loss failover then holds the vehicle.
+
+Engagement (PX4 profile), each step logged and each mode change confirmed
+from HEARTBEAT, never from the ACK alone:
+
+    wait_vehicle -> wait_position -> prestream (hold setpoints)
+      -> request_offboard -> arm -> climb -> encircle
+    (engage: manual waits for the pilot to select OFFBOARD and arm instead)
+
+If the vehicle leaves OFFBOARD after engaging (the pilot took over, or a
+failover), the daemon stops sending setpoints and does not re-engage.
+SIGINT/SIGTERM: hold at the current position, ask for AUTO.LOITER, exit 0.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import json
+import logging
+import math
+import sys
+import time
+from collections import Counter
+from typing import Callable
+
+from companion.config import CompanionConfig, expand_address
+from companion.control.controller import EncirclementController
+from companion.control.model import HorizontalState
+from companion.control.polar import SingularPolarState, to_polar
+from companion.link import codec
+from companion.link.codec import M, Codec, CommandAck, Heartbeat, LocalPosition, TeamShare
+from companion.link.transport import Link, TeamBus, TlogWriter, make_link
+from companion.team import TeamTable
+
+log = logging.getLogger(__name__)
+
+PX4_OFFBOARD = codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD)
+PX4_LOITER = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
+
+
+class Phase(enum.Enum):
+    WAIT_VEHICLE = "wait_vehicle"
+    WAIT_POSITION = "wait_position"
+    PRESTREAM = "prestream"
+    REQUEST_OFFBOARD = "request_offboard"
+    WAIT_PILOT = "wait_pilot"
+    ARM = "arm"
+    CLIMB = "climb"
+    ENCIRCLE = "encircle"
+    PILOT = "pilot"  # the vehicle left OFFBOARD: hands off
+    REFUSED = "refused"  # unknown autopilot, or engagement gave up: hands off
+    STOPPING = "stopping"
+
+
+class _Stop(Exception):
+    """The stop event fired while waiting."""
+
+
+class Daemon:
+    def __init__(self, sysid: int, cfg: CompanionConfig, tlog_path: str | None = None) -> None:
+        self.sysid = sysid
+        self.cfg = cfg
+        self.url = expand_address(cfg.vehicle.url, sysid, cfg.source, "vehicle.url")
+        self.codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.bus_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.team = TeamTable(sysid, cfg.team.name, cfg.team.stale_after_s)
+        self.controller = EncirclementController(sysid, cfg.mission, cfg.model, cfg.control)
+        self.dt_s = cfg.control.mpc.dt_s
+        self.stream_interval_s = 1.0 / cfg.vehicle.setpoint_rate_hz
+        self.tlog = TlogWriter(tlog_path) if tlog_path else None
+        if self.tlog is not None:
+            self.codec.on_frame = self.tlog.write
+
+        self.link: Link | None = None
+        self.bus: TeamBus | None = None
+        self.phase = Phase.WAIT_VEHICLE
+        self.heartbeat: Heartbeat | None = None
+        self.position: LocalPosition | None = None
+        self.vehicle_time_s: float | None = None
+        self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m
+        self.last_output = None
+        self._next_control_s = -math.inf
+        self._next_stream_s = -math.inf
+        self._changed = asyncio.Event()
+        self._engaged_at_wall: float | None = None
+        self.stats: Counter[str] = Counter()
+        self.tick_us_max = 0.0
+        self.first_setpoint_wall_s: float | None = None
+        self._start_wall = time.monotonic()
+        self.acks: dict[int, int] = {}
+
+    # -- sending -------------------------------------------------------------
+
+    def _send(self, frame: bytes) -> None:
+        assert self.link is not None
+        self.link.send(frame)
+        if self.tlog is not None:
+            self.tlog.write(frame)
+
+    def _command(self, command: int, *params: float) -> None:
+        self._send(self.codec.command_long(self.sysid, codec.MAV_COMP_ID_AUTOPILOT1, command, *params))
+        self.stats[f"cmd_{command}_sent"] += 1
+
+    def _send_setpoint(self) -> None:
+        if self.setpoint is None or self.vehicle_time_s is None:
+            return
+        n, e, d = self.setpoint
+        self._send(self.codec.position_target(int(self.vehicle_time_s * 1000), self.sysid, codec.MAV_COMP_ID_AUTOPILOT1, n, e, d))
+        self.stats["setpoints_sent"] += 1
+        if self.first_setpoint_wall_s is None:
+            self.first_setpoint_wall_s = time.monotonic() - self._start_wall
+            log.info("first setpoint sent %.2f s after start", self.first_setpoint_wall_s)
+
+    # -- receiving -----------------------------------------------------------
+
+    def _on_vehicle_data(self, data: bytes, stream: bool) -> None:
+        for msg in (self.codec.decode_stream(data) if stream else self.codec.decode(data)):
+            if isinstance(msg, LocalPosition):
+                self._on_position(msg)
+            elif isinstance(msg, Heartbeat):
+                self._on_heartbeat(msg)
+            elif isinstance(msg, CommandAck):
+                if msg.target_system in (0, self.sysid):
+                    self.acks[msg.command] = msg.result
+                    self._changed.set()
+
+    def _on_heartbeat(self, hb: Heartbeat) -> None:
+        if hb.sysid != self.sysid or hb.mav_type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER):
+            return  # another system, a GCS or a companion on the same link
+        prev = self.heartbeat
+        self.heartbeat = hb
+        if prev is None:
+            log.info("vehicle %d: heartbeat, autopilot %d, type %d", hb.sysid, hb.autopilot, hb.mav_type)
+        elif prev.custom_mode != hb.custom_mode or prev.armed != hb.armed:
+            log.info("vehicle mode %s, %s", self._mode_name(hb), "armed" if hb.armed else "disarmed")
+        self._changed.set()
+
+    def _mode_name(self, hb: Heartbeat) -> str:
+        return codec.px4_mode_name(hb.custom_mode) if hb.autopilot == codec.MAV_AUTOPILOT_PX4 else str(hb.custom_mode)
+
+    def _on_position(self, pos: LocalPosition) -> None:
+        if pos.sysid != self.sysid:
+            self.stats["position_other_sysid"] += 1
+            return
+        t = pos.time_boot_ms / 1000.0
+        if self.vehicle_time_s is not None:
+            if t < self.vehicle_time_s - 1.0:
+                log.warning("vehicle clock went back %.1f s -> %.1f s: vehicle rebooted?", self.vehicle_time_s, t)
+                self._next_control_s = self._next_stream_s = -math.inf
+            elif t <= self.vehicle_time_s:
+                self.stats["position_out_of_order"] += 1
+                return
+        self.position = pos
+        self.vehicle_time_s = t
+        self._changed.set()
+        if t >= self._next_control_s:
+            self._control_tick(t, pos)
+        if t >= self._next_stream_s:
+            self._next_stream_s = self._next_stream_s + self.stream_interval_s if t - self._next_stream_s < self.stream_interval_s else t + self.stream_interval_s
+            self._send_setpoint()
+
+    def _on_bus_data(self, data: bytes, stream: bool) -> None:
+        for msg in self.bus_codec.decode(data):
+            if isinstance(msg, TeamShare):
+                if self.vehicle_time_s is None:
+                    self.team.dropped["no_clock_yet"] += 1
+                    continue
+                self.team.on_share(msg, self.vehicle_time_s)
+
+    # -- control ---------------------------------------------------------------
+
+    def _control_tick(self, t: float, pos: LocalPosition) -> None:
+        t0 = time.perf_counter()
+        late = t - self._next_control_s
+        if math.isfinite(late) and late > 0.5 * self.dt_s:
+            self.stats["missed_deadlines"] += max(1, int(late // self.dt_s))
+        self._next_control_s = self._next_control_s + self.dt_s if math.isfinite(late) and late < self.dt_s else t + self.dt_s
+        self.stats["control_ticks"] += 1
+        own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)
+        tgt = self.cfg.mission.target
+        try:
+            p = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tgt.north_m, tgt.east_m,
+                         min_radius_m=self.cfg.control.min_radius_m)
+        except SingularPolarState:
+            p = None
+        if p is not None and self.bus is not None:
+            self.bus.send(self.bus_codec.team_share(self.cfg.team.name, int(t * 1e6), p.angle_rad, p.rate_rad_s, p.radius_m))
+        mates = self.team.fresh(t)
+        if self.phase is Phase.ENCIRCLE:
+            try:
+                out = self.controller.step(own, mates, t)
+            except Exception:  # never leave the vehicle without a setpoint
+                log.exception("control step failed: holding position")
+                self.stats["control_errors"] += 1
+                self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
+                return
+            self.last_output = out
+            self.setpoint = (*self._bounded(pos, out.setpoint_north_m, out.setpoint_east_m), -self.cfg.vehicle.altitude_m)
+        dt_us = (time.perf_counter() - t0) * 1e6
+        self.tick_us_max = max(self.tick_us_max, dt_us)
+
+    def _bounded(self, pos: LocalPosition, n: float, e: float) -> tuple[float, float]:
+        """Clip a setpoint to ``max_setpoint_offset_m`` from the vehicle (a guard, counted)."""
+        lim = self.cfg.vehicle.max_setpoint_offset_m
+        dn, de = n - pos.north_m, e - pos.east_m
+        d = math.hypot(dn, de)
+        if not math.isfinite(d):
+            self.stats["setpoint_non_finite"] += 1
+            return pos.north_m, pos.east_m
+        if d > lim:
+            self.stats["setpoint_clipped"] += 1
+            return pos.north_m + dn * lim / d, pos.east_m + de * lim / d
+        return n, e
+
+    # -- engagement --------------------------------------------------------------
+
+    def _set_phase(self, phase: Phase, why: str = "") -> None:
+        if phase is not self.phase:
+            log.info("phase %s -> %s%s", self.phase.value, phase.value, f": {why}" if why else "")
+            self.phase = phase
+
+    async def _until(self, pred: Callable[[], bool], stop: asyncio.Event, timeout_s: float | None = None) -> bool:
+        """Wait (wall time) until ``pred()``; False on timeout; raises _Stop when stopping."""
+        loop = asyncio.get_running_loop()
+        deadline = None if timeout_s is None else loop.time() + timeout_s
+        while True:
+            if stop.is_set():
+                raise _Stop
+            if pred():
+                return True
+            remaining = None if deadline is None else deadline - loop.time()
+            if remaining is not None and remaining <= 0:
+                return False
+            self._changed.clear()
+            waiter = asyncio.ensure_future(self._changed.wait())
+            stopper = asyncio.ensure_future(stop.wait())
+            try:
+                await asyncio.wait({waiter, stopper}, timeout=remaining, return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                waiter.cancel()
+                stopper.cancel()
+
+    def _hold_here(self, down_m: float | None = None) -> None:
+        p = self.position
+        assert p is not None
+        self.setpoint = (p.north_m, p.east_m, p.down_m if down_m is None else down_m)
+
+    def _in_offboard(self) -> bool:
+        hb = self.heartbeat
+        return hb is not None and codec.px4_main_mode(hb.custom_mode) == codec.PX4_MAIN_OFFBOARD
+
+    async def _confirmed(self, what: str, send: Callable[[], None], pred: Callable[[], bool], stop: asyncio.Event) -> bool:
+        """Send a command until HEARTBEAT shows its effect; bounded retries."""
+        v = self.cfg.vehicle
+        for attempt in range(1, v.command_retries + 1):
+            if pred():
+                return True
+            log.info("%s (attempt %d/%d)", what, attempt, v.command_retries)
+            send()
+            if await self._until(pred, stop, v.command_retry_interval_s):
+                log.info("%s: confirmed by heartbeat", what)
+                return True
+        log.error("%s: not confirmed after %d attempts", what, v.command_retries)
+        return False
+
+    async def _engage(self, stop: asyncio.Event) -> None:
+        v = self.cfg.vehicle
+        self._set_phase(Phase.WAIT_VEHICLE)
+        await self._until(lambda: self.heartbeat is not None, stop)
+        hb = self.heartbeat
+        assert hb is not None
+        if hb.autopilot != codec.MAV_AUTOPILOT_PX4:
+            self._set_phase(Phase.REFUSED, f"autopilot {hb.autopilot} is not PX4 ({codec.MAV_AUTOPILOT_PX4}); "
+                                           "no profile for it, sending no commands")
+            await self._until(lambda: False, stop)
+        self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000)  # 50 Hz
+        self._set_phase(Phase.WAIT_POSITION)
+        await self._until(lambda: self.position is not None, stop)
+        assert self.position is not None and self.vehicle_time_s is not None
+        self._hold_here()
+        start = self.vehicle_time_s
+        self._set_phase(Phase.PRESTREAM, f"hold setpoints for {v.prestream_s:g} s")
+        await self._until(lambda: self.vehicle_time_s - start >= v.prestream_s, stop)
+        if v.engage == "auto":
+            self._set_phase(Phase.REQUEST_OFFBOARD)
+            ok = await self._confirmed(
+                "request OFFBOARD",
+                lambda: self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, codec.PX4_MAIN_OFFBOARD, 0),
+                self._in_offboard, stop,
+            )
+            if not ok:
+                self._set_phase(Phase.REFUSED, "vehicle would not enter OFFBOARD; holding, hands off")
+                await self._until(lambda: False, stop)
+            self._set_phase(Phase.ARM)
+            ok = await self._confirmed(
+                "arm", lambda: self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), lambda: bool(self.heartbeat and self.heartbeat.armed), stop
+            )
+            if not ok:
+                self._set_phase(Phase.REFUSED, "vehicle would not arm; hands off")
+                await self._until(lambda: False, stop)
+        else:
+            self._set_phase(Phase.WAIT_PILOT, "engage: manual; waiting for the pilot to select OFFBOARD and arm")
+            await self._until(lambda: self._in_offboard() and bool(self.heartbeat and self.heartbeat.armed), stop)
+        self._engaged_at_wall = time.monotonic()
+        self._hold_here(-v.altitude_m)
+        t_climb = self.vehicle_time_s
+        self._set_phase(Phase.CLIMB, f"to {v.altitude_m:g} m")
+        reached = await self._until(
+            lambda: abs(self.position.down_m + v.altitude_m) <= v.climb_tolerance_m or not self._in_offboard()
+            or self.vehicle_time_s - t_climb > v.climb_timeout_s,
+            stop,
+        )
+        if not self._in_offboard():
+            self._set_phase(Phase.PILOT, f"vehicle left OFFBOARD ({self._mode_name(self.heartbeat)}) while climbing")
+            self.setpoint = None
+            await self._until(lambda: False, stop)
+        if reached and abs(self.position.down_m + v.altitude_m) > v.climb_tolerance_m:
+            log.warning("climb: altitude not reached in %g s (at %.2f m); encircling anyway", v.climb_timeout_s, -self.position.down_m)
+        self._set_phase(Phase.ENCIRCLE)
+        await self._until(lambda: not self._in_offboard(), stop)
+        self._set_phase(Phase.PILOT, f"vehicle left OFFBOARD ({self._mode_name(self.heartbeat)}): not fighting the pilot")
+        self.setpoint = None
+        await self._until(lambda: False, stop)
+
+    async def _shutdown(self) -> None:
+        """Hold where we are, then hand the vehicle to AUTO.LOITER (confirmed) before exiting."""
+        was = self.phase
+        self._set_phase(Phase.STOPPING)
+        if self.position is None or was in (Phase.PILOT, Phase.REFUSED) or not self._in_offboard():
+            return
+        self._hold_here()
+        self._send_setpoint()
+        never = asyncio.Event()
+        t0 = self.vehicle_time_s
+        try:
+            await self._until(lambda: self.vehicle_time_s - t0 >= 0.3, never, 1.0)
+            for attempt in range(3):
+                self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
+                if await self._until(lambda: not self._in_offboard(), never, 0.5):
+                    log.info("vehicle holding in %s", self._mode_name(self.heartbeat))
+                    return
+        except _Stop:
+            pass
+        log.warning("vehicle did not confirm AUTO.LOITER; its offboard-loss failover will hold it")
+
+    # -- periodic ------------------------------------------------------------------
+
+    async def _heartbeat_loop(self, stop: asyncio.Event) -> None:
+        interval = 1.0 / self.cfg.vehicle.heartbeat_rate_hz
+        while not stop.is_set():
+            self._send(self.codec.heartbeat(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
+            try:
+                async with asyncio.timeout(interval):
+                    await stop.wait()
+            except TimeoutError:
+                pass
+
+    async def _status_loop(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            try:
+                async with asyncio.timeout(self.cfg.status_interval_s):
+                    await stop.wait()
+            except TimeoutError:
+                log.info("%s", self.status_line())
+
+    def status_line(self) -> str:
+        out, t = self.last_output, self.vehicle_time_s
+        n = self.team.size(t) if t is not None else 1
+        parts = [f"phase {self.phase.value}", f"team {n}"]
+        if out is not None and out.polar is not None:
+            p, nb = out.polar, out.neighbours
+            parts.append(f"r {p.radius_m:.3f} m rate {p.rate_rad_s:.4f} rad/s")
+            if nb is not None and nb.n_vehicles > 1:
+                parts.append(f"gaps ahead {nb.gap_ahead_rad:.3f} behind {nb.gap_behind_rad:.3f} rad")
+        drops = dict(self.team.dropped) | {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()} | {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
+        if drops:
+            parts.append("dropped " + ",".join(f"{k}={v}" for k, v in sorted(drops.items())))
+        if self.stats["missed_deadlines"]:
+            parts.append(f"missed deadlines {self.stats['missed_deadlines']}")
+        ev = dict(self.controller.events)
+        if ev:
+            parts.append("events " + ",".join(f"{k}={v}" for k, v in sorted(ev.items())))
+        return "status: " + "; ".join(parts)
+
+    def final_stats(self) -> dict:
+        return {
+            "sysid": self.sysid,
+            "phase": self.phase.value,
+            "stats": dict(self.stats),
+            "team_dropped": dict(self.team.dropped),
+            "team_accepted": self.team.accepted,
+            "vehicle_rx_errors": dict(self.codec.rx_errors),
+            "bus_rx_errors": dict(self.bus_codec.rx_errors),
+            "controller_events": dict(self.controller.events),
+            "tick_us_max": round(self.tick_us_max, 1),
+            "first_setpoint_s": None if self.first_setpoint_wall_s is None else round(self.first_setpoint_wall_s, 3),
+        }
+
+    # -- lifecycle -------------------------------------------------------------------
+
+    async def run(self, stop: asyncio.Event) -> None:
+        self.link = make_link(self.url, self._on_vehicle_data)
+        await self.link.open()
+        t = self.cfg.team
+        self.bus = TeamBus(t.broadcast_address, t.port, self._on_bus_data, t.bind_address)
+        await self.bus.open()
+        log.info("companion %d: vehicle link %s, team %r on %s:%d", self.sysid, self.url, t.name, t.broadcast_address, t.port)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._heartbeat_loop(stop), name="heartbeat")
+                tg.create_task(self._status_loop(stop), name="status")
+                try:
+                    await self._engage(stop)
+                except _Stop:
+                    pass
+                await self._shutdown()
+                stop.set()
+        finally:
+            self.link.close()
+            self.bus.close()
+            if self.tlog is not None:
+                self.tlog.close()
+            print("companion stats " + json.dumps(self.final_stats()), file=sys.stderr, flush=True)

@@ -1,0 +1,1 @@
+"""MAVLink link layer: the pure codec (``codec``) and asyncio transports (``transport``)."""

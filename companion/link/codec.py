@@ -1,0 +1,331 @@
+"""MAVLink 2 <-> typed values.  Pure: bytes in, dataclasses out, and back.
+
+This is the one place for the wire format: message choice, type masks,
+mode numbers, the team-bus message.  It wraps pymavlink's generated
+``common`` dialect as a codec only (no ``mavutil`` connections).
+
+Parsing is per datagram: a frame cut short at the end of a datagram is
+counted (``truncated``) and dropped, never glued to the next datagram.
+Every rejection is counted by reason in ``Codec.rx_errors``.
+
+Team bus message
+----------------
+One DEBUG_VECT per control cycle, from (sysid, component 191):
+``name`` = team name (<= 10 chars), ``time_usec`` = sender's control clock
+(its vehicle's boot time) in microseconds, ``x`` = angle around the target
+[rad], ``y`` = angular rate [rad/s], ``z`` = radius [m].  DEBUG_VECT is a
+standard common-dialect message every router and GCS passes through, carries
+all four values atomically and is addressed by name, so several teams can
+share one network.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass
+from typing import Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+M = mavlink  # constants: M.MAV_CMD_..., M.MAV_RESULT_...
+
+# Identity of an onboard computer.
+MAV_COMP_ID_ONBOARD_COMPUTER = M.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+MAV_COMP_ID_AUTOPILOT1 = M.MAV_COMP_ID_AUTOPILOT1  # 1
+
+# SET_POSITION_TARGET_LOCAL_NED type_mask: a set bit means IGNORE that field.
+IGNORE_X, IGNORE_Y, IGNORE_Z = 1, 2, 4
+IGNORE_VX, IGNORE_VY, IGNORE_VZ = 8, 16, 32
+IGNORE_AX, IGNORE_AY, IGNORE_AZ = 64, 128, 256
+FORCE_SETPOINT = 512
+IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
+IGNORE_VELOCITY = IGNORE_VX | IGNORE_VY | IGNORE_VZ
+IGNORE_ACCEL = IGNORE_AX | IGNORE_AY | IGNORE_AZ
+TYPE_MASK_POSITION = IGNORE_VELOCITY | IGNORE_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE  # 0x0DF8
+TYPE_MASK_POSITION_VELOCITY = IGNORE_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE  # 0x0DC0
+MAV_FRAME_LOCAL_NED = M.MAV_FRAME_LOCAL_NED  # 1
+
+# Autopilots, from HEARTBEAT.autopilot.
+MAV_AUTOPILOT_PX4 = M.MAV_AUTOPILOT_PX4  # 12
+MAV_AUTOPILOT_ARDUPILOTMEGA = M.MAV_AUTOPILOT_ARDUPILOTMEGA  # 3
+MAV_MODE_FLAG_SAFETY_ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # 1
+
+# PX4 packs its main mode in bits 16-23 of custom_mode and the sub mode in 24-31.
+PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
+PX4_AUTO_READY, PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_AUTO_LAND = 1, 2, 3, 4, 5, 6
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
+
+
+def px4_main_mode(custom_mode: int) -> int:
+    return (custom_mode >> 16) & 0xFF
+
+
+def px4_sub_mode(custom_mode: int) -> int:
+    return (custom_mode >> 24) & 0xFF
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    main, sub = px4_main_mode(custom_mode), px4_sub_mode(custom_mode)
+    names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
+    if main == PX4_MAIN_AUTO:
+        return "AUTO." + {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}.get(sub, str(sub))
+    return names.get(main, f"main{main}")
+
+
+# ---------------------------------------------------------------------------
+# Typed messages
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    sysid: int
+    compid: int
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+@dataclass(frozen=True)
+class LocalPosition:
+    """LOCAL_POSITION_NED: the vehicle's position and velocity in its local NED frame."""
+
+    sysid: int
+    time_boot_ms: int
+    north_m: float
+    east_m: float
+    down_m: float
+    vn_m_s: float
+    ve_m_s: float
+    vd_m_s: float
+
+
+@dataclass(frozen=True)
+class PositionTarget:
+    """SET_POSITION_TARGET_LOCAL_NED as received (fields ignored per type_mask are still carried)."""
+
+    sysid: int
+    target_system: int
+    time_boot_ms: int
+    frame: int
+    type_mask: int
+    north_m: float
+    east_m: float
+    down_m: float
+    vn_m_s: float
+    ve_m_s: float
+    vd_m_s: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """COMMAND_LONG (or COMMAND_INT, its params 5-6 scaled back to degrees/metres)."""
+
+    sysid: int
+    compid: int
+    target_system: int
+    target_component: int
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    confirmation: int = 0
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    sysid: int
+    compid: int
+    command: int
+    result: int
+    target_system: int
+    target_component: int
+
+
+@dataclass(frozen=True)
+class TeamShare:
+    """One teammate's share on the team bus (DEBUG_VECT, see module docstring)."""
+
+    sysid: int
+    team: str
+    time_usec: int
+    angle_rad: float
+    rate_rad_s: float
+    radius_m: float
+
+
+@dataclass(frozen=True)
+class Other:
+    """Any other well-formed message: kept for logging, not interpreted."""
+
+    sysid: int
+    compid: int
+    name: str
+    msg: object
+
+
+def _finite(*vals: float) -> bool:
+    return all(math.isfinite(v) for v in vals)
+
+
+class Codec:
+    """One link's MAVLink 2 encoder/decoder (sequence numbers and parser state are per link)."""
+
+    def __init__(self, sysid: int, compid: int) -> None:
+        self.sysid, self.compid = sysid, compid
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.rx_errors: Counter[str] = Counter()
+        self.rx_messages = 0
+        # Called with the raw bytes of every well-formed frame received (tlog).
+        self.on_frame: Callable[[bytes], None] | None = None
+
+    # -- decoding ----------------------------------------------------------
+
+    def decode(self, data: bytes) -> list[object]:
+        """All messages in one datagram (or stream chunk), typed where we use them."""
+        out: list[object] = []
+        mav = self.mav
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception as exc:  # hostile bytes must never take the daemon down
+            self.rx_errors[f"parse_{type(exc).__name__}"] += 1
+            msgs = []
+        if mav.buf_len() > 0:
+            self.rx_errors["truncated"] += 1
+        self._reset_parser()
+        for m in msgs:
+            typed = self._typed(m)
+            if typed is not None:
+                out.append(typed)
+        self.rx_messages += len(out)
+        return out
+
+    def _record(self, m) -> None:
+        if self.on_frame is not None:
+            self.on_frame(bytes(m.get_msgbuf()))
+
+    def decode_stream(self, data: bytes) -> list[object]:
+        """Like ``decode`` but keeps a partial frame for the next chunk (serial, TCP)."""
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception as exc:
+            self.rx_errors[f"parse_{type(exc).__name__}"] += 1
+            self._reset_parser()
+            msgs = []
+        out = [t for t in (self._typed(m) for m in msgs) if t is not None]
+        self.rx_messages += len(out)
+        return out
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+
+    def _typed(self, m) -> object | None:
+        name = m.get_type()
+        if name == "BAD_DATA":
+            reason = str(getattr(m, "reason", "bad_data"))
+            self.rx_errors["bad_crc" if "CRC" in reason else "bad_signature" if "signature" in reason.lower() else "bad_data"] += 1
+            return None
+        if name == "UNKNOWN" or name.startswith("UNKNOWN"):
+            self.rx_errors["unknown_message"] += 1
+            return None
+        src, comp = m.get_srcSystem(), m.get_srcComponent()
+        self._record(m)
+        try:
+            if name == "HEARTBEAT":
+                return Heartbeat(src, comp, m.type, m.autopilot, m.base_mode, m.custom_mode, m.system_status)
+            if name == "LOCAL_POSITION_NED":
+                if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
+                    self.rx_errors["non_finite"] += 1
+                    return None
+                return LocalPosition(src, m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz)
+            if name == "SET_POSITION_TARGET_LOCAL_NED":
+                return PositionTarget(
+                    src, m.target_system, m.time_boot_ms, m.coordinate_frame, m.type_mask,
+                    m.x, m.y, m.z, m.vx, m.vy, m.vz,
+                )
+            if name == "COMMAND_LONG":
+                return Command(
+                    src, comp, m.target_system, m.target_component, m.command,
+                    (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7), m.confirmation,
+                )
+            if name == "COMMAND_INT":
+                return Command(
+                    src, comp, m.target_system, m.target_component, m.command,
+                    (m.param1, m.param2, m.param3, m.param4, m.x / 1e7, m.y / 1e7, m.z),
+                )
+            if name == "COMMAND_ACK":
+                return CommandAck(src, comp, m.command, m.result, m.target_system, m.target_component)
+            if name == "DEBUG_VECT":
+                team = m.name if isinstance(m.name, str) else bytes(m.name).split(b"\0")[0].decode("ascii", "replace")
+                return TeamShare(src, team.rstrip("\0"), m.time_usec, m.x, m.y, m.z)
+        except (AttributeError, ValueError, UnicodeDecodeError):
+            self.rx_errors["malformed"] += 1
+            return None
+        return Other(src, comp, name, m)
+
+    # -- encoding ----------------------------------------------------------
+
+    def _pack(self, msg) -> bytes:
+        return msg.pack(self.mav)
+
+    def heartbeat(self, mav_type: int, autopilot: int, base_mode: int = 0, custom_mode: int = 0, system_status: int = M.MAV_STATE_ACTIVE) -> bytes:
+        return self._pack(self.mav.heartbeat_encode(mav_type, autopilot, base_mode, custom_mode, system_status))
+
+    def local_position(self, time_boot_ms: int, north_m: float, east_m: float, down_m: float, vn_m_s: float, ve_m_s: float, vd_m_s: float) -> bytes:
+        return self._pack(self.mav.local_position_ned_encode(time_boot_ms & 0xFFFFFFFF, north_m, east_m, down_m, vn_m_s, ve_m_s, vd_m_s))
+
+    def position_target(
+        self, time_boot_ms: int, target_system: int, target_component: int,
+        north_m: float, east_m: float, down_m: float,
+        vn_m_s: float = 0.0, ve_m_s: float = 0.0, vd_m_s: float = 0.0,
+        type_mask: int = TYPE_MASK_POSITION,
+    ) -> bytes:
+        return self._pack(
+            self.mav.set_position_target_local_ned_encode(
+                time_boot_ms & 0xFFFFFFFF, target_system, target_component, MAV_FRAME_LOCAL_NED, type_mask,
+                north_m, east_m, down_m, vn_m_s, ve_m_s, vd_m_s, 0.0, 0.0, 0.0, 0.0, 0.0,
+            )
+        )
+
+    def command_long(self, target_system: int, target_component: int, command: int, *params: float, confirmation: int = 0) -> bytes:
+        p = list(params) + [0.0] * (7 - len(params))
+        return self._pack(self.mav.command_long_encode(target_system, target_component, command, confirmation, *p[:7]))
+
+    def command_ack(self, command: int, result: int, target_system: int = 0, target_component: int = 0) -> bytes:
+        return self._pack(self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component))
+
+    def team_share(self, team: str, time_usec: int, angle_rad: float, rate_rad_s: float, radius_m: float) -> bytes:
+        return self._pack(self.mav.debug_vect_encode(team.encode("ascii")[:10], time_usec, angle_rad, rate_rad_s, radius_m))
+
+    def sys_status(self, battery_remaining: int = 100) -> bytes:
+        sensors = M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+        return self._pack(self.mav.sys_status_encode(sensors, sensors, sensors, 100, 12600, -1, battery_remaining, 0, 0, 0, 0, 0, 0))
+
+    def autopilot_version(self, capabilities: int, uid: int) -> bytes:
+        return self._pack(
+            self.mav.autopilot_version_encode(capabilities, 0x010E0000, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, uid)
+        )
+
+    def home_position(self, lat_e7: int, lon_e7: int, alt_mm: int, north_m: float, east_m: float, down_m: float) -> bytes:
+        return self._pack(
+            self.mav.home_position_encode(lat_e7, lon_e7, alt_mm, north_m, east_m, down_m, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+        )
+
+    def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> bytes:
+        return self._pack(self.mav.statustext_encode(severity, text.encode("ascii", "replace")[:50]))

@@ -1,0 +1,344 @@
+"""asyncio transports for MAVLink bytes: vehicle link (udpin/udpout/tcp/serial), team bus, tlog.
+
+URLs (as in pymavlink, the subset a companion needs):
+
+* ``udpin:HOST:PORT``  listen on HOST:PORT, reply to whoever sent last (PX4 SITL offboard
+  port, ``sim-vehicle``).  Cannot send before something was received.
+* ``udpout:HOST:PORT`` send to HOST:PORT from an ephemeral port, receive replies there.
+* ``tcp:HOST:PORT``    TCP client (reconnects with back-off).
+* ``serial:DEVICE[:BAUD]`` a UART, e.g. ``serial:/dev/ttyAMA0:921600`` (raw termios, no extra
+  dependency; default 57600 baud).
+
+Every transport calls ``on_data(bytes, stream: bool)`` for what arrives; ``stream`` is
+True for byte streams (TCP, serial) where frames may span reads.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import logging
+import os
+import socket
+import struct
+import termios
+import time
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+log = logging.getLogger(__name__)
+
+OnData = Callable[[bytes, bool], None]
+
+
+class LinkError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    kind: str  # udpin | udpout | tcp | serial
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 57600
+
+
+_BAUDS = {b: getattr(termios, f"B{b}") for b in (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000, 3000000) if hasattr(termios, f"B{b}")}
+
+
+def parse_url(url: str) -> Endpoint:
+    kind, _, rest = url.partition(":")
+    if kind in ("udpin", "udpout", "tcp"):
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise LinkError(f"{url!r}: expected {kind}:HOST:PORT with a port 1-65535")
+        return Endpoint(kind, host=host, port=int(port))
+    if kind == "serial":
+        device, _, baud = rest.partition(":")
+        if not device:
+            raise LinkError(f"{url!r}: expected serial:DEVICE[:BAUD]")
+        b = int(baud) if baud.isdigit() else 57600 if not baud else -1
+        if b not in _BAUDS:
+            raise LinkError(f"{url!r}: unsupported baud rate {baud!r} (one of {', '.join(map(str, _BAUDS))})")
+        return Endpoint("serial", device=device, baud=b)
+    raise LinkError(f"{url!r}: unknown link type {kind!r} (expected udpin:, udpout:, tcp: or serial:)")
+
+
+class Link:
+    """Base: ``send`` never blocks or raises; failures are counted in ``tx_errors``."""
+
+    def __init__(self, endpoint: Endpoint, on_data: OnData) -> None:
+        self.endpoint = endpoint
+        self.on_data = on_data
+        self.tx_errors = 0
+        self.tx_dropped_no_peer = 0
+        self.rx_bytes = 0
+        self.tx_bytes = 0
+
+    async def open(self) -> None:
+        raise NotImplementedError
+
+    def send(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def connected(self) -> bool:
+        return True
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: "UdpLink") -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.link._received(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
+        self.link.tx_errors += 1
+
+
+class UdpLink(Link):
+    def __init__(self, endpoint: Endpoint, on_data: OnData) -> None:
+        super().__init__(endpoint, on_data)
+        self._transport: asyncio.DatagramTransport | None = None
+        self.peer: tuple[str, int] | None = None if endpoint.kind == "udpin" else (endpoint.host, endpoint.port)
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        if ep.kind == "udpin":
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _UdpProtocol(self), local_addr=(ep.host, ep.port), family=socket.AF_INET
+            )
+        else:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _UdpProtocol(self), local_addr=("0.0.0.0", 0), family=socket.AF_INET
+            )
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        assert self._transport is not None
+        return self._transport.get_extra_info("sockname")
+
+    def _received(self, data: bytes, addr) -> None:
+        self.rx_bytes += len(data)
+        if self.endpoint.kind == "udpin":
+            self.peer = addr
+        self.on_data(data, False)
+
+    def send(self, data: bytes) -> None:
+        if self._transport is None or self.peer is None:
+            self.tx_dropped_no_peer += 1
+            return
+        try:
+            self._transport.sendto(data, self.peer)
+            self.tx_bytes += len(data)
+        except OSError:
+            self.tx_errors += 1
+
+    @property
+    def connected(self) -> bool:
+        return self.peer is not None
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+
+class TcpLink(Link):
+    """TCP client that keeps reconnecting (1 s back-off) while open."""
+
+    def __init__(self, endpoint: Endpoint, on_data: OnData) -> None:
+        super().__init__(endpoint, on_data)
+        self._writer: asyncio.StreamWriter | None = None
+        self._task: asyncio.Task | None = None
+
+    async def open(self) -> None:
+        self._task = asyncio.create_task(self._run(), name="tcp-link")
+
+    async def _run(self) -> None:
+        ep = self.endpoint
+        while True:
+            try:
+                reader, writer = await asyncio.open_connection(ep.host, ep.port)
+            except OSError as exc:
+                log.warning("tcp %s:%d: %s; retrying in 1 s", ep.host, ep.port, exc.strerror or exc)
+                await asyncio.sleep(1.0)
+                continue
+            self._writer = writer
+            log.info("tcp %s:%d connected", ep.host, ep.port)
+            try:
+                while data := await reader.read(4096):
+                    self.rx_bytes += len(data)
+                    self.on_data(data, True)
+            except OSError as exc:
+                log.warning("tcp %s:%d: %s", ep.host, ep.port, exc)
+            finally:
+                self._writer = None
+                writer.close()
+            await asyncio.sleep(1.0)
+
+    def send(self, data: bytes) -> None:
+        if self._writer is None:
+            self.tx_dropped_no_peer += 1
+            return
+        try:
+            self._writer.write(data)
+            self.tx_bytes += len(data)
+        except (OSError, RuntimeError):
+            self.tx_errors += 1
+
+    @property
+    def connected(self) -> bool:
+        return self._writer is not None
+
+    def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+        if self._writer is not None:
+            self._writer.close()
+
+
+class SerialLink(Link):
+    """A UART in raw mode, read with ``loop.add_reader`` (no thread, no pyserial)."""
+
+    def __init__(self, endpoint: Endpoint, on_data: OnData) -> None:
+        super().__init__(endpoint, on_data)
+        self._fd: int | None = None
+        self._pending = bytearray()
+
+    async def open(self) -> None:
+        ep = self.endpoint
+        try:
+            fd = os.open(ep.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise LinkError(f"serial {ep.device}: {exc.strerror}") from None
+        if os.isatty(fd):
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            attrs[4] = attrs[5] = _BAUDS[ep.baud]  # ispeed, ospeed
+            attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) & ~termios.CRTSCTS
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        self._fd = fd
+        asyncio.get_running_loop().add_reader(fd, self._readable)
+
+    def _readable(self) -> None:
+        try:
+            data = os.read(self._fd, 4096)  # type: ignore[arg-type]
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            if exc.errno in (errno.EIO, errno.EBADF):  # device gone (USB unplugged, pty closed)
+                log.error("serial %s: %s", self.endpoint.device, exc.strerror)
+                self.close()
+            return
+        if data:
+            self.rx_bytes += len(data)
+            self.on_data(data, True)
+
+    def send(self, data: bytes) -> None:
+        if self._fd is None:
+            self.tx_dropped_no_peer += 1
+            return
+        try:
+            n = os.write(self._fd, data)
+            self.tx_bytes += n
+            if n < len(data):
+                self.tx_errors += 1  # UART buffer full: drop the rest (a newer setpoint follows)
+        except BlockingIOError:
+            self.tx_errors += 1
+        except OSError:
+            self.tx_errors += 1
+
+    def close(self) -> None:
+        if self._fd is not None:
+            try:
+                asyncio.get_running_loop().remove_reader(self._fd)
+            except RuntimeError:
+                pass
+            os.close(self._fd)
+            self._fd = None
+
+
+def make_link(url: str, on_data: OnData) -> Link:
+    ep = parse_url(url)
+    if ep.kind in ("udpin", "udpout"):
+        return UdpLink(ep, on_data)
+    if ep.kind == "tcp":
+        return TcpLink(ep, on_data)
+    return SerialLink(ep, on_data)
+
+
+class _BusProtocol(asyncio.DatagramProtocol):
+    def __init__(self, bus: "TeamBus") -> None:
+        self.bus = bus
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.bus.rx_bytes += len(data)
+        self.bus.on_data(data, False)
+
+    def error_received(self, exc: Exception) -> None:
+        self.bus.tx_errors += 1
+
+
+class TeamBus:
+    """UDP broadcast: every member binds the same port and sends to the broadcast address.
+
+    On one host use 127.255.255.255; on a mesh, the subnet's broadcast address.
+    Everyone (the sender included) receives every packet: filter by sysid.
+    """
+
+    def __init__(self, broadcast_address: str, port: int, on_data: OnData, bind_address: str = "0.0.0.0") -> None:
+        self.broadcast_address, self.port, self.bind_address = broadcast_address, port, bind_address
+        self.on_data = on_data
+        self._transport: asyncio.DatagramTransport | None = None
+        self.tx_errors = 0
+        self.rx_bytes = 0
+
+    async def open(self) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if hasattr(socket, "SO_REUSEPORT"):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        sock.bind((self.bind_address, self.port))
+        sock.setblocking(False)
+        self._transport, _ = await asyncio.get_running_loop().create_datagram_endpoint(lambda: _BusProtocol(self), sock=sock)
+
+    def send(self, data: bytes) -> None:
+        if self._transport is None:
+            return
+        try:
+            self._transport.sendto(data, (self.broadcast_address, self.port))
+        except OSError:
+            self.tx_errors += 1
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+
+class TlogWriter:
+    """Standard .tlog: per MAVLink frame, an 8-byte big-endian UNIX time in microseconds, then the frame."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = self.path.open("ab", buffering=64 * 1024)
+        self.frames = 0
+
+    def write(self, frame: bytes) -> None:
+        self._fh.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
+        self.frames += 1
+
+    def close(self) -> None:
+        self._fh.flush()
+        self._fh.close()

@@ -1,0 +1,346 @@
+"""``companion swarm``: the whole system on one machine, watched like a GCS.
+
+Starts one ``sim-vehicle`` and one ``companion`` process per vehicle of a
+scenario (separate OS processes, real UDP, real MAVLink 2), listens to the
+vehicles' ground-station stream, prints live progress, and at the end
+judges the run with the same metrics as ``companion simulate``.
+
+Time: the vehicles share wall time (the team bus is real time), so samples
+are placed on one common clock, wall time x speedup.  Each sample's own
+``time_boot_ms`` keeps its spacing exact, shifted by the lower envelope (a
+rolling minimum over ~1 s) of its arrival delay: robust both to this
+process reading late and to an emulator's clock slipping under load.  The
+run's t = 0 is the moment the last vehicle is engaged (OFFBOARD, armed, at
+altitude); it then lasts the scenario's duration.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ctypes
+import dataclasses
+import json
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from companion import report
+from companion.config import Requirements, Scenario, offboard_port
+from companion.link import codec
+from companion.link.codec import Codec, Heartbeat, LocalPosition
+
+log = logging.getLogger(__name__)
+
+ENGAGE_TIMEOUT_S = 60.0  # emulator seconds for every vehicle to be up, in OFFBOARD and at altitude
+
+
+@dataclass
+class SwarmOptions:
+    speedup: float = 3.0
+    duration_s: float | None = None
+    base_port: int = 14540
+    gcs_port: int | None = None  # default 14550, or past the offboard range for > 10 vehicles
+    bus_port: int = 14660
+    altitude_m: float = 2.0
+    log_dir: Path = Path("out/swarm")
+    progress_interval_s: float = 10.0  # emulator seconds
+    tolerance_scale: float = 1.0
+
+
+@dataclass
+class _Track:
+    raw: list[tuple[float, float, tuple]] = field(default_factory=list)  # (arrival, time_boot_s, (n, e, vn, ve, down))
+    heartbeat: Heartbeat | None = None
+
+
+class _Gcs(asyncio.DatagramProtocol):
+    def __init__(self, t0: float, speedup: float) -> None:
+        self.t0, self.speedup = t0, speedup
+        self.codec = Codec(255, 190)
+        self.tracks: dict[int, _Track] = {}
+
+    def now(self) -> float:
+        return (time.monotonic() - self.t0) * self.speedup
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        arrival = self.now()
+        for m in self.codec.decode(data):
+            tr = self.tracks.setdefault(m.sysid, _Track()) if isinstance(m, (LocalPosition, Heartbeat)) else None
+            if isinstance(m, Heartbeat):
+                tr.heartbeat = m
+            elif isinstance(m, LocalPosition):
+                tr.raw.append((arrival, m.time_boot_ms / 1000.0, (m.north_m, m.east_m, m.vn_m_s, m.ve_m_s, m.down_m)))
+
+    def engaged(self, sysid: int, altitude_m: float) -> bool:
+        tr = self.tracks.get(sysid)
+        if tr is None or tr.heartbeat is None or not tr.raw:
+            return False
+        hb = tr.heartbeat
+        return hb.armed and codec.px4_main_mode(hb.custom_mode) == codec.PX4_MAIN_OFFBOARD and abs(tr.raw[-1][2][4] + altitude_m) < 0.2
+
+    def series(self, sysid: int) -> tuple[np.ndarray, np.ndarray]:
+        """(t on the common clock, states) of one vehicle, in time_boot order."""
+        from scipy.ndimage import minimum_filter1d
+
+        tr = self.tracks[sysid]
+        arrival = np.array([a for a, _, _ in tr.raw])
+        tb = np.array([b for _, b, _ in tr.raw])
+        x = np.array([s for _, _, s in tr.raw])
+        order = np.argsort(tb, kind="stable")
+        arrival, tb, x = arrival[order], tb[order], x[order]
+        window = max(3, int(round(1.0 / max(np.median(np.diff(tb)), 1e-3))))  # ~1 s of samples
+        offset = minimum_filter1d(arrival - tb, size=window, mode="nearest")
+        t = tb + offset
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        return t[keep], x[keep]
+
+
+def _pdeathsig() -> None:
+    """Children die with the swarm, even if it is killed with SIGKILL (Linux)."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def _plain(obj):
+    return json.loads(json.dumps(dataclasses.asdict(obj)))
+
+
+def write_configs(sc: Scenario, opts: SwarmOptions, gcs_port: int) -> tuple[dict[int, Path], Path]:
+    """One daemon config per vehicle (its own link URL) and one sim-vehicle config."""
+    opts.log_dir.mkdir(parents=True, exist_ok=True)
+    cpaths = {}
+    for v in sc.vehicles:
+        companion = {
+            "vehicle": {"url": f"udpin:127.0.0.1:{offboard_port(v.sysid, opts.base_port)}", "engage": "auto", "altitude_m": opts.altitude_m},
+            "team": {"name": "encircle", "broadcast_address": "127.255.255.255", "port": opts.bus_port},
+            "mission": _plain(sc.mission),
+            "model": _plain(sc.model),
+            "control": _plain(sc.control),
+            "status_interval_s": 5.0,
+        }
+        cpaths[v.sysid] = opts.log_dir / f"companion-{v.sysid}.yaml"
+        cpaths[v.sysid].write_text("# generated by companion swarm\n" + yaml.safe_dump(companion, sort_keys=False))
+    sim = {
+        "sim_vehicle": {
+            "model": _plain(sc.plant_model),
+            "gcs_remote": f"127.0.0.1:{gcs_port}",
+            "disturbance": _plain(sc.disturbance),
+        }
+    }
+    spath = opts.log_dir / "sim_vehicle.yaml"
+    spath.write_text("# generated by companion swarm\n" + yaml.safe_dump(sim, sort_keys=False))
+    return cpaths, spath
+
+
+class Swarm:
+    def __init__(self, sc: Scenario, opts: SwarmOptions) -> None:
+        self.sc, self.opts = sc, opts
+        n = len(sc.vehicles)
+        max_sysid = max(v.sysid for v in sc.vehicles)
+        if opts.gcs_port is not None:
+            self.gcs_port = opts.gcs_port
+        else:
+            self.gcs_port = 14550 if not (opts.base_port <= 14550 < opts.base_port + max_sysid) else opts.base_port + max_sysid + 10
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.n = n
+
+    def _spawn(self, name: str, argv: list[str]) -> None:
+        logf = (self.opts.log_dir / f"{name}.log").open("wb")
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
+        self.procs.append((name, p))
+
+    def start(self, cpaths: dict[int, Path], spath: Path) -> None:
+        sc, o = self.sc, self.opts
+        for idx, v in enumerate(sc.vehicles):
+            n, e = v.start.position(sc.mission.target)
+            port = offboard_port(v.sysid, o.base_port)
+            self._spawn(f"sim-vehicle-{v.sysid}", [
+                sys.executable, "-m", "sim_vehicle", "--sysid", str(v.sysid), "--config", str(spath),
+                f"--start={n!r},{e!r}", "--speedup", repr(o.speedup), "--seed", str(sc.seed * 1000 + idx),
+                "--offboard", f"127.0.0.1:{port}", "--gcs", f"127.0.0.1:{self.gcs_port}",
+            ])
+        for v in sc.vehicles:
+            self._spawn(f"companion-{v.sysid}", [
+                sys.executable, "-m", "companion", "--sysid", str(v.sysid), "--config", str(cpaths[v.sysid]),
+            ])
+
+    def stop(self) -> None:
+        """SIGTERM the daemons first (they hand the vehicles to hold), then the vehicles."""
+        for group in ("companion", "sim-vehicle"):
+            procs = [p for name, p in self.procs if name.startswith(group)]
+            for p in procs:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + 10.0
+            for p in procs:
+                try:
+                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+    def dead(self) -> list[str]:
+        return [f"{name} (exit {p.returncode})" for name, p in self.procs if p.poll() is not None]
+
+
+def _fmt_progress(t: float, gcs: _Gcs, sc: Scenario, sysids: list[int]) -> str:
+    tgt = sc.mission.target
+    cells = []
+    angles = {}
+    for s in sysids:
+        tr = gcs.tracks.get(s)
+        if tr is None or not tr.raw:
+            cells.append(f"{s}: -")
+            continue
+        n, e, vn, ve, _ = tr.raw[-1][2]
+        px, py = n - tgt.north_m, e - tgt.east_m
+        r = math.hypot(px, py)
+        rate = (px * ve - py * vn) / (r * r) if r > 1e-6 else 0.0
+        angles[s] = math.atan2(py, px)
+        cells.append(f"{s}: r {r:5.2f} rate {rate:+.3f}")
+    gaps = ""
+    if len(angles) > 1:
+        from companion.control.formation import Member, ring_gaps
+
+        ring = ring_gaps([Member(s, a) for s, a in angles.items()])
+        gaps = " gaps " + " ".join(f"{g:.2f}" for _, g in ring)
+    return f"t {t:6.1f} s | " + " | ".join(cells) + gaps
+
+
+async def _watch(sw: Swarm, gcs: _Gcs) -> tuple[float, float]:
+    """Until every vehicle is engaged, then for the run's duration: (t_start, t_end) on the common clock."""
+    sc, o = sw.sc, sw.opts
+    sysids = [v.sysid for v in sc.vehicles]
+    duration = sc.duration_s if o.duration_s is None else o.duration_s
+    t_start = None
+    next_progress = 0.0
+    wall_step = min(0.2, 1.0 / o.speedup)
+    while True:
+        await asyncio.sleep(wall_step)
+        t = gcs.now()
+        dead = sw.dead()
+        if dead:
+            raise RuntimeError(f"process exited early: {', '.join(dead)}")
+        if t_start is None:
+            if all(gcs.engaged(s, o.altitude_m) for s in sysids):
+                t_start = t
+                print(f"all {len(sysids)} vehicles engaged at t {t:.1f} s (emulator clock); running {duration:g} s", flush=True)
+                next_progress = t_start
+            elif t > ENGAGE_TIMEOUT_S:
+                missing = [s for s in sysids if not gcs.engaged(s, o.altitude_m)]
+                raise RuntimeError(f"vehicles {missing} not engaged after {ENGAGE_TIMEOUT_S:g} s (see logs in {o.log_dir})")
+            continue
+        if t >= next_progress:
+            print(_fmt_progress(t - t_start, gcs, sc, sysids), flush=True)
+            next_progress += o.progress_interval_s
+        if t >= t_start + duration:
+            return t_start, t_start + duration
+
+
+def _resample(gcs: _Gcs, sysids: list[int], t_start: float, t_end: float, dt: float) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    grid = np.arange(t_start, t_end + 1e-9, dt)
+    states = {}
+    for s in sysids:
+        t, x = gcs.series(s)
+        states[s] = np.column_stack([np.interp(grid, t, x[:, k]) for k in range(4)])
+    return grid - t_start, states
+
+
+def _final_stats(sw: Swarm) -> list[dict]:
+    out = []
+    for name, _ in sw.procs:
+        path = sw.opts.log_dir / f"{name}.log"
+        try:
+            for line in path.read_text(errors="replace").splitlines():
+                for tag in ("companion stats ", "sim-vehicle stats "):
+                    if line.startswith(tag):
+                        out.append({"process": name} | json.loads(line[len(tag):]))
+        except (OSError, ValueError):
+            pass
+    return out
+
+
+def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_path: Path | None = None) -> int:
+    sw = Swarm(sc, opts)
+    cpaths, spath = write_configs(sc, opts, sw.gcs_port)
+    sysids = [v.sysid for v in sc.vehicles]
+
+    async def main() -> tuple[float, float, _Gcs]:
+        loop = asyncio.get_running_loop()
+        gcs = _Gcs(time.monotonic(), opts.speedup)
+        try:
+            transport, _ = await loop.create_datagram_endpoint(lambda: gcs, local_addr=("127.0.0.1", sw.gcs_port))
+        except OSError as exc:
+            raise RuntimeError(f"cannot listen on the ground-station port 127.0.0.1:{sw.gcs_port}: {exc.strerror}") from None
+        stop = asyncio.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            sw.start(cpaths, spath)
+            watch = asyncio.ensure_future(_watch(sw, gcs))
+            stopper = asyncio.ensure_future(stop.wait())
+            done, _ = await asyncio.wait({watch, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            if watch not in done:
+                watch.cancel()
+                raise RuntimeError("interrupted")
+            t0, t1 = watch.result()
+            return t0, t1, gcs
+        finally:
+            for t in asyncio.all_tasks():
+                if t is not asyncio.current_task():
+                    t.cancel()
+            await loop.run_in_executor(None, sw.stop)
+            transport.close()
+
+    try:
+        t0, t1, gcs = asyncio.run(main())
+    except RuntimeError as exc:
+        print(f"companion swarm: {exc}", file=sys.stderr)
+        _print_log_tails(sw)
+        return 1
+    t_s, states = _resample(gcs, sysids, t0, t1, sc.control.mpc.dt_s)
+    series = report.team_series(t_s, states, sc.mission)
+    req = sc.swarm_requirements.for_duration(t1 - t0, sc.duration_s).scaled(opts.tolerance_scale)
+    rep = report.evaluate(series, sc.mission, req)
+    print(f"scenario {sc.name}: {len(sysids)} vehicles over MAVLink/UDP, {t1 - t0:g} s after engagement, speedup {opts.speedup:g}")
+    print(report.format_table(rep, sc.mission))
+    stats = _final_stats(sw)
+    for st in stats:
+        if st["process"].startswith("companion"):
+            s = st["stats"]
+            print(f"  {st['process']}: ticks {s.get('control_ticks', 0)}, missed deadlines {s.get('missed_deadlines', 0)}, "
+                  f"setpoints {s.get('setpoints_sent', 0)}, first setpoint {st.get('first_setpoint_s')} s, "
+                  f"team drops {st.get('team_dropped', {})}")
+    (opts.log_dir / "stats.json").write_text(json.dumps(stats, indent=1))
+    if csv_path:
+        report.write_csv(csv_path, t_s, states)
+        print(f"wrote {csv_path}")
+    if plot_path:
+        report.plot(plot_path, series, states, sc.mission, f"{sc.name} over MAVLink (speedup {opts.speedup:g})")
+        print(f"wrote {plot_path}")
+    print(f"process logs in {opts.log_dir}")
+    return 0 if rep.passed else 1
+
+
+def _print_log_tails(sw: Swarm) -> None:
+    for name, _ in sw.procs:
+        path = sw.opts.log_dir / f"{name}.log"
+        try:
+            lines = path.read_text(errors="replace").splitlines()[-5:]
+        except OSError:
+            continue
+        print(f"--- {path} (last lines)", file=sys.stderr)
+        for line in lines:
+            print("    " + line, file=sys.stderr)

@@ -1,0 +1,27 @@
+# The per-vehicle daemon: `companion --sysid N --config configs/companion.yaml`.
+# Deployed, this file lives in /etc/companion/ (see systemd/).
+vehicle:
+  url: "udpin:127.0.0.1:{offboard_port}"   # PX4 SITL / sim-vehicle; real hardware: serial:/dev/ttyAMA0:921600
+  engage: auto            # auto: request OFFBOARD, arm, climb; manual: wait for the pilot to select OFFBOARD and arm
+  altitude_m: 2.0
+  setpoint_rate_hz: 20
+  heartbeat_rate_hz: 1
+  prestream_s: 1.5
+  command_retries: 10
+  command_retry_interval_s: 1.0
+  climb_tolerance_m: 0.15
+  climb_timeout_s: 30
+  max_setpoint_offset_m: 5.0
+team:
+  name: encircle                      # everyone broadcasting this name is a teammate
+  broadcast_address: 127.255.255.255  # on a real mesh: the subnet's broadcast address
+  port: 14660
+  bind_address: 0.0.0.0
+  stale_after_s: 1.0
+mission:
+  target: {north_m: 0.0, east_m: 0.0}
+  radius_m: 2.0
+  rate_rad_s: 0.15
+model: qball.yaml
+control: control.yaml
+status_interval_s: 5

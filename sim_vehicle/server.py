@@ -1,0 +1,282 @@
+"""The emulated vehicle on the wire: a PX4-like MAVLink 2 endpoint over UDP.
+
+Like PX4 SITL instance N-1 it sends its offboard link to 127.0.0.1:(14540+N-1)
+and answers whoever talks to it; it also streams to a ground-station
+endpoint (default 127.0.0.1:14550) so a GCS or a test can watch.
+
+Everything runs on the emulator's clock, which advances ``speedup`` times
+faster than wall time: physics at ``physics_rate_hz``, LOCAL_POSITION_NED
+at ``position_rate_hz``, HEARTBEAT and SYS_STATUS at ``heartbeat_rate_hz``,
+all of emulator time.  ``time_boot_ms`` is that clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import sys
+from collections import Counter
+from dataclasses import dataclass, field
+
+from companion.control.model import HorizontalState, VehicleModel
+from companion.link import codec
+from companion.link.codec import M, Codec, Command, Heartbeat, Other, PositionTarget
+from sim_vehicle.autopilot import OffboardRules, Px4Autopilot, Target3D
+from sim_vehicle.dynamics import AltitudeModel, Disturbance, EmulatedVehicle
+
+log = logging.getLogger(__name__)
+
+HOME_LAT_E7, HOME_LON_E7, HOME_ALT_MM = 473977420, 85455940, 488000  # PX4 SITL's default home
+
+
+@dataclass(frozen=True)
+class SimVehicleSettings:
+    physics_rate_hz: float = 100.0
+    position_rate_hz: float = 50.0
+    heartbeat_rate_hz: float = 1.0
+    altitude: AltitudeModel = field(default_factory=AltitudeModel)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    offboard: OffboardRules = field(default_factory=OffboardRules)
+
+
+@dataclass(frozen=True)
+class Endpoints:
+    offboard: tuple[str, int]
+    gcs: tuple[str, int] | None
+
+
+class _Proto(asyncio.DatagramProtocol):
+    def __init__(self, owner: "SimVehicleServer", name: str) -> None:
+        self.owner, self.name = owner, name
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.owner._datagram(self.name, data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        self.owner.stats["tx_errors"] += 1
+
+
+class SimVehicleServer:
+    def __init__(
+        self,
+        sysid: int,
+        model: VehicleModel,
+        start: HorizontalState,
+        endpoints: Endpoints,
+        settings: SimVehicleSettings = SimVehicleSettings(),
+        speedup: float = 1.0,
+        seed: int = 0,
+    ) -> None:
+        self.sysid = sysid
+        self.settings = settings
+        self.endpoints = endpoints
+        self.speedup = speedup
+        self.vehicle = EmulatedVehicle(model, start, settings.altitude, settings.disturbance, seed)
+        self.autopilot = Px4Autopilot(settings.offboard)
+        self.codecs = {"offboard": Codec(sysid, codec.MAV_COMP_ID_AUTOPILOT1), "gcs": Codec(sysid, codec.MAV_COMP_ID_AUTOPILOT1)}
+        self._transports: dict[str, asyncio.DatagramTransport] = {}
+        self._remotes: dict[str, tuple[str, int]] = {"offboard": endpoints.offboard}
+        if endpoints.gcs is not None:
+            self._remotes["gcs"] = endpoints.gcs
+        self.t_s = 0.0
+        self.position_interval_s = 1.0 / settings.position_rate_hz
+        self.stats: Counter[str] = Counter()
+        self.max_setpoint_gap_s = 0.0
+        self._last_sp_t: float | None = None
+        self.max_catch_up_steps = 5
+        self.clock_slip_s = 0.0
+        self.clock_slip_armed_s = 0.0
+
+    # -- clock --------------------------------------------------------------
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int(self.t_s * 1000.0)
+
+    def _position3d(self) -> Target3D:
+        st = self.vehicle.state
+        return Target3D(st.north_m, st.east_m, self.vehicle.down_m)
+
+    # -- I/O ----------------------------------------------------------------
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        for name in self._remotes:
+            tr, _ = await loop.create_datagram_endpoint(lambda n=name: _Proto(self, n), local_addr=("127.0.0.1", 0))
+            self._transports[name] = tr
+
+    def local_port(self, name: str) -> int:
+        return self._transports[name].get_extra_info("sockname")[1]
+
+    def _send(self, name: str, data: bytes, addr=None) -> None:
+        tr = self._transports.get(name)
+        if tr is None:
+            return
+        try:
+            tr.sendto(data, addr or self._remotes[name])
+        except OSError:
+            self.stats["tx_errors"] += 1
+
+    def _broadcast(self, make) -> None:
+        for name in self._transports:
+            self._send(name, make(self.codecs[name]))
+
+    def _datagram(self, name: str, data: bytes, addr) -> None:
+        for msg in self.codecs[name].decode(data):
+            if isinstance(msg, PositionTarget):
+                self._on_setpoint(msg)
+            elif isinstance(msg, Command):
+                self._on_command(name, msg, addr)
+            elif isinstance(msg, Heartbeat):
+                self.stats["heartbeats_in"] += 1
+
+    def _on_setpoint(self, sp: PositionTarget) -> None:
+        if sp.target_system not in (0, self.sysid):
+            self.stats["setpoint_wrong_target"] += 1
+            return
+        if not all(math.isfinite(v) for v in (sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s, sp.ve_m_s)):
+            self.stats["setpoint_non_finite"] += 1
+            return
+        if self.autopilot.on_setpoint(self.t_s, sp) and self.autopilot.custom_mode == codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD):
+            if self._last_sp_t is not None:
+                gap = self.t_s - self._last_sp_t
+                self.max_setpoint_gap_s = max(self.max_setpoint_gap_s, gap)
+                if gap > 0.1:  # the daemon streams at 20 Hz: a gap over 2 periods is a missed deadline
+                    self.stats["setpoint_gaps_over_100ms"] += 1
+            self._last_sp_t = self.t_s
+        else:
+            self._last_sp_t = None
+
+    def _on_command(self, link: str, cmd: Command, addr) -> None:
+        if cmd.target_system not in (0, self.sysid):
+            self.stats["command_wrong_target"] += 1
+            return
+        c, p = cmd.command, cmd.params
+        ap = self.autopilot
+        if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            result = ap.arm(self.t_s, p[0] >= 0.5, int(p[1]) == 21196, self.vehicle.landed)
+        elif c == M.MAV_CMD_DO_SET_MODE:
+            result = ap.set_mode(self.t_s, p[0], p[1], p[2], self._position3d())
+        elif c in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            msg_id = int(p[0]) if c == M.MAV_CMD_REQUEST_MESSAGE else M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            result = self._send_requested(link, msg_id, addr)
+        elif c == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(int(p[0]), p[1])
+        elif c == M.MAV_CMD_NAV_LAND:
+            result = ap.set_mode(self.t_s, 1, codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LAND, self._position3d())
+        else:
+            result = M.MAV_RESULT_UNSUPPORTED
+            self.stats["command_unsupported"] += 1
+        self.stats[f"cmd_{c}_{result}"] += 1
+        self._send(link, self.codecs[link].command_ack(c, result, cmd.sysid, cmd.compid), addr)
+
+    def _send_requested(self, link: str, msg_id: int, addr) -> int:
+        cd = self.codecs[link]
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (
+                M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            )
+            self._send(link, cd.autopilot_version(caps, 0x5EED0000 + self.sysid), addr)
+        elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            self._send(link, cd.home_position(HOME_LAT_E7, HOME_LON_E7, HOME_ALT_MM, 0.0, 0.0, 0.0), addr)
+        elif msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self._send(link, self._position_bytes(cd), addr)
+        elif msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            self._send(link, self._heartbeat_bytes(cd), addr)
+        else:
+            return M.MAV_RESULT_UNSUPPORTED
+        return M.MAV_RESULT_ACCEPTED
+
+    def _set_interval(self, msg_id: int, interval_us: float) -> int:
+        if msg_id != M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return M.MAV_RESULT_UNSUPPORTED
+        if interval_us == 0:
+            self.position_interval_s = 1.0 / self.settings.position_rate_hz
+        elif interval_us < 0:
+            self.position_interval_s = math.inf
+        else:
+            self.position_interval_s = max(interval_us * 1e-6, 1.0 / self.settings.physics_rate_hz)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _heartbeat_bytes(self, cd: Codec) -> bytes:
+        ap = self.autopilot
+        status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
+        return cd.heartbeat(M.MAV_TYPE_QUADROTOR, ap.autopilot_id, ap.base_mode, ap.custom_mode, status)
+
+    def _position_bytes(self, cd: Codec) -> bytes:
+        st, v = self.vehicle.state, self.vehicle
+        return cd.local_position(self.time_boot_ms, st.north_m, st.east_m, v.down_m, st.vn_m_s, st.ve_m_s, v.vd_m_s)
+
+    # -- main loop ----------------------------------------------------------
+
+    def step(self, dt_s: float) -> None:
+        """Advance physics and autopilot by one physics step (pure w.r.t. the clock)."""
+        self.autopilot.tick(self.t_s, self._position3d())
+        tgt = self.autopilot.target()
+        self.vehicle.step(dt_s, None if tgt is None else (tgt.north_m, tgt.east_m, tgt.down_m, tgt.vn_m_s, tgt.ve_m_s))
+        self.t_s += dt_s
+
+    async def run(self, stop: asyncio.Event) -> None:
+        loop = asyncio.get_running_loop()
+        dt = 1.0 / self.settings.physics_rate_hz
+        hb_interval = 1.0 / self.settings.heartbeat_rate_hz
+        next_pos, next_hb = 0.0, 0.0
+        wall0 = loop.time()
+        log.info("sim-vehicle %d: offboard -> %s:%d, gcs -> %s, speedup %g", self.sysid, *self.endpoints.offboard,
+                 "%s:%d" % self.endpoints.gcs if self.endpoints.gcs else "off", self.speedup)
+        while not stop.is_set():
+            emu_now = (loop.time() - wall0) * self.speedup
+            if emu_now - self.t_s > self.max_catch_up_steps * dt:
+                # The process was not scheduled for a while.  Catching up in one burst
+                # would run many physics steps with no chance for a setpoint to arrive
+                # (a stall of 30 ms at speedup 4 is 120 ms of flight without control):
+                # let the emulator clock slip instead, as a real-time simulator does.
+                self.stats["clock_slips"] += 1
+                slip = emu_now - self.t_s - self.max_catch_up_steps * dt
+                self.clock_slip_s += slip
+                if self.autopilot.armed:
+                    self.clock_slip_armed_s += slip
+                wall0 = loop.time() - (self.t_s + self.max_catch_up_steps * dt) / self.speedup
+                emu_now = self.t_s + self.max_catch_up_steps * dt
+            while self.t_s + dt <= emu_now + 1e-12:
+                self.step(dt)
+                if self.t_s + 1e-9 >= next_hb:
+                    next_hb += hb_interval
+                    self._broadcast(self._heartbeat_bytes)
+                    self._broadcast(lambda cd: cd.sys_status())
+                if self.t_s + 1e-9 >= next_pos:
+                    next_pos = max(next_pos + self.position_interval_s, self.t_s) if math.isfinite(self.position_interval_s) else math.inf
+                    self._broadcast(self._position_bytes)
+            wake = min(next_pos, next_hb, self.t_s + dt)
+            delay = wall0 + wake / self.speedup - loop.time()
+            try:
+                async with asyncio.timeout(max(delay, 0.0)):
+                    await stop.wait()
+            except TimeoutError:
+                pass
+
+    def close(self) -> None:
+        for tr in self._transports.values():
+            tr.close()
+
+    def final_stats(self) -> dict:
+        return {
+            "sysid": self.sysid,
+            "t_s": round(self.t_s, 3),
+            "mode_log": [(round(t, 2), m) for t, m in self.autopilot.mode_log],
+            "autopilot_events": dict(self.autopilot.events),
+            "stats": dict(self.stats),
+            "max_setpoint_gap_s": round(self.max_setpoint_gap_s, 4),
+            "clock_slip_s": round(self.clock_slip_s, 4),
+            "clock_slip_armed_s": round(self.clock_slip_armed_s, 4),
+            "rx_errors": {k: dict(c.rx_errors) for k, c in self.codecs.items()},
+        }
+
+
+def print_final_stats(server: SimVehicleServer) -> None:
+    print("sim-vehicle stats " + json.dumps(server.final_stats()), file=sys.stderr, flush=True)
