@@ -3,7 +3,8 @@
     companion --sysid N [--config PATH] [--tlog PATH]        the per-vehicle daemon
     companion swarm SCENARIO.yaml [--speedup K] [--csv PATH] [--plot PATH]
     companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
-    companion identify DATA.csv [--base MODEL.yaml] [--output MODEL.yaml]
+    companion steptest --sysid N --axis north --step-m 1 --tlog PATH [--config PATH]
+    companion identify DATA.csv|STEP.tlog [--base MODEL.yaml] [--output MODEL.yaml]
 
 Exit codes: 0 success, 1 the run did not meet its scenario's requirements,
 2 bad configuration, data or usage (one clear message, no traceback).
@@ -108,13 +109,42 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
     return swarm.run(sc, opts, csv_path=args.csv, plot_path=args.plot)
 
 
+def _cmd_steptest(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from companion.config import load_companion
+    from companion.daemon import StepTest
+
+    if not 1 <= args.sysid <= 255:
+        raise _Usage(f"--sysid: expected 1-255, got {args.sysid}")
+    if not (abs(args.step_m) > 0 and abs(args.step_m) <= 10):
+        raise _Usage("--step-m: expected a non-zero step of at most 10 m")
+    cfg = load_companion(args.config)
+    test = StepTest(args.sysid, cfg, str(args.tlog), args.axis, args.step_m, args.before_s, args.after_s)
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await test.run(stop)
+
+    asyncio.run(main())
+    if not test.done:
+        print(f"companion: step test not completed (phase {test.phase.value}); {args.tlog} holds what was recorded", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"step test recorded to {args.tlog}; fit it with: companion identify {args.tlog} --base MODEL.yaml", file=sys.stderr)
+    return EXIT_OK
+
+
 def _cmd_identify(args: argparse.Namespace) -> int:
     from companion import stepdata
     from companion.config import load_model, model_to_yaml
     from companion.control.identify import IdentificationError, fit_axis
     from companion.control.model import VehicleModel
 
-    records = stepdata.read_csv(args.data)
+    records = stepdata.read_tlog(args.data) if args.data.suffix == ".tlog" else stepdata.read_csv(args.data)
     base = load_model(args.base) if args.base else None
     axes = {}
     for name in stepdata.AXES:
@@ -183,8 +213,18 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--tolerance-scale", type=float, default=1.0, help="judge with the scenario's bounds times this")
     w.set_defaults(func=_cmd_swarm)
 
+    st = sub.add_parser("steptest", help="fly a position step on one axis and record it to a tlog")
+    st.add_argument("--sysid", type=int, required=True, dest="sysid")
+    st.add_argument("--axis", choices=("north", "east"), required=True)
+    st.add_argument("--step-m", type=float, default=1.0)
+    st.add_argument("--tlog", type=Path, required=True, dest="tlog")
+    st.add_argument("--config", type=Path, default=DEFAULT_CONFIG, dest="config")
+    st.add_argument("--before-s", type=float, default=3.0, help="hold before the step (vehicle time)")
+    st.add_argument("--after-s", type=float, default=15.0, help="record after the step (vehicle time)")
+    st.set_defaults(func=_cmd_steptest)
+
     i = sub.add_parser("identify", help="fit the per-axis second-order model from step-test data")
-    i.add_argument("data", type=Path, help="CSV with columns t_s,axis,setpoint_m,position_m")
+    i.add_argument("data", type=Path, help="CSV with columns t_s,axis,setpoint_m,position_m, or a steptest .tlog")
     i.add_argument("--base", type=Path, default=None, help="model YAML supplying any axis the data lacks")
     i.add_argument("-o", "--output", type=Path, default=None, help="model YAML to write (default: stdout)")
     i.set_defaults(func=_cmd_identify)

@@ -56,6 +56,7 @@ class Phase(enum.Enum):
     ARM = "arm"
     CLIMB = "climb"
     ENCIRCLE = "encircle"
+    STEP_TEST = "step_test"
     PILOT = "pilot"  # the vehicle left OFFBOARD: hands off
     REFUSED = "refused"  # unknown autopilot, or engagement gave up: hands off
     STOPPING = "stopping"
@@ -66,7 +67,7 @@ class _Stop(Exception):
 
 
 class Daemon:
-    def __init__(self, sysid: int, cfg: CompanionConfig, tlog_path: str | None = None) -> None:
+    def __init__(self, sysid: int, cfg: CompanionConfig, tlog_path: str | None = None, join_team: bool = True) -> None:
         self.sysid = sysid
         self.cfg = cfg
         self.url = expand_address(cfg.vehicle.url, sysid, cfg.source, "vehicle.url")
@@ -76,6 +77,7 @@ class Daemon:
         self.controller = EncirclementController(sysid, cfg.mission, cfg.model, cfg.control)
         self.dt_s = cfg.control.mpc.dt_s
         self.stream_interval_s = 1.0 / cfg.vehicle.setpoint_rate_hz
+        self.join_team = join_team
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
         if self.tlog is not None:
             self.codec.on_frame = self.tlog.write
@@ -324,12 +326,18 @@ class Daemon:
             self.setpoint = None
             await self._until(lambda: False, stop)
         if reached and abs(self.position.down_m + v.altitude_m) > v.climb_tolerance_m:
-            log.warning("climb: altitude not reached in %g s (at %.2f m); encircling anyway", v.climb_timeout_s, -self.position.down_m)
-        self._set_phase(Phase.ENCIRCLE)
-        await self._until(lambda: not self._in_offboard(), stop)
+            log.warning("climb: altitude not reached in %g s (at %.2f m); going on anyway", v.climb_timeout_s, -self.position.down_m)
+        await self._mission(stop)
+        if stop.is_set():
+            raise _Stop
         self._set_phase(Phase.PILOT, f"vehicle left OFFBOARD ({self._mode_name(self.heartbeat)}): not fighting the pilot")
         self.setpoint = None
         await self._until(lambda: False, stop)
+
+    async def _mission(self, stop: asyncio.Event) -> None:
+        """What to fly once engaged; returns when the vehicle leaves OFFBOARD."""
+        self._set_phase(Phase.ENCIRCLE)
+        await self._until(lambda: not self._in_offboard(), stop)
 
     async def _shutdown(self) -> None:
         """Hold where we are, then hand the vehicle to AUTO.LOITER (confirmed) before exiting."""
@@ -411,9 +419,12 @@ class Daemon:
         self.link = make_link(self.url, self._on_vehicle_data)
         await self.link.open()
         t = self.cfg.team
-        self.bus = TeamBus(t.broadcast_address, t.port, self._on_bus_data, t.bind_address)
-        await self.bus.open()
-        log.info("companion %d: vehicle link %s, team %r on %s:%d", self.sysid, self.url, t.name, t.broadcast_address, t.port)
+        if self.join_team:
+            self.bus = TeamBus(t.broadcast_address, t.port, self._on_bus_data, t.bind_address)
+            await self.bus.open()
+            log.info("companion %d: vehicle link %s, team %r on %s:%d", self.sysid, self.url, t.name, t.broadcast_address, t.port)
+        else:
+            log.info("companion %d: vehicle link %s (not joining the team)", self.sysid, self.url)
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._heartbeat_loop(stop), name="heartbeat")
@@ -426,7 +437,45 @@ class Daemon:
                 stop.set()
         finally:
             self.link.close()
-            self.bus.close()
+            if self.bus is not None:
+                self.bus.close()
             if self.tlog is not None:
                 self.tlog.close()
             print("companion stats " + json.dumps(self.final_stats()), file=sys.stderr, flush=True)
+
+
+class StepTest(Daemon):
+    """``companion steptest``: engage, hold, step one axis, record, hand back to hold.
+
+    The record is the daemon's tlog: setpoints as sent (stamped with the
+    vehicle clock) and positions as received, which ``companion identify
+    PATH.tlog`` fits.
+    """
+
+    def __init__(self, sysid: int, cfg: CompanionConfig, tlog_path: str, axis: str, step_m: float,
+                 before_s: float = 3.0, after_s: float = 15.0) -> None:
+        super().__init__(sysid, cfg, tlog_path=tlog_path, join_team=False)
+        if axis not in ("north", "east"):
+            raise ValueError(f"axis must be 'north' or 'east', got {axis!r}")
+        self.axis, self.step_m, self.before_s, self.after_s = axis, step_m, before_s, after_s
+        self.done = False
+
+    async def _wait_vehicle_s(self, duration_s: float, stop: asyncio.Event) -> bool:
+        """Wait ``duration_s`` of vehicle time; False if the vehicle left OFFBOARD first."""
+        t0 = self.vehicle_time_s
+        await self._until(lambda: self.vehicle_time_s - t0 >= duration_s or not self._in_offboard(), stop)
+        return self._in_offboard()
+
+    async def _mission(self, stop: asyncio.Event) -> None:
+        self._set_phase(Phase.STEP_TEST, f"{self.step_m:+g} m on {self.axis} after {self.before_s:g} s, then {self.after_s:g} s")
+        assert self.setpoint is not None
+        n, e, d = self.setpoint
+        if not await self._wait_vehicle_s(self.before_s, stop):
+            return
+        self.setpoint = (n + self.step_m, e, d) if self.axis == "north" else (n, e + self.step_m, d)
+        log.info("step: setpoint %s %+g m", self.axis, self.step_m)
+        if not await self._wait_vehicle_s(self.after_s, stop):
+            return
+        log.info("step test complete")
+        self.done = True
+        stop.set()

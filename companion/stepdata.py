@@ -1,4 +1,4 @@
-"""Step-test records for ``companion identify``.
+"""Step-test records for ``companion identify``: a CSV, or the tlog of ``companion steptest``.
 
 CSV format (header required, one sample per row, any order, both axes may be
 mixed in one file)::
@@ -81,3 +81,66 @@ def write_csv(path: str | Path, records: dict[str, AxisRecord]) -> None:
         for axis, rec in records.items():
             for t, sp, x in zip(rec.t_s, rec.setpoint_m, rec.position_m):
                 w.writerow((f"{t:.6f}", axis, f"{sp:.6f}", f"{x:.6f}"))
+
+
+def read_tlog(path: str | Path, sysid: int | None = None) -> dict[str, AxisRecord]:
+    """Setpoints sent and positions received, per axis, from a step test's .tlog.
+
+    Times are the vehicle's clock: LOCAL_POSITION_NED.time_boot_ms for
+    positions, and SET_POSITION_TARGET_LOCAL_NED.time_boot_ms, which the
+    daemon stamps with the vehicle time of the sample it answered, for
+    setpoints; so the record is independent of any emulator speed-up.  Each
+    position sample is paired with the setpoint in force at its time.  An
+    axis whose setpoint never changes is left out (nothing was stepped on it).
+    """
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: file not found")
+    try:
+        mlog = mavutil.mavlink_connection(str(path), dialect="common", robust_parsing=True)
+    except Exception as exc:  # pymavlink raises various types on unreadable files
+        raise DataError(f"{path}: cannot read as a tlog: {exc}") from None
+    sp_t, sp_n, sp_e, pos_t, pos_n, pos_e = [], [], [], [], [], []
+    while True:
+        try:
+            m = mlog.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED"])
+        except Exception:
+            break
+        if m is None:
+            break
+        if sysid is not None and (m.target_system if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" else m.get_srcSystem()) != sysid:
+            continue
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            sp_t.append(m.time_boot_ms / 1000.0)
+            sp_n.append(m.x)
+            sp_e.append(m.y)
+        else:
+            pos_t.append(m.time_boot_ms / 1000.0)
+            pos_n.append(m.x)
+            pos_e.append(m.y)
+    mlog.close()
+    if not sp_t or not pos_t:
+        raise DataError(f"{path}: needs both SET_POSITION_TARGET_LOCAL_NED and LOCAL_POSITION_NED "
+                        f"(found {len(sp_t)} and {len(pos_t)})")
+    st = np.array(sp_t)
+    order = np.argsort(st, kind="stable")
+    st = st[order]
+    pt = np.array(pos_t)
+    idx = np.searchsorted(st, pt, side="right") - 1
+    valid = idx >= 0  # positions before the first setpoint have no setpoint in force
+    out = {}
+    for axis, sp, pos in (("north", np.array(sp_n)[order], np.array(pos_n)), ("east", np.array(sp_e)[order], np.array(pos_e))):
+        if np.ptp(sp) < 1e-3:
+            continue
+        # from 3 s before the setpoint first moves (the steady hold before the step) to the end
+        first_move = st[np.argmax(np.abs(sp - sp[0]) > 1e-3)]
+        keep = valid & (pt >= first_move - 3.0)
+        out[axis] = AxisRecord(pt[keep], sp[idx[keep]], pos[keep])
+    if not out:
+        raise DataError(f"{path}: no axis was stepped (the setpoint never changes)")
+    return out

@@ -153,7 +153,8 @@ class SimVehicleServer:
         if cmd.target_system not in (0, self.sysid):
             self.stats["command_wrong_target"] += 1
             return
-        c, p = cmd.command, cmd.params
+        # Unused params may be NaN (MAVSDK sends ARM_DISARM with param2..7 NaN): read non-finite as 0.
+        c, p = cmd.command, tuple(v if math.isfinite(v) else 0.0 for v in cmd.params)
         ap = self.autopilot
         if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
             result = ap.arm(self.t_s, p[0] >= 0.5, int(p[1]) == 21196, self.vehicle.landed)

@@ -1,0 +1,180 @@
+"""Real processes, real sockets: helpers for the integration tests.
+
+Nothing here sleeps hoping: every wait polls a condition until a deadline.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from companion.link import codec
+from companion.link.codec import Codec, CommandAck, Heartbeat, LocalPosition
+from companion.swarm import _pdeathsig
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_udp_ports(n: int, start: int = 20000, stop: int = 60000) -> int:
+    """The first port of a block of ``n`` consecutive free UDP ports on 127.0.0.1."""
+    base = start + (os.getpid() * 37) % (stop - start - n)
+    for _ in range(200):
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            base = start + (base + n + 7 - start) % (stop - start - n)
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port block")
+
+
+def wait_for(pred: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.02) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(poll_s)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen
+    log_path: Path
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 15.0) -> int:
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+        try:
+            return self.popen.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.popen.kill()
+            self.popen.wait()
+            raise AssertionError(f"{self.name} did not exit within {timeout_s:g} s of signal {sig}")
+
+
+class Procs:
+    """Spawned processes of one test; all are gone when it ends (fixture teardown)."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.all: list[Proc] = []
+
+    def spawn(self, name: str, *args: str) -> Proc:
+        log_path = self.tmp / f"{name}.log"
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        p = subprocess.Popen([sys.executable, *args], cwd=REPO, stdin=subprocess.DEVNULL,
+                             stdout=log_path.open("wb"), stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
+        proc = Proc(name, p, log_path)
+        self.all.append(proc)
+        return proc
+
+    def sim_vehicle(self, sysid: int, offboard_port: int, *extra: str, speedup: float = 1.0, gcs_port: int | None = None) -> Proc:
+        return self.spawn(f"sim-vehicle-{sysid}", "-m", "sim_vehicle", "--sysid", str(sysid),
+                          "--offboard", f"127.0.0.1:{offboard_port}",
+                          "--gcs", f"127.0.0.1:{gcs_port}" if gcs_port else "off", "--speedup", str(speedup), *extra)
+
+    def cleanup(self) -> None:
+        for p in self.all:
+            if p.popen.poll() is None:
+                p.popen.kill()
+                p.popen.wait()
+
+
+def children_alive(pids: list[int]) -> list[int]:
+    alive = []
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                if fh.read().split()[2] != "Z":
+                    alive.append(pid)
+        except FileNotFoundError:
+            pass
+    return alive
+
+
+@dataclass
+class _Seen:
+    heartbeat: Heartbeat | None = None
+    position: LocalPosition | None = None
+    positions: list[LocalPosition] = field(default_factory=list)
+    acks: list[CommandAck] = field(default_factory=list)
+
+
+class Peer:
+    """A UDP MAVLink peer run in a thread: the GCS, or a hand-driven offboard client.
+
+    Bound to 127.0.0.1:port, it records what arrives per sysid and can send
+    to whoever last talked to it.
+    """
+
+    def __init__(self, port: int, sysid: int = 255, compid: int = 190) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.1)
+        self.codec = Codec(sysid, compid)
+        self.seen: dict[int, _Seen] = {}
+        self.peer: tuple[str, int] | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            with self._lock:
+                self.peer = addr
+                for m in self.codec.decode(data):
+                    if isinstance(m, Heartbeat) and m.mav_type != codec.M.MAV_TYPE_ONBOARD_CONTROLLER:
+                        self.seen.setdefault(m.sysid, _Seen()).heartbeat = m
+                    elif isinstance(m, LocalPosition):
+                        s = self.seen.setdefault(m.sysid, _Seen())
+                        s.position = m
+                        s.positions.append(m)
+                    elif isinstance(m, CommandAck):
+                        self.seen.setdefault(m.sysid, _Seen()).acks.append(m)
+
+    def get(self, sysid: int) -> _Seen:
+        with self._lock:
+            return self.seen.setdefault(sysid, _Seen())
+
+    def mode(self, sysid: int) -> str | None:
+        hb = self.get(sysid).heartbeat
+        return None if hb is None else codec.px4_mode_name(hb.custom_mode)
+
+    def armed(self, sysid: int) -> bool:
+        hb = self.get(sysid).heartbeat
+        return bool(hb and hb.armed)
+
+    def send(self, frame: bytes) -> None:
+        assert self.peer is not None, "nobody has talked to this peer yet"
+        self.sock.sendto(frame, self.peer)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.sock.close()

@@ -1,0 +1,134 @@
+"""The daemon against the emulated vehicle: separate processes, real UDP, real MAVLink."""
+
+import math
+import os
+import time
+
+import pytest
+import yaml
+
+from companion.link import codec
+from companion.link.codec import M, Codec, Heartbeat, PositionTarget
+from tests.integration.harness import REPO, Peer, free_udp_ports, wait_for
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def daemon_config(tmp_path, url, bus_port, **vehicle):
+    cfg = {
+        "vehicle": {"url": url, **vehicle},
+        "team": {"port": bus_port},
+        "model": str(REPO / "configs" / "qball.yaml"),
+        "control": str(REPO / "configs" / "control.yaml"),
+        "status_interval_s": 1.0,
+    }
+    p = tmp_path / "companion.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+def test_encircles_then_sigterm_exits_0_and_leaves_the_vehicle_holding(procs, tmp_path):
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)
+    tlog = tmp_path / "flight.tlog"
+    try:
+        procs.sim_vehicle(1, vport, "--start=2.0,0.0", gcs_port=gcs_port)
+        d = procs.spawn("companion-1", "-m", "companion", "--sysid", "1",
+                        "--config", str(daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port)), "--tlog", str(tlog))
+        wait_for(lambda: "phase climb -> encircle" in d.log(), 40, "the daemon to engage")
+        p0 = gcs.get(1).position
+        wait_for(lambda: abs(math.atan2(gcs.get(1).position.east_m, gcs.get(1).position.north_m) - math.atan2(p0.east_m, p0.north_m)) > 0.15,
+                 20, "the vehicle to circle")
+        assert gcs.mode(1) == "OFFBOARD" and gcs.armed(1)
+        assert abs(gcs.get(1).position.down_m + 2.0) < 0.2
+        for phase in ("wait_vehicle -> wait_position", "prestream", "request_offboard -> arm", "arm -> climb"):
+            assert phase in d.log()
+        assert "confirmed by heartbeat" in d.log()
+
+        assert d.stop() == 0
+        assert "vehicle holding in AUTO.LOITER" in d.log()
+        wait_for(lambda: gcs.mode(1) == "AUTO.LOITER", 5, "AUTO.LOITER in HEARTBEAT")
+        hold = gcs.get(1).position
+        n0 = len(gcs.get(1).positions)
+        wait_for(lambda: len(gcs.get(1).positions) >= n0 + 100, 10, "2 s more telemetry")
+        after = gcs.get(1).positions[-1]
+        # it holds: still armed, at altitude, within the overshoot of a stop from 0.3 m/s
+        assert gcs.armed(1) and abs(after.down_m + 2.0) < 0.2
+        assert math.hypot(after.north_m - hold.north_m, after.east_m - hold.east_m) < 0.15
+        assert math.hypot(after.vn_m_s, after.ve_m_s) < 0.1
+    finally:
+        gcs.close()
+
+    # The tlog is standard: pymavlink reads both directions of the vehicle link.
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="common")
+    kinds = set()
+    while (m := mlog.recv_match()) is not None:
+        kinds.add((m.get_type(), m.get_srcComponent()))
+    assert ("SET_POSITION_TARGET_LOCAL_NED", 191) in kinds  # sent by the daemon
+    assert ("HEARTBEAT", 191) in kinds
+    assert ("LOCAL_POSITION_NED", 1) in kinds  # received from the vehicle
+    assert ("COMMAND_ACK", 1) in kinds
+
+
+def test_steptest_and_identify_recover_the_emulators_model(procs, tmp_path):
+    true = {"north": (1.6, 2.2, 2.0), "east": (0.9, 0.8, 0.8)}  # deliberately not the default model
+    sim_cfg = tmp_path / "sim.yaml"
+    sim_cfg.write_text(yaml.safe_dump({"sim_vehicle": {"model": {
+        ax: {"a1_per_s": a1, "a0_per_s2": a0, "b_per_s2": b} for ax, (a1, a0, b) in true.items()}}}))
+    base = free_udp_ports(2)
+    vport, bus_port = base, base + 1
+    procs.sim_vehicle(4, vport, "--config", str(sim_cfg), speedup=4.0)
+    cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port)
+    for axis in ("north", "east"):
+        tlog = tmp_path / f"step-{axis}.tlog"
+        st = procs.spawn(f"steptest-{axis}", "-m", "companion", "steptest", "--sysid", "4", "--axis", axis,
+                         "--step-m", "1", "--tlog", str(tlog), "--config", str(cfg), "--after-s", "12")
+        assert st.popen.wait(timeout=90) == 0, st.log()
+        out = tmp_path / f"model-{axis}.yaml"
+        idf = procs.spawn(f"identify-{axis}", "-m", "companion", "identify", str(tlog),
+                          "--base", str(REPO / "configs" / "qball.yaml"), "-o", str(out))
+        assert idf.popen.wait(timeout=60) == 0, idf.log()
+        got = yaml.safe_load(out.read_text())["model"][axis]
+        for key, want in zip(("a1_per_s", "a0_per_s2", "b_per_s2"), true[axis]):
+            assert got[key] == pytest.approx(want, rel=0.05), (axis, key, got)
+
+
+def test_serial_link_over_a_real_pty(procs, tmp_path):
+    """The daemon on `serial:` speaks the same MAVLink through a tty (the test plays the autopilot)."""
+    master, slave = os.openpty()
+    os.set_blocking(master, False)
+    dev = os.ttyname(slave)
+    bus_port = free_udp_ports(1)
+    vehicle = Codec(9, 1)
+    d = procs.spawn("companion-9", "-m", "companion", "--sysid", "9",
+                    "--config", str(daemon_config(tmp_path, f"serial:{dev}:921600", bus_port)))
+    got: list = []
+    rx = Codec(250, 1)
+    t_ms = 0
+    deadline = time.monotonic() + 30
+    loiter = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
+    try:
+        while time.monotonic() < deadline and not any(isinstance(m, PositionTarget) for m in got):
+            t_ms += 20
+            frames = vehicle.local_position(t_ms, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+            if t_ms % 1000 == 0 or t_ms == 20:
+                frames += vehicle.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, loiter, M.MAV_STATE_STANDBY)
+            os.write(master, frames)
+            try:
+                got += rx.decode_stream(os.read(master, 65536))
+            except BlockingIOError:
+                pass
+            time.sleep(0.02)  # the emulated 50 Hz telemetry stream
+        hb = [m for m in got if isinstance(m, Heartbeat)]
+        sp = [m for m in got if isinstance(m, PositionTarget)]
+        assert hb and hb[0].mav_type == M.MAV_TYPE_ONBOARD_CONTROLLER and hb[0].compid == 191
+        assert sp and sp[0].target_system == 9 and (sp[0].north_m, sp[0].east_m) == pytest.approx((1.0, 1.0))
+        assert sp[0].type_mask == codec.TYPE_MASK_POSITION and sp[0].frame == codec.MAV_FRAME_LOCAL_NED
+        assert d.stop() == 0
+    finally:
+        os.close(master)
+        os.close(slave)
