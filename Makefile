@@ -1,5 +1,5 @@
 # Two commands for a newcomer (only Python >= 3.11 and the package index needed):
-#   make demo   set up .venv and run the main job (simulated team encircling a target)
+#   make demo   set up .venv and run the main job: emulated vehicles + daemons encircling a target
 #   make test   set up .venv and run the test suite
 PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
 	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' && { echo $$p; break; }; done)
@@ -9,7 +9,7 @@ OUT ?= out
 export OPENBLAS_NUM_THREADS := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench setup clean
+.PHONY: demo simulate test bench setup clean
 
 setup: $(VENV)/.installed
 
@@ -21,7 +21,10 @@ $(VENV)/.installed: pyproject.toml
 	@touch $@
 
 demo: setup
-	$(BIN)/companion simulate configs/scenarios/case2.yaml --plot $(OUT)/case2.png --csv $(OUT)/case2.csv
+	$(BIN)/companion swarm configs/scenarios/case2.yaml --speedup 4 --plot $(OUT)/case2.png --csv $(OUT)/case2.csv
+
+simulate: setup
+	$(BIN)/companion simulate configs/scenarios/case2.yaml --plot $(OUT)/case2-sim.png --csv $(OUT)/case2-sim.csv
 
 test: setup
 	$(BIN)/python -m pytest

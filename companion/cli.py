@@ -202,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     w = sub.add_parser("swarm", help="run a scenario as separate sim-vehicle + companion processes over MAVLink/UDP")
     w.add_argument("scenario", type=Path)
-    w.add_argument("--speedup", type=float, default=3.0, help="emulator clock rate relative to wall time (default 3)")
+    w.add_argument("--speedup", type=float, default=4.0, help="emulator clock rate relative to wall time (default 4)")
     w.add_argument("--duration-s", type=float, default=None, help="override the scenario's duration (after engagement)")
     w.add_argument("--csv", type=Path, default=None)
     w.add_argument("--plot", type=Path, default=None)

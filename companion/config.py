@@ -50,31 +50,31 @@ class ConfigError(Exception):
 
 # Range rules per (dataclass, field): (min, min_inclusive, max, max_inclusive).
 _Rule = tuple[float | None, bool, float | None, bool]
-_POSITIVE: _Rule = (0.0, False, None, False)
-_NONNEG: _Rule = (0.0, True, None, False)
-_RULES: dict[tuple[type, str], _Rule] = {
-    (AxisModel, "a1_per_s"): _POSITIVE,
-    (AxisModel, "a0_per_s2"): _POSITIVE,
-    (AxisModel, "b_per_s2"): _POSITIVE,
+POSITIVE: _Rule = (0.0, False, None, False)
+NONNEG: _Rule = (0.0, True, None, False)
+RANGE_RULES: dict[tuple[type, str], _Rule] = {
+    (AxisModel, "a1_per_s"): POSITIVE,
+    (AxisModel, "a0_per_s2"): POSITIVE,
+    (AxisModel, "b_per_s2"): POSITIVE,
     (MpcSettings, "dt_s"): (0.0, False, 1.0, True),
     (MpcSettings, "horizon"): (1, True, 100, True),
     (MpcSettings, "control_horizon"): (1, True, 100, True),
-    (MpcLimits, "u_radial_m_s2"): _POSITIVE,
-    (MpcLimits, "u_angular_rad_s2"): _POSITIVE,
-    (MpcLimits, "radial_speed_m_s"): _POSITIVE,
-    (SolverSettings, "eps_abs"): _POSITIVE,
-    (SolverSettings, "eps_rel"): _NONNEG,
+    (MpcLimits, "u_radial_m_s2"): POSITIVE,
+    (MpcLimits, "u_angular_rad_s2"): POSITIVE,
+    (MpcLimits, "radial_speed_m_s"): POSITIVE,
+    (SolverSettings, "eps_abs"): POSITIVE,
+    (SolverSettings, "eps_rel"): NONNEG,
     (SolverSettings, "max_iter"): (1, True, None, False),
-    (ControllerSettings, "formation_gain"): _NONNEG,
-    (ControllerSettings, "min_radius_m"): _POSITIVE,
-    (ControllerSettings, "max_extrapolation_s"): _NONNEG,
-    (Mission, "radius_m"): _POSITIVE,
-    (Disturbance, "gust_std_m_s2"): _NONNEG,
-    (Disturbance, "gust_tau_s"): _POSITIVE,
-    (Disturbance, "noise_std_m_s2"): _NONNEG,
+    (ControllerSettings, "formation_gain"): NONNEG,
+    (ControllerSettings, "min_radius_m"): POSITIVE,
+    (ControllerSettings, "max_extrapolation_s"): NONNEG,
+    (Mission, "radius_m"): POSITIVE,
+    (Disturbance, "gust_std_m_s2"): NONNEG,
+    (Disturbance, "gust_tau_s"): POSITIVE,
+    (Disturbance, "noise_std_m_s2"): NONNEG,
 }
 for _name in MpcWeights.__dataclass_fields__:
-    _RULES[(MpcWeights, _name)] = _NONNEG
+    RANGE_RULES[(MpcWeights, _name)] = NONNEG
 
 
 def _describe_rule(kind: str, rule: _Rule) -> str:
@@ -127,7 +127,7 @@ def build(cls: type, data: Any, file: str | Path, key: str = "") -> Any:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise ConfigError(file, sub, f"missing required key ({_type_name(hints[name])})")
             continue
-        kwargs[name] = _value(hints[name], data[name], file, sub, _RULES.get((cls, name)))
+        kwargs[name] = _value(hints[name], data[name], file, sub, RANGE_RULES.get((cls, name)))
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:
@@ -214,7 +214,7 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(path, "", f"invalid YAML{where}: {problem}") from None
 
 
-def _only_section(data: Any, path: Path, section: str) -> Any:
+def only_section(data: Any, path: Path, section: str) -> Any:
     if not isinstance(data, dict):
         raise ConfigError(path, "(top level)", f"expected a mapping with key '{section}', got {_got(data)}")
     extra = [k for k in data if k != section]
@@ -225,12 +225,12 @@ def _only_section(data: Any, path: Path, section: str) -> Any:
     return data[section]
 
 
-def _section(value: Any, base: Path, file: Path, key: str, cls: type, section: str) -> Any:
+def section_or_file(value: Any, base: Path, file: Path, key: str, cls: type, section: str) -> Any:
     """A section given inline (mapping) or as a path to a file holding ``section:``."""
     if isinstance(value, str):
         ref = (base.parent / value) if not Path(value).is_absolute() else Path(value)
         try:
-            return build(cls, _only_section(read_yaml(ref), ref, section), ref, section)
+            return build(cls, only_section(read_yaml(ref), ref, section), ref, section)
         except ConfigError as exc:
             if exc.message == "file not found" and exc.file == str(ref):
                 raise ConfigError(file, key, f"file not found: {ref}") from None
@@ -241,12 +241,12 @@ def _section(value: Any, base: Path, file: Path, key: str, cls: type, section: s
 def load_model(path: str | Path) -> VehicleModel:
     """A model file: ``model: {north: {a1_per_s, a0_per_s2, b_per_s2}, east: {...}}``."""
     path = Path(path)
-    return build(VehicleModel, _only_section(read_yaml(path), path, "model"), path, "model")
+    return build(VehicleModel, only_section(read_yaml(path), path, "model"), path, "model")
 
 
 def load_control(path: str | Path) -> ControllerSettings:
     path = Path(path)
-    return build(ControllerSettings, _only_section(read_yaml(path), path, "control"), path, "control")
+    return build(ControllerSettings, only_section(read_yaml(path), path, "control"), path, "control")
 
 
 def model_to_yaml(model: VehicleModel, header: str = "") -> str:
@@ -365,15 +365,15 @@ class Scenario:
     source: str
 
 
-_RULES.update(
+RANGE_RULES.update(
     {
-        (_ScenarioFile, "duration_s"): _POSITIVE,
+        (_ScenarioFile, "duration_s"): POSITIVE,
         (VehicleSpec, "sysid"): (1, True, 255, True),
-        (TeamSettings, "share_delay_s"): _NONNEG,
-        (Requirements, "after_s"): _NONNEG,
-        (Requirements, "radius_tol_m"): _POSITIVE,
-        (Requirements, "rate_tol_rad_s"): _POSITIVE,
-        (Requirements, "gap_tol_rad"): _POSITIVE,
+        (TeamSettings, "share_delay_s"): NONNEG,
+        (Requirements, "after_s"): NONNEG,
+        (Requirements, "radius_tol_m"): POSITIVE,
+        (Requirements, "rate_tol_rad_s"): POSITIVE,
+        (Requirements, "gap_tol_rad"): POSITIVE,
     }
 )
 
@@ -395,9 +395,9 @@ def load_scenario(path: str | Path) -> Scenario:
         after = getattr(raw, key).after_s
         if after >= raw.duration_s:
             raise ConfigError(path, f"{key}.after_s", f"expected a time before duration_s ({raw.duration_s:g} s), got {after:g}")
-    model = _section(raw.model if raw.model is not None else DEFAULT_MODEL, path, path, "model", VehicleModel, "model")
-    plant = model if raw.plant_model is None else _section(raw.plant_model, path, path, "plant_model", VehicleModel, "model")
-    control = _section(raw.control if raw.control is not None else DEFAULT_CONTROL, path, path, "control", ControllerSettings, "control")
+    model = section_or_file(raw.model if raw.model is not None else DEFAULT_MODEL, path, path, "model", VehicleModel, "model")
+    plant = model if raw.plant_model is None else section_or_file(raw.plant_model, path, path, "plant_model", VehicleModel, "model")
+    control = section_or_file(raw.control if raw.control is not None else DEFAULT_CONTROL, path, path, "control", ControllerSettings, "control")
     return Scenario(
         name=raw.name,
         description=raw.description,
@@ -417,48 +417,8 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 # ---------------------------------------------------------------------------
-# The emulated vehicle (sim-vehicle)
+# Addresses
 # ---------------------------------------------------------------------------
-
-from sim_vehicle.autopilot import OffboardRules  # noqa: E402
-from sim_vehicle.dynamics import AltitudeModel  # noqa: E402
-from sim_vehicle.server import SimVehicleSettings  # noqa: E402
-
-
-@dataclass(frozen=True)
-class _SimVehicleFile:
-    model: Any = None
-    offboard_remote: str = "127.0.0.1:{offboard_port}"
-    gcs_remote: str | None = "127.0.0.1:14550"
-    physics_rate_hz: float = 100.0
-    position_rate_hz: float = 50.0
-    heartbeat_rate_hz: float = 1.0
-    altitude: AltitudeModel = field(default_factory=AltitudeModel)
-    disturbance: Disturbance = field(default_factory=Disturbance)
-    offboard: OffboardRules = field(default_factory=OffboardRules)
-
-
-@dataclass(frozen=True)
-class SimVehicleConfig:
-    model: VehicleModel
-    settings: SimVehicleSettings
-    offboard_remote: str  # HOST:PORT, "{offboard_port}" = 14540 + sysid - 1
-    gcs_remote: str | None
-    source: str
-
-
-_RULES.update(
-    {
-        (_SimVehicleFile, "physics_rate_hz"): (1.0, True, 10000.0, True),
-        (_SimVehicleFile, "position_rate_hz"): (0.1, True, 1000.0, True),
-        (_SimVehicleFile, "heartbeat_rate_hz"): (0.1, True, 100.0, True),
-        (AltitudeModel, "time_constant_s"): _POSITIVE,
-        (AltitudeModel, "max_rate_m_s"): _POSITIVE,
-        (OffboardRules, "min_stream_rate_hz"): _POSITIVE,
-        (OffboardRules, "min_stream_duration_s"): _NONNEG,
-        (OffboardRules, "loss_timeout_s"): _POSITIVE,
-    }
-)
 
 
 def offboard_port(sysid: int, base: int = 14540) -> int:
@@ -478,21 +438,6 @@ def parse_host_port(text: str, file: str | Path, key: str) -> tuple[str, int]:
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ConfigError(file, key, f"expected HOST:PORT, got {text!r}")
     return host, int(port)
-
-
-def load_sim_vehicle(path: str | Path) -> SimVehicleConfig:
-    path = Path(path)
-    raw = build(_SimVehicleFile, _only_section(read_yaml(path), path, "sim_vehicle"), path, "sim_vehicle")
-    model = _section(raw.model if raw.model is not None else "qball.yaml", path, path, "sim_vehicle.model", VehicleModel, "model")
-    settings = SimVehicleSettings(
-        physics_rate_hz=raw.physics_rate_hz,
-        position_rate_hz=raw.position_rate_hz,
-        heartbeat_rate_hz=raw.heartbeat_rate_hz,
-        altitude=raw.altitude,
-        disturbance=raw.disturbance,
-        offboard=raw.offboard,
-    )
-    return SimVehicleConfig(model, settings, raw.offboard_remote, raw.gcs_remote, str(path))
 
 
 # ---------------------------------------------------------------------------
@@ -547,7 +492,7 @@ class CompanionConfig:
     source: str
 
 
-_RULES.update(
+RANGE_RULES.update(
     {
         (VehicleLinkSettings, "altitude_m"): (0.0, False, 500.0, True),
         (VehicleLinkSettings, "setpoint_rate_hz"): (2.5, True, 200.0, True),
@@ -555,12 +500,12 @@ _RULES.update(
         (VehicleLinkSettings, "prestream_s"): (1.0, True, 60.0, True),
         (VehicleLinkSettings, "command_retries"): (1, True, 1000, True),
         (VehicleLinkSettings, "command_retry_interval_s"): (0.05, True, 60.0, True),
-        (VehicleLinkSettings, "climb_tolerance_m"): _POSITIVE,
-        (VehicleLinkSettings, "climb_timeout_s"): _POSITIVE,
-        (VehicleLinkSettings, "max_setpoint_offset_m"): _POSITIVE,
+        (VehicleLinkSettings, "climb_tolerance_m"): POSITIVE,
+        (VehicleLinkSettings, "climb_timeout_s"): POSITIVE,
+        (VehicleLinkSettings, "max_setpoint_offset_m"): POSITIVE,
         (TeamBusSettings, "port"): (1, True, 65535, True),
-        (TeamBusSettings, "stale_after_s"): _POSITIVE,
-        (_CompanionFile, "status_interval_s"): _POSITIVE,
+        (TeamBusSettings, "stale_after_s"): POSITIVE,
+        (_CompanionFile, "status_interval_s"): POSITIVE,
     }
 )
 
@@ -577,6 +522,6 @@ def load_companion(path: str | Path) -> CompanionConfig:
         parse_url(raw.vehicle.url.replace("{offboard_port}", "14540").replace("{sysid}", "1"))
     except LinkError as exc:
         raise ConfigError(path, "vehicle.url", str(exc)) from None
-    model = _section(raw.model if raw.model is not None else "qball.yaml", path, path, "model", VehicleModel, "model")
-    control = _section(raw.control if raw.control is not None else "control.yaml", path, path, "control", ControllerSettings, "control")
+    model = section_or_file(raw.model if raw.model is not None else "qball.yaml", path, path, "model", VehicleModel, "model")
+    control = section_or_file(raw.control if raw.control is not None else "control.yaml", path, path, "control", ControllerSettings, "control")
     return CompanionConfig(raw.vehicle, raw.team, raw.mission, model, control, raw.status_interval_s, str(path))

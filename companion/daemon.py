@@ -27,6 +27,7 @@ import enum
 import json
 import logging
 import math
+import os
 import sys
 import time
 from collections import Counter
@@ -66,6 +67,16 @@ class _Stop(Exception):
     """The stop event fired while waiting."""
 
 
+def process_age_s() -> float:
+    """Seconds since this process started (from /proc: imports and config loading included)."""
+    try:
+        with open("/proc/self/stat") as fh:
+            start_ticks = int(fh.read().rsplit(")", 1)[1].split()[19])
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
 class Daemon:
     def __init__(self, sysid: int, cfg: CompanionConfig, tlog_path: str | None = None, join_team: bool = True) -> None:
         self.sysid = sysid
@@ -88,16 +99,20 @@ class Daemon:
         self.heartbeat: Heartbeat | None = None
         self.position: LocalPosition | None = None
         self.vehicle_time_s: float | None = None
+        self.vehicle_time_ms: int | None = None  # exact, for deadlines and stamps
         self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m
         self.last_output = None
-        self._next_control_s = -math.inf
-        self._next_stream_s = -math.inf
+        # Deadlines in integer vehicle milliseconds: no float drift against time_boot_ms.
+        self.dt_ms = int(round(self.dt_s * 1000))
+        self.stream_ms = int(round(self.stream_interval_s * 1000))
+        self._next_control_ms: int | None = None
+        self._next_stream_ms: int | None = None
         self._changed = asyncio.Event()
         self._engaged_at_wall: float | None = None
         self.stats: Counter[str] = Counter()
-        self.tick_us_max = 0.0
+        self.tick_cpu_us_max = 0.0  # CPU time of the slowest control tick (preemption excluded)
         self.first_setpoint_wall_s: float | None = None
-        self._start_wall = time.monotonic()
+        self._heartbeat_requested_wall = -math.inf
         self.acks: dict[int, int] = {}
 
     # -- sending -------------------------------------------------------------
@@ -116,11 +131,11 @@ class Daemon:
         if self.setpoint is None or self.vehicle_time_s is None:
             return
         n, e, d = self.setpoint
-        self._send(self.codec.position_target(int(self.vehicle_time_s * 1000), self.sysid, codec.MAV_COMP_ID_AUTOPILOT1, n, e, d))
+        self._send(self.codec.position_target(self.vehicle_time_ms, self.sysid, codec.MAV_COMP_ID_AUTOPILOT1, n, e, d))
         self.stats["setpoints_sent"] += 1
         if self.first_setpoint_wall_s is None:
-            self.first_setpoint_wall_s = time.monotonic() - self._start_wall
-            log.info("first setpoint sent %.2f s after start", self.first_setpoint_wall_s)
+            self.first_setpoint_wall_s = process_age_s()
+            log.info("first setpoint sent %.2f s after the process started", self.first_setpoint_wall_s)
 
     # -- receiving -----------------------------------------------------------
 
@@ -153,22 +168,36 @@ class Daemon:
         if pos.sysid != self.sysid:
             self.stats["position_other_sysid"] += 1
             return
-        t = pos.time_boot_ms / 1000.0
-        if self.vehicle_time_s is not None:
-            if t < self.vehicle_time_s - 1.0:
-                log.warning("vehicle clock went back %.1f s -> %.1f s: vehicle rebooted?", self.vehicle_time_s, t)
-                self._next_control_s = self._next_stream_s = -math.inf
-            elif t <= self.vehicle_time_s:
+        t_ms = pos.time_boot_ms
+        if self.vehicle_time_ms is not None:
+            if t_ms < self.vehicle_time_ms - 1000:
+                log.warning("vehicle clock went back %.1f s -> %.1f s: vehicle rebooted?", self.vehicle_time_ms / 1000, t_ms / 1000)
+                self._next_control_ms = self._next_stream_ms = None
+            elif t_ms <= self.vehicle_time_ms:
                 self.stats["position_out_of_order"] += 1
                 return
         self.position = pos
-        self.vehicle_time_s = t
+        self.vehicle_time_ms = t_ms
+        self.vehicle_time_s = t_ms / 1000.0
         self._changed.set()
-        if t >= self._next_control_s:
-            self._control_tick(t, pos)
-        if t >= self._next_stream_s:
-            self._next_stream_s = self._next_stream_s + self.stream_interval_s if t - self._next_stream_s < self.stream_interval_s else t + self.stream_interval_s
+        if self.heartbeat is None:
+            self._request_heartbeat()
+        if self._next_control_ms is None or t_ms >= self._next_control_ms:
+            self._control_tick(t_ms, pos)
+        if self._next_stream_ms is None or t_ms >= self._next_stream_ms:
+            nxt = self._next_stream_ms
+            self._next_stream_ms = nxt + self.stream_ms if nxt is not None and t_ms - nxt < self.stream_ms else t_ms + self.stream_ms
             self._send_setpoint()
+
+    def _request_heartbeat(self) -> None:
+        """Telemetry but no HEARTBEAT yet (its first one went out before we listened): ask, at most 1/s.
+
+        MAV_CMD_REQUEST_MESSAGE is common to every autopilot; no mode number is involved.
+        """
+        now = time.monotonic()
+        if now - self._heartbeat_requested_wall >= 1.0:
+            self._heartbeat_requested_wall = now
+            self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT)
 
     def _on_bus_data(self, data: bytes, stream: bool) -> None:
         for msg in self.bus_codec.decode(data):
@@ -180,12 +209,14 @@ class Daemon:
 
     # -- control ---------------------------------------------------------------
 
-    def _control_tick(self, t: float, pos: LocalPosition) -> None:
-        t0 = time.perf_counter()
-        late = t - self._next_control_s
-        if math.isfinite(late) and late > 0.5 * self.dt_s:
-            self.stats["missed_deadlines"] += max(1, int(late // self.dt_s))
-        self._next_control_s = self._next_control_s + self.dt_s if math.isfinite(late) and late < self.dt_s else t + self.dt_s
+    def _control_tick(self, t_ms: int, pos: LocalPosition) -> None:
+        cpu0 = time.thread_time_ns()
+        nxt = self._next_control_ms
+        late_ms = None if nxt is None else t_ms - nxt
+        if late_ms is not None and late_ms > self.dt_ms // 2:
+            self.stats["missed_deadlines"] += max(1, late_ms // self.dt_ms)
+        self._next_control_ms = nxt + self.dt_ms if late_ms is not None and late_ms < self.dt_ms else t_ms + self.dt_ms
+        t = t_ms / 1000.0
         self.stats["control_ticks"] += 1
         own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)
         tgt = self.cfg.mission.target
@@ -195,7 +226,7 @@ class Daemon:
         except SingularPolarState:
             p = None
         if p is not None and self.bus is not None:
-            self.bus.send(self.bus_codec.team_share(self.cfg.team.name, int(t * 1e6), p.angle_rad, p.rate_rad_s, p.radius_m))
+            self.bus.send(self.bus_codec.team_share(self.cfg.team.name, t_ms * 1000, p.angle_rad, p.rate_rad_s, p.radius_m))
         mates = self.team.fresh(t)
         if self.phase is Phase.ENCIRCLE:
             try:
@@ -207,8 +238,7 @@ class Daemon:
                 return
             self.last_output = out
             self.setpoint = (*self._bounded(pos, out.setpoint_north_m, out.setpoint_east_m), -self.cfg.vehicle.altitude_m)
-        dt_us = (time.perf_counter() - t0) * 1e6
-        self.tick_us_max = max(self.tick_us_max, dt_us)
+        self.tick_cpu_us_max = max(self.tick_cpu_us_max, (time.thread_time_ns() - cpu0) / 1000.0)
 
     def _bounded(self, pos: LocalPosition, n: float, e: float) -> tuple[float, float]:
         """Clip a setpoint to ``max_setpoint_offset_m`` from the vehicle (a guard, counted)."""
@@ -409,7 +439,7 @@ class Daemon:
             "vehicle_rx_errors": dict(self.codec.rx_errors),
             "bus_rx_errors": dict(self.bus_codec.rx_errors),
             "controller_events": dict(self.controller.events),
-            "tick_us_max": round(self.tick_us_max, 1),
+            "tick_cpu_us_max": round(self.tick_cpu_us_max, 1),
             "first_setpoint_s": None if self.first_setpoint_wall_s is None else round(self.first_setpoint_wall_s, 3),
         }
 

@@ -45,7 +45,7 @@ ENGAGE_TIMEOUT_S = 60.0  # emulator seconds for every vehicle to be up, in OFFBO
 
 @dataclass
 class SwarmOptions:
-    speedup: float = 3.0
+    speedup: float = 4.0
     duration_s: float | None = None
     base_port: int = 14540
     gcs_port: int | None = None  # default 14550, or past the offboard range for > 10 vehicles
@@ -163,13 +163,15 @@ class Swarm:
 
     def start(self, cpaths: dict[int, Path], spath: Path) -> None:
         sc, o = self.sc, self.opts
+        world = o.log_dir / "world.clock"
+        world.unlink(missing_ok=True)
         for idx, v in enumerate(sc.vehicles):
             n, e = v.start.position(sc.mission.target)
             port = offboard_port(v.sysid, o.base_port)
             self._spawn(f"sim-vehicle-{v.sysid}", [
                 sys.executable, "-m", "sim_vehicle", "--sysid", str(v.sysid), "--config", str(spath),
                 f"--start={n!r},{e!r}", "--speedup", repr(o.speedup), "--seed", str(sc.seed * 1000 + idx),
-                "--offboard", f"127.0.0.1:{port}", "--gcs", f"127.0.0.1:{self.gcs_port}",
+                "--offboard", f"127.0.0.1:{port}", "--gcs", f"127.0.0.1:{self.gcs_port}", "--world", str(world),
             ])
         for v in sc.vehicles:
             self._spawn(f"companion-{v.sysid}", [

@@ -1,7 +1,7 @@
 """The ``sim-vehicle`` command.
 
     sim-vehicle --sysid N [--config PATH] [--start NORTH_M,EAST_M] [--speedup K] [--seed S]
-                [--offboard HOST:PORT] [--gcs HOST:PORT|off]
+                [--offboard HOST:PORT] [--gcs HOST:PORT|off] [--world FILE]
     sim-vehicle --step-response [--config PATH] [--step-m 1] [--csv PATH]
 
 The first runs one emulated Qball as a PX4-like MAVLink vehicle until
@@ -70,7 +70,8 @@ async def _serve(server) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from companion.config import ConfigError, expand_address, load_model, load_sim_vehicle, parse_host_port
+    from companion.config import ConfigError, expand_address, load_model, parse_host_port
+    from sim_vehicle.config import load_sim_vehicle
 
     p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4.")
     p.add_argument("--sysid", type=int, help="MAVLink system id (1-255)")
@@ -80,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the disturbance noise")
     p.add_argument("--offboard", default=None, help="offboard endpoint HOST:PORT (default from the config: 127.0.0.1:14540+N-1)")
     p.add_argument("--gcs", default=None, help="ground-station endpoint HOST:PORT, or 'off'")
+    p.add_argument("--world", default=None, help="shared world-clock file: emulators of one swarm keep one clock (see server.WorldClock)")
     p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
     p.add_argument("--step-m", type=float, default=1.0)
     p.add_argument("--csv", type=Path, default=None, help="with --step-response: write t_s,axis,setpoint_m,position_m")
@@ -114,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     from sim_vehicle.server import Endpoints, SimVehicleServer
 
     server = SimVehicleServer(args.sysid, cfg.model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
-                              cfg.settings, args.speedup, args.seed)
+                              cfg.settings, args.speedup, args.seed, world=args.world)
     asyncio.run(_serve(server))
     return 0
 

@@ -16,7 +16,11 @@ import asyncio
 import json
 import logging
 import math
+import mmap
+import os
+import struct
 import sys
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -39,6 +43,51 @@ class SimVehicleSettings:
     altitude: AltitudeModel = field(default_factory=AltitudeModel)
     disturbance: Disturbance = field(default_factory=Disturbance)
     offboard: OffboardRules = field(default_factory=OffboardRules)
+
+
+class WorldClock:
+    """Emulators of one swarm share one clock: nobody runs ahead of the slowest.
+
+    A small file, mapped by every emulator, holds per sysid (t_s, wall_update).
+    An emulator steps only while it is at most ``max_lead_s`` ahead of the
+    slowest emulator that is alive (updated within ``alive_s`` of wall time).
+    When one process is not scheduled for a while (a host stall), the whole
+    emulated world waits for it instead of leaving it behind: the vehicles'
+    relative timing, which the formation reacts to, stays true.
+    """
+
+    SLOT = struct.Struct("dd")
+    SLOTS = 256
+
+    def __init__(self, path: str, sysid: int, max_lead_s: float, alive_s: float = 0.5) -> None:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            size = self.SLOT.size * self.SLOTS
+            if os.fstat(fd).st_size < size:
+                os.ftruncate(fd, size)
+            self._map = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        self.sysid, self.max_lead_s, self.alive_s = sysid, max_lead_s, alive_s
+
+    def publish(self, t_s: float) -> None:
+        self.SLOT.pack_into(self._map, self.sysid * self.SLOT.size, t_s, time.monotonic())
+
+    def limit(self) -> float:
+        """How far this emulator may advance now (inf when alone)."""
+        now = time.monotonic()
+        slowest = math.inf
+        for i in range(1, self.SLOTS):
+            if i == self.sysid:
+                continue
+            t, wall = self.SLOT.unpack_from(self._map, i * self.SLOT.size)
+            if wall > 0.0 and now - wall <= self.alive_s:
+                slowest = min(slowest, t)
+        return slowest + self.max_lead_s
+
+    def close(self) -> None:
+        self.SLOT.pack_into(self._map, self.sysid * self.SLOT.size, 0.0, 0.0)
+        self._map.close()
 
 
 @dataclass(frozen=True)
@@ -68,6 +117,7 @@ class SimVehicleServer:
         settings: SimVehicleSettings = SimVehicleSettings(),
         speedup: float = 1.0,
         seed: int = 0,
+        world: str | None = None,
     ) -> None:
         self.sysid = sysid
         self.settings = settings
@@ -85,7 +135,11 @@ class SimVehicleServer:
         self.stats: Counter[str] = Counter()
         self.max_setpoint_gap_s = 0.0
         self._last_sp_t: float | None = None
-        self.max_catch_up_steps = 5
+        # After a stall, catch up at most this many physics steps at once, then slip.
+        self.max_catch_up_steps = 2
+        dt = 1.0 / settings.physics_rate_hz
+        self.world = WorldClock(world, sysid, self.max_catch_up_steps * dt) if world else None
+        self.world_waits = 0
         self.clock_slip_s = 0.0
         self.clock_slip_armed_s = 0.0
 
@@ -244,6 +298,14 @@ class SimVehicleServer:
                     self.clock_slip_armed_s += slip
                 wall0 = loop.time() - (self.t_s + self.max_catch_up_steps * dt) / self.speedup
                 emu_now = self.t_s + self.max_catch_up_steps * dt
+            if self.world is not None:
+                self.world.publish(self.t_s)
+                limit = self.world.limit()
+                if emu_now > limit:
+                    # a teammate's emulator is behind: wait for it, on our clock too
+                    self.world_waits += 1
+                    wall0 = loop.time() - max(limit, self.t_s) / self.speedup
+                    emu_now = max(limit, self.t_s)
             while self.t_s + dt <= emu_now + 1e-12:
                 self.step(dt)
                 if self.t_s + 1e-9 >= next_hb:
@@ -255,6 +317,8 @@ class SimVehicleServer:
                     self._broadcast(self._position_bytes)
             wake = min(next_pos, next_hb, self.t_s + dt)
             delay = wall0 + wake / self.speedup - loop.time()
+            if self.world is not None:
+                self.world.publish(self.t_s)
             try:
                 async with asyncio.timeout(max(delay, 0.0)):
                     await stop.wait()
@@ -264,6 +328,8 @@ class SimVehicleServer:
     def close(self) -> None:
         for tr in self._transports.values():
             tr.close()
+        if self.world is not None:
+            self.world.close()
 
     def final_stats(self) -> dict:
         return {
@@ -275,6 +341,7 @@ class SimVehicleServer:
             "max_setpoint_gap_s": round(self.max_setpoint_gap_s, 4),
             "clock_slip_s": round(self.clock_slip_s, 4),
             "clock_slip_armed_s": round(self.clock_slip_armed_s, 4),
+            "world_waits": self.world_waits,
             "rx_errors": {k: dict(c.rx_errors) for k, c in self.codecs.items()},
         }
 

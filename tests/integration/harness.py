@@ -42,11 +42,15 @@ def free_udp_ports(n: int, start: int = 20000, stop: int = 60000) -> int:
     raise RuntimeError("no free UDP port block")
 
 
-def wait_for(pred: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.02) -> None:
+def wait_for(pred: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.02, watch: tuple["Proc", ...] = ()) -> None:
+    """Poll ``pred`` until true; fail at the deadline, or at once if a watched process exits."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if pred():
             return
+        for p in watch:
+            if p.popen.poll() is not None:
+                raise AssertionError(f"{p.name} exited ({p.popen.returncode}) while waiting for {what}:\n{p.log()[-3000:]}")
         time.sleep(poll_s)
     raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
 

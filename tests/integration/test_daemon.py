@@ -3,6 +3,7 @@
 import math
 import os
 import time
+import tty
 
 import pytest
 import yaml
@@ -33,10 +34,10 @@ def test_encircles_then_sigterm_exits_0_and_leaves_the_vehicle_holding(procs, tm
     gcs = Peer(gcs_port)
     tlog = tmp_path / "flight.tlog"
     try:
-        procs.sim_vehicle(1, vport, "--start=2.0,0.0", gcs_port=gcs_port)
+        v = procs.sim_vehicle(1, vport, "--start=2.0,0.0", gcs_port=gcs_port)
         d = procs.spawn("companion-1", "-m", "companion", "--sysid", "1",
                         "--config", str(daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port)), "--tlog", str(tlog))
-        wait_for(lambda: "phase climb -> encircle" in d.log(), 40, "the daemon to engage")
+        wait_for(lambda: "phase climb -> encircle" in d.log(), 40, "the daemon to engage", watch=(v, d))
         p0 = gcs.get(1).position
         wait_for(lambda: abs(math.atan2(gcs.get(1).position.east_m, gcs.get(1).position.north_m) - math.atan2(p0.east_m, p0.north_m)) > 0.15,
                  20, "the vehicle to circle")
@@ -100,6 +101,7 @@ def test_steptest_and_identify_recover_the_emulators_model(procs, tmp_path):
 def test_serial_link_over_a_real_pty(procs, tmp_path):
     """The daemon on `serial:` speaks the same MAVLink through a tty (the test plays the autopilot)."""
     master, slave = os.openpty()
+    tty.setraw(slave)  # no echo of our own frames before the daemon opens the tty
     os.set_blocking(master, False)
     dev = os.ttyname(slave)
     bus_port = free_udp_ports(1)
@@ -125,7 +127,8 @@ def test_serial_link_over_a_real_pty(procs, tmp_path):
             time.sleep(0.02)  # the emulated 50 Hz telemetry stream
         hb = [m for m in got if isinstance(m, Heartbeat)]
         sp = [m for m in got if isinstance(m, PositionTarget)]
-        assert hb and hb[0].mav_type == M.MAV_TYPE_ONBOARD_CONTROLLER and hb[0].compid == 191
+        assert hb and all(m.mav_type == M.MAV_TYPE_ONBOARD_CONTROLLER and m.compid == 191 for m in hb)
+        assert not rx.rx_errors, rx.rx_errors
         assert sp and sp[0].target_system == 9 and (sp[0].north_m, sp[0].east_m) == pytest.approx((1.0, 1.0))
         assert sp[0].type_mask == codec.TYPE_MASK_POSITION and sp[0].frame == codec.MAV_FRAME_LOCAL_NED
         assert d.stop() == 0

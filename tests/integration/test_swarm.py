@@ -68,14 +68,14 @@ def judge(name, t, states):
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("name", ["case1", "case2"])
 def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
-    t, states, log = run_swarm(procs, tmp_path, name, speedup=2.0)
+    t, states, log = run_swarm(procs, tmp_path, name, speedup=4.0)
     judge(name, t, states)
     assert "requirements MET" in log
 
 
 @pytest.mark.timeout(400)
 def test_six_vehicles_spread_to_a_sixth_of_the_circle(procs, tmp_path):
-    t, states, _ = run_swarm(procs, tmp_path, "hex6", speedup=2.0, duration_s=90)
+    t, states, _ = run_swarm(procs, tmp_path, "hex6", speedup=4.0)
     series = judge("hex6", t, states)
     assert series.lyapunov[-1] < 0.01 * series.lyapunov[0]
 

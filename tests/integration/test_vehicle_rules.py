@@ -21,7 +21,7 @@ def test_offboard_needs_a_setpoint_stream_and_fails_over_when_it_stops(procs):
     peer = Peer(port)
     try:
         v = procs.sim_vehicle(SYSID, port, "--start=1.0,-1.0")
-        wait_for(lambda: peer.get(SYSID).heartbeat is not None and peer.get(SYSID).position is not None, 20, "vehicle telemetry")
+        wait_for(lambda: peer.get(SYSID).heartbeat is not None and peer.get(SYSID).position is not None, 20, "vehicle telemetry", watch=(v,))
         assert peer.mode(SYSID) == "AUTO.LOITER" and not peer.armed(SYSID)
         pos = peer.get(SYSID).position
         assert (pos.north_m, pos.east_m) == pytest.approx((1.0, -1.0), abs=1e-6)
@@ -82,7 +82,7 @@ def test_unknown_command_gets_unsupported_and_requests_are_answered(procs):
     peer = Peer(port)
     try:
         v = procs.sim_vehicle(SYSID, port)
-        wait_for(lambda: peer.peer is not None and peer.get(SYSID).heartbeat is not None, 20, "vehicle heartbeat")
+        wait_for(lambda: peer.peer is not None and peer.get(SYSID).heartbeat is not None, 20, "vehicle heartbeat", watch=(v,))
         peer.send(peer.codec.command_long(SYSID, 1, M.MAV_CMD_DO_FLIGHTTERMINATION, 1))
         peer.send(peer.codec.command_long(SYSID, 1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
         peer.send(peer.codec.command_long(SYSID + 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1))  # not for this vehicle
