@@ -32,7 +32,7 @@ JSON with latency_ms_p50/p99/max, control_tick_latency_ms_p50/p99/max,
 stream_only_latency_ms_p50/p99/max, echo_baseline_ms_p50/p99,
 added_ms_p50/p99 and control_added_ms_p50/p99 (minus the echo, quantile by
 quantile), machine_noisy, late_sends, latency_ms_p99_without_late_sends,
-encircle_s, samples, control_samples, no_response, daemon_exit, tick_us_max.
+encircle_s, samples, control_samples, no_response, daemon_exit, tick_cpu_us_max.
 A setpoint is matched to its position by time stamp, so one that comes back
 after the next position was sent still counts (with its long round trip);
 ``no_response`` counts positions with no setpoint within 1 s.
@@ -402,7 +402,7 @@ def main() -> int:
     if stats_line:
         s = stats_line["stats"]
         print(f"  daemon: exit {daemon_rc}, control ticks {s.get('control_ticks')}, missed deadlines {s.get('missed_deadlines', 0)}, "
-              f"setpoints {s.get('setpoints_sent')}, tick_us_max {stats_line.get('tick_us_max')}, "
+              f"setpoints {s.get('setpoints_sent')}, tick_cpu_us_max {stats_line.get('tick_cpu_us_max')}, "
               f"first setpoint {stats_line.get('first_setpoint_s')} s, shut down in {stop_s:.2f} s")
     else:
         print(f"  daemon: exit {daemon_rc}, no stats line")
@@ -420,7 +420,7 @@ def main() -> int:
         "machine_noisy": noisy, "late_sends": int(late.sum()), "latency_ms_p99_without_late_sends": r3(clean_s["p99"]),
         "encircle_s": None if encircle_at is None else round(encircle_at, 2),
         "samples": int(ms.size), "control_samples": ctl_s["n"], "no_response": no_resp,
-        "daemon_exit": daemon_rc, "tick_us_max": stats_line.get("tick_us_max") if stats_line else None,
+        "daemon_exit": daemon_rc, "tick_cpu_us_max": stats_line.get("tick_cpu_us_max") if stats_line else None,
     }))
     return 0 if daemon_rc == 0 else 1
 

@@ -23,9 +23,9 @@ Per N it prints
     over daemons), plus the vehicles' and the whole machine's for context;
   * RSS per daemon (MiB; mean and max over daemons; and the peak, VmHWM);
   * time to the first setpoint: the daemon's own ``first_setpoint_s``
-    (measured from the construction of its Daemon object, i.e. *after* the
-    Python imports) and, from outside, spawn -> the daemon's "first setpoint
-    sent" log line (includes interpreter start and imports);
+    (measured from its process start, from /proc, so interpreter start and
+    imports are included) and, from outside, spawn -> the daemon's "first
+    setpoint sent" log line;
 next to the targets: N=20 with < 1 % missed deadlines, RSS <= 80 MB per
 daemon, first setpoint <= 2 s.
 
@@ -400,7 +400,7 @@ def run_n(n: int, args, env: dict, root: Path) -> dict:
         "spawn_to_daemon_ready_s_max": _r(_max(ready_ext)),
         "spawn_to_daemon_ready_s_median": _r(_median(ready_ext)),
         "spawn_to_encircle_s_max": _r(_max(enc_ext)),
-        "tick_us_max": _max([s.get("tick_us_max") for s in dst]),
+        "tick_cpu_us_max": _max([s.get("tick_cpu_us_max") for s in dst]),
         "daemon_exit_codes": sorted({str(p.rc) for p in daemons}),
         "vehicle_exit_codes": sorted({str(p.rc) for p in vehicles}),
         "shutdown_s": round(stop_s, 2),
@@ -441,7 +441,7 @@ def report(r: dict) -> None:
           f"   (incl. interpreter start + imports; target {ok(fe is not None and fe <= TARGETS['first_setpoint_s_max'])})")
     print(f"  spawn -> daemon ready (interpreter + imports + config, sockets open) max {_fmt(r['spawn_to_daemon_ready_s_max'], '.2f')} s, "
           f"median {_fmt(r['spawn_to_daemon_ready_s_median'], '.2f')} s")
-    print(f"  spawn -> encircle max {_fmt(r['spawn_to_encircle_s_max'], '.2f')} s; tick_us_max {r['tick_us_max']}; "
+    print(f"  spawn -> encircle max {_fmt(r['spawn_to_encircle_s_max'], '.2f')} s; tick_cpu_us_max {r['tick_cpu_us_max']}; "
           f"exit codes daemons {','.join(r['daemon_exit_codes'])} vehicles {','.join(r['vehicle_exit_codes'])}; "
           f"shutdown {r['shutdown_s']:.2f} s", flush=True)
 

@@ -29,7 +29,7 @@ def main() -> None:
         if r.returncode != 0:
             sys.exit(f"simulate failed: {r.stdout}{r.stderr}")
     from companion import simulate
-    from companion.config import load_scenario
+    from companion.scenario import load_scenario
 
     sc = load_scenario(scenario)
     loops = []

@@ -63,7 +63,7 @@ def _run_daemon(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from companion import report, simulate
-    from companion.config import load_scenario
+    from companion.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     if args.duration_s is not None and not args.duration_s > 0:
@@ -92,7 +92,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_swarm(args: argparse.Namespace) -> int:
     from companion import swarm
-    from companion.config import load_scenario
+    from companion.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     if not args.speedup > 0:

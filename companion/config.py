@@ -14,8 +14,9 @@ Where things live:
 * vehicle model (a1, a0, b per axis): ``configs/qball.yaml`` (``model:``)
 * controller tuning (horizon, weights, limits, solver, formation gain):
   ``configs/control.yaml`` (``control:``)
-* the mission (target, radius, angular rate), the team and what a run must
-  achieve: a scenario, e.g. ``configs/scenarios/case2.yaml``
+* the daemon (vehicle link, team bus, mission): ``configs/companion.yaml``
+* scenarios (the team, start positions, what a run must achieve):
+  ``companion.scenario``, e.g. ``configs/scenarios/case2.yaml``
 """
 
 from __future__ import annotations
@@ -29,10 +30,8 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-from companion.control.controller import ControllerSettings, Mission, Target
 from companion.control.model import AxisModel, VehicleModel
-from companion.control.mpc import MpcLimits, MpcSettings, MpcWeights, SolverSettings
-from sim_vehicle.dynamics import Disturbance
+from companion.control.settings import ControllerSettings, Mission, MpcLimits, MpcSettings, MpcWeights, SolverSettings
 
 
 class ConfigError(Exception):
@@ -69,9 +68,6 @@ RANGE_RULES: dict[tuple[type, str], _Rule] = {
     (ControllerSettings, "min_radius_m"): POSITIVE,
     (ControllerSettings, "max_extrapolation_s"): NONNEG,
     (Mission, "radius_m"): POSITIVE,
-    (Disturbance, "gust_std_m_s2"): NONNEG,
-    (Disturbance, "gust_tau_s"): POSITIVE,
-    (Disturbance, "noise_std_m_s2"): NONNEG,
 }
 for _name in MpcWeights.__dataclass_fields__:
     RANGE_RULES[(MpcWeights, _name)] = NONNEG
@@ -258,162 +254,6 @@ def model_to_yaml(model: VehicleModel, header: str = "") -> str:
     }
     lines = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
     return lines + yaml.safe_dump(body, sort_keys=False)
-
-
-# ---------------------------------------------------------------------------
-# Scenarios
-# ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Start:
-    """A start position: Cartesian (north_m, east_m) or polar about the target (radius_m, angle_deg)."""
-
-    north_m: float | None = None
-    east_m: float | None = None
-    radius_m: float | None = None
-    angle_deg: float | None = None
-    vn_m_s: float = 0.0
-    ve_m_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        cart = self.north_m is not None or self.east_m is not None
-        polar = self.radius_m is not None or self.angle_deg is not None
-        if cart == polar:
-            raise ValueError("give either north_m and east_m, or radius_m and angle_deg")
-        if cart and (self.north_m is None or self.east_m is None):
-            raise ValueError("give both north_m and east_m")
-        if polar and (self.radius_m is None or self.angle_deg is None):
-            raise ValueError("give both radius_m and angle_deg")
-        if polar and self.radius_m < 0:
-            raise ValueError("radius_m must be >= 0")
-
-    def position(self, target: Target) -> tuple[float, float]:
-        if self.north_m is not None:
-            return self.north_m, self.east_m  # type: ignore[return-value]
-        a = math.radians(self.angle_deg)  # type: ignore[arg-type]
-        return target.north_m + self.radius_m * math.cos(a), target.east_m + self.radius_m * math.sin(a)  # type: ignore[operator]
-
-
-@dataclass(frozen=True)
-class VehicleSpec:
-    sysid: int
-    start: Start
-
-
-@dataclass(frozen=True)
-class TeamSettings:
-    share_delay_s: float = 0.0  # age of a teammate's shared angle when it is used
-
-
-@dataclass(frozen=True)
-class Requirements:
-    """What a run must achieve for t >= after_s (checked by simulate and swarm)."""
-
-    after_s: float = 60.0
-    radius_tol_m: float = 0.02
-    rate_tol_rad_s: float = 0.005
-    gap_tol_rad: float = 0.02
-
-    def scaled(self, factor: float) -> "Requirements":
-        return Requirements(self.after_s, self.radius_tol_m * factor, self.rate_tol_rad_s * factor, self.gap_tol_rad * factor)
-
-    def for_duration(self, duration_s: float, scenario_duration_s: float) -> "Requirements":
-        """The same share of a shortened (or lengthened) run: after_s scales with the duration."""
-        return dataclasses.replace(self, after_s=self.after_s * duration_s / scenario_duration_s)
-
-
-# What a run through real processes and sockets must achieve: the loop then
-# carries transport latency, scheduling jitter and the emulators' clock slips.
-NETWORKED_REQUIREMENTS = Requirements(after_s=60.0, radius_tol_m=0.05, rate_tol_rad_s=0.01, gap_tol_rad=0.05)
-
-
-@dataclass(frozen=True)
-class _ScenarioFile:
-    """Schema of a scenario file (model/control as a path or inline)."""
-
-    name: str
-    vehicles: tuple[VehicleSpec, ...]
-    duration_s: float = 120.0
-    description: str = ""
-    model: Any = None
-    plant_model: Any = None
-    control: Any = None
-    mission: Mission = field(default_factory=Mission)
-    team: TeamSettings = field(default_factory=TeamSettings)
-    disturbance: Disturbance = field(default_factory=Disturbance)
-    seed: int = 0
-    requirements: Requirements = field(default_factory=Requirements)
-    swarm_requirements: Requirements = field(default_factory=lambda: NETWORKED_REQUIREMENTS)
-
-
-@dataclass(frozen=True)
-class Scenario:
-    name: str
-    description: str
-    duration_s: float
-    model: VehicleModel  # what the controllers believe
-    plant_model: VehicleModel  # what the emulated vehicles are
-    control: ControllerSettings
-    mission: Mission
-    vehicles: tuple[VehicleSpec, ...]
-    team: TeamSettings
-    disturbance: Disturbance
-    seed: int
-    requirements: Requirements  # in-process (companion simulate)
-    swarm_requirements: Requirements  # over MAVLink/UDP between processes (companion swarm)
-    source: str
-
-
-RANGE_RULES.update(
-    {
-        (_ScenarioFile, "duration_s"): POSITIVE,
-        (VehicleSpec, "sysid"): (1, True, 255, True),
-        (TeamSettings, "share_delay_s"): NONNEG,
-        (Requirements, "after_s"): NONNEG,
-        (Requirements, "radius_tol_m"): POSITIVE,
-        (Requirements, "rate_tol_rad_s"): POSITIVE,
-        (Requirements, "gap_tol_rad"): POSITIVE,
-    }
-)
-
-DEFAULT_MODEL = "../qball.yaml"
-DEFAULT_CONTROL = "../control.yaml"
-
-
-def load_scenario(path: str | Path) -> Scenario:
-    path = Path(path)
-    raw = build(_ScenarioFile, read_yaml(path), path)
-    if not raw.vehicles:
-        raise ConfigError(path, "vehicles", "expected at least one vehicle")
-    seen: set[int] = set()
-    for i, v in enumerate(raw.vehicles):
-        if v.sysid in seen:
-            raise ConfigError(path, f"vehicles[{i}].sysid", f"duplicate sysid {v.sysid}")
-        seen.add(v.sysid)
-    for key in ("requirements", "swarm_requirements"):
-        after = getattr(raw, key).after_s
-        if after >= raw.duration_s:
-            raise ConfigError(path, f"{key}.after_s", f"expected a time before duration_s ({raw.duration_s:g} s), got {after:g}")
-    model = section_or_file(raw.model if raw.model is not None else DEFAULT_MODEL, path, path, "model", VehicleModel, "model")
-    plant = model if raw.plant_model is None else section_or_file(raw.plant_model, path, path, "plant_model", VehicleModel, "model")
-    control = section_or_file(raw.control if raw.control is not None else DEFAULT_CONTROL, path, path, "control", ControllerSettings, "control")
-    return Scenario(
-        name=raw.name,
-        description=raw.description,
-        duration_s=raw.duration_s,
-        model=model,
-        plant_model=plant,
-        control=control,
-        mission=raw.mission,
-        vehicles=raw.vehicles,
-        team=raw.team,
-        disturbance=raw.disturbance,
-        seed=raw.seed,
-        requirements=raw.requirements,
-        swarm_requirements=raw.swarm_requirements,
-        source=str(path),
-    )
 
 
 # ---------------------------------------------------------------------------

@@ -34,7 +34,6 @@ from collections import Counter
 from typing import Callable
 
 from companion.config import CompanionConfig, expand_address
-from companion.control.controller import EncirclementController
 from companion.control.model import HorizontalState
 from companion.control.polar import SingularPolarState, to_polar
 from companion.link import codec
@@ -85,7 +84,10 @@ class Daemon:
         self.codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER)
         self.bus_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER)
         self.team = TeamTable(sysid, cfg.team.name, cfg.team.stale_after_s)
-        self.controller = EncirclementController(sysid, cfg.mission, cfg.model, cfg.control)
+        # The control core (numpy, scipy.sparse, osqp: ~0.5 s of imports) is loaded in a
+        # thread once the first hold setpoint is out; see _load_controller.
+        self.controller = None
+        self._controller_task: asyncio.Future | None = None
         self.dt_s = cfg.control.mpc.dt_s
         self.stream_interval_s = 1.0 / cfg.vehicle.setpoint_rate_hz
         self.join_team = join_team
@@ -228,7 +230,7 @@ class Daemon:
         if p is not None and self.bus is not None:
             self.bus.send(self.bus_codec.team_share(self.cfg.team.name, t_ms * 1000, p.angle_rad, p.rate_rad_s, p.radius_m))
         mates = self.team.fresh(t)
-        if self.phase is Phase.ENCIRCLE:
+        if self.phase is Phase.ENCIRCLE and self.controller is not None:
             try:
                 out = self.controller.step(own, mates, t)
             except Exception:  # never leave the vehicle without a setpoint
@@ -319,6 +321,7 @@ class Daemon:
         await self._until(lambda: self.position is not None, stop)
         assert self.position is not None and self.vehicle_time_s is not None
         self._hold_here()
+        self._load_controller()
         start = self.vehicle_time_s
         self._set_phase(Phase.PRESTREAM, f"hold setpoints for {v.prestream_s:g} s")
         await self._until(lambda: self.vehicle_time_s - start >= v.prestream_s, stop)
@@ -364,8 +367,29 @@ class Daemon:
         self.setpoint = None
         await self._until(lambda: False, stop)
 
+    def _load_controller(self) -> None:
+        """Import and build the control core in a thread while hold setpoints stream.
+
+        The event loop keeps running (the import releases the GIL every few
+        ms), so the first setpoint does not wait for numpy/osqp and the
+        prestream keeps its rate.
+        """
+        if self._controller_task is not None:
+            return
+
+        def build():
+            from companion.control.controller import EncirclementController
+
+            return EncirclementController(self.sysid, self.cfg.mission, self.cfg.model, self.cfg.control)
+
+        self._controller_task = asyncio.ensure_future(asyncio.to_thread(build))
+
     async def _mission(self, stop: asyncio.Event) -> None:
         """What to fly once engaged; returns when the vehicle leaves OFFBOARD."""
+        assert self._controller_task is not None
+        if not self._controller_task.done():
+            log.info("waiting for the control core to load")
+        self.controller = await self._controller_task
         self._set_phase(Phase.ENCIRCLE)
         await self._until(lambda: not self._in_offboard(), stop)
 
@@ -424,7 +448,7 @@ class Daemon:
             parts.append("dropped " + ",".join(f"{k}={v}" for k, v in sorted(drops.items())))
         if self.stats["missed_deadlines"]:
             parts.append(f"missed deadlines {self.stats['missed_deadlines']}")
-        ev = dict(self.controller.events)
+        ev = dict(self.controller.events) if self.controller is not None else {}
         if ev:
             parts.append("events " + ",".join(f"{k}={v}" for k, v in sorted(ev.items())))
         return "status: " + "; ".join(parts)
@@ -438,7 +462,7 @@ class Daemon:
             "team_accepted": self.team.accepted,
             "vehicle_rx_errors": dict(self.codec.rx_errors),
             "bus_rx_errors": dict(self.bus_codec.rx_errors),
-            "controller_events": dict(self.controller.events),
+            "controller_events": dict(self.controller.events) if self.controller is not None else {},
             "tick_cpu_us_max": round(self.tick_cpu_us_max, 1),
             "first_setpoint_s": None if self.first_setpoint_wall_s is None else round(self.first_setpoint_wall_s, 3),
         }
@@ -474,7 +498,7 @@ class Daemon:
             print("companion stats " + json.dumps(self.final_stats()), file=sys.stderr, flush=True)
 
 
-class StepTest(Daemon):
+class StepTest(Daemon):  # flies no encirclement: never loads the control core
     """``companion steptest``: engage, hold, step one axis, record, hand back to hold.
 
     The record is the daemon's tlog: setpoints as sent (stamped with the
@@ -489,6 +513,9 @@ class StepTest(Daemon):
             raise ValueError(f"axis must be 'north' or 'east', got {axis!r}")
         self.axis, self.step_m, self.before_s, self.after_s = axis, step_m, before_s, after_s
         self.done = False
+
+    def _load_controller(self) -> None:
+        pass
 
     async def _wait_vehicle_s(self, duration_s: float, stop: asyncio.Event) -> bool:
         """Wait ``duration_s`` of vehicle time; False if the vehicle left OFFBOARD first."""

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.config import Scenario
+from companion.scenario import Scenario
 from companion.control.controller import ControlOutput, EncirclementController, Mpc, TeammateReport
 from companion.control.model import HorizontalState
 from companion.control.mpc import MpcSettings

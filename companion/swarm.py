@@ -34,7 +34,8 @@ import numpy as np
 import yaml
 
 from companion import report
-from companion.config import Requirements, Scenario, offboard_port
+from companion.config import offboard_port
+from companion.scenario import Scenario
 from companion.link import codec
 from companion.link.codec import Codec, Heartbeat, LocalPosition
 

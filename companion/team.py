@@ -17,7 +17,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
-from companion.control.controller import TeammateReport
+from companion.control.settings import TeammateReport
 from companion.link.codec import TeamShare
 
 log = logging.getLogger(__name__)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion import report, simulate
-from companion.config import Requirements, Start, VehicleSpec, load_scenario
+from companion.scenario import Requirements, Start, VehicleSpec, load_scenario
 from companion.control.mpc_cvxpy import ReferenceMpc
 from sim_vehicle.dynamics import Disturbance
 from tests.conftest import SCENARIOS

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from companion.config import ConfigError, load_control, load_model, load_scenario
+from companion.config import ConfigError, load_control, load_model
+from companion.scenario import load_scenario
 from companion.control.controller import ControllerSettings
 from tests.conftest import CONFIGS, SCENARIOS
 

@@ -18,48 +18,9 @@ import numpy as np
 from companion.control import formation
 from companion.control.feedback_lin import fl_setpoint
 from companion.control.model import HorizontalState, VehicleModel
-from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference, MpcSettings, MpcSolution
+from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference, MpcSolution
 from companion.control.polar import PolarState, SingularPolarState, to_polar
-
-
-@dataclass(frozen=True)
-class Target:
-    north_m: float = 0.0
-    east_m: float = 0.0
-
-
-@dataclass(frozen=True)
-class Mission:
-    """What the team is asked to do: circle ``target`` at ``radius_m`` and ``rate_rad_s``."""
-
-    target: Target = field(default_factory=Target)
-    radius_m: float = 2.0
-    rate_rad_s: float = 0.15
-
-
-@dataclass(frozen=True)
-class ControllerSettings:
-    mpc: MpcSettings = field(default_factory=MpcSettings)
-    formation_gain: float = 0.5  # gamma of the generalized eq. (20), 1/s
-    # Below this radius the polar angle is too ill-conditioned to control;
-    # the controller then steers radially out to the circle instead.
-    min_radius_m: float = 0.1
-    # Invert the FL over the control period the setpoint is held for
-    # (sampled-data map) instead of instantaneously; see feedback_lin.
-    sampled_fl: bool = True
-    # Teammate angles are extrapolated with their shared rate by at most this long.
-    max_extrapolation_s: float = 1.0
-
-
-@dataclass(frozen=True)
-class TeammateReport:
-    """A teammate's last shared state (what travels on the team bus)."""
-
-    sysid: int
-    angle_rad: float
-    rate_rad_s: float
-    radius_m: float
-    stamp_s: float  # on the same clock as the controller's ``now_s``
+from companion.control.settings import ControllerSettings, Mission, Target, TeammateReport  # noqa: F401 (re-exported)
 
 
 @dataclass(frozen=True)

@@ -23,8 +23,13 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-import numpy as np
-from scipy.linalg import expm
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+# numpy is imported where it is used: the daemon loads this module (for its
+# dataclasses) before its first setpoint, and numpy costs ~0.12 s to import.
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,8 @@ class AxisModel:
 
     def continuous(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, E) of ``d/dt [x, xdot] = A [x, xdot] + B Xd + E d``."""
+        import numpy as np
+
         a = np.array([[0.0, 1.0], [-self.a0_per_s2, -self.a1_per_s]])
         b = np.array([[0.0], [self.b_per_s2]])
         e = np.array([[0.0], [1.0]])
@@ -85,6 +92,10 @@ class DiscreteAxis:
 
 @lru_cache(maxsize=256)
 def _discretize(axis: AxisModel, dt_s: float) -> DiscreteAxis:
+    import numpy as np
+
+    from companion.control.linalg import expm
+
     if not (dt_s > 0.0 and math.isfinite(dt_s)):
         raise ValueError(f"dt_s must be positive and finite, got {dt_s!r}")
     a, b, e = axis.continuous()
@@ -127,6 +138,8 @@ class VehicleModel:
 
 def step_response(axis: AxisModel, step_m: float, duration_s: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Position response from rest at 0 to a setpoint step of ``step_m``: (t_s, x_m)."""
+    import numpy as np
+
     n = int(round(duration_s / dt_s))
     d = axis.discretize(dt_s)
     x = np.zeros(2)
@@ -147,6 +160,8 @@ class StepCharacteristics:
 
 
 def step_characteristics(axis: AxisModel, step_m: float = 1.0, duration_s: float = 30.0, dt_s: float = 0.001) -> StepCharacteristics:
+    import numpy as np
+
     t, x = step_response(axis, step_m, duration_s, dt_s)
     final = axis.static_gain * step_m
     rise_lo = t[np.argmax(x >= 0.1 * final)]

@@ -54,7 +54,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import expm
+
+from companion.control.linalg import expm
+from companion.control.settings import MpcLimits, MpcReference, MpcSettings, MpcWeights, SolverSettings  # noqa: F401 (re-exported)
 
 # State indices of x = [r, theta, rdot, thdot, sep].
 R, THETA, RDOT, THETADOT, SEP = range(5)
@@ -64,57 +66,6 @@ U_RADIAL, U_ANGULAR = range(2)
 N_INPUTS = 2
 # Tracked outputs y = C x, in this order, with their references.
 TRACKED = (R, RDOT, THETADOT, SEP)
-
-
-@dataclass(frozen=True)
-class MpcWeights:
-    radius: float = 2.0  # on (r - R_ref)^2, per m^2
-    radial_speed: float = 2.0  # on rdot^2
-    rate: float = 200.0  # on (thdot - w_ref)^2
-    separation: float = 5.0  # on sep^2
-    u_radial: float = 0.2  # on u1^2
-    u_angular: float = 2.0  # on u2^2
-
-
-@dataclass(frozen=True)
-class MpcLimits:
-    u_radial_m_s2: float = 1.0
-    u_angular_rad_s2: float = 0.5
-    radial_speed_m_s: float = 0.5
-
-
-@dataclass(frozen=True)
-class SolverSettings:
-    eps_abs: float = 1e-7
-    eps_rel: float = 1e-7
-    max_iter: int = 4000
-    # OSQP prints to stdout when polishing (even with verbose off): off by default.
-    polishing: bool = False
-
-
-@dataclass(frozen=True)
-class MpcSettings:
-    dt_s: float = 0.1
-    horizon: int = 8
-    control_horizon: int = 2
-    weights: MpcWeights = field(default_factory=MpcWeights)
-    limits: MpcLimits = field(default_factory=MpcLimits)
-    solver: SolverSettings = field(default_factory=SolverSettings)
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.control_horizon <= self.horizon:
-            raise ValueError(
-                f"control_horizon must be between 1 and horizon ({self.horizon}), got {self.control_horizon}"
-            )
-
-
-@dataclass(frozen=True)
-class MpcReference:
-    """What one solve tracks: radius, desired rate and the neighbours' midpoint rate."""
-
-    radius_m: float
-    rate_rad_s: float
-    neighbour_rate_rad_s: float
 
 
 @dataclass(frozen=True)

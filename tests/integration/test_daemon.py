@@ -135,3 +135,43 @@ def test_serial_link_over_a_real_pty(procs, tmp_path):
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_manual_engage_waits_for_the_pilot_and_yields_to_the_pilot(procs, tmp_path):
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)  # the pilot's ground station, on the vehicle's GCS link
+    tlog = tmp_path / "manual.tlog"
+    try:
+        v = procs.sim_vehicle(2, vport, "--start=0.0,2.0", gcs_port=gcs_port)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, engage="manual")
+        d = procs.spawn("companion-2", "-m", "companion", "--sysid", "2", "--config", str(cfg), "--tlog", str(tlog))
+        wait_for(lambda: "-> wait_pilot" in d.log(), 30, "the daemon to wait for the pilot", watch=(v, d))
+        hb0 = gcs.get(2).heartbeat
+        wait_for(lambda: gcs.get(2).heartbeat is not hb0, 5, "a fresh heartbeat")
+        assert gcs.mode(2) == "AUTO.LOITER" and not gcs.armed(2)  # the daemon did not touch modes or arming
+
+        # The pilot selects OFFBOARD (accepted: the daemon streams hold setpoints) and arms.
+        for cmd, params in ((M.MAV_CMD_DO_SET_MODE, (1, 6)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (1,))):
+            gcs.send(gcs.codec.command_long(2, 1, cmd, *params))
+        wait_for(lambda: "phase climb -> encircle" in d.log(), 30, "the daemon to take over after the pilot", watch=(v, d))
+        assert "request OFFBOARD" not in d.log() and "arm (attempt" not in d.log()
+
+        # The pilot switches to POSCTL: the daemon stops streaming and stays out.
+        gcs.send(gcs.codec.command_long(2, 1, M.MAV_CMD_DO_SET_MODE, 1, 3))
+        wait_for(lambda: "phase encircle -> pilot" in d.log(), 10, "the daemon to yield", watch=(v, d))
+        t_yield = time.time()
+        n0 = len(gcs.get(2).positions)
+        wait_for(lambda: len(gcs.get(2).positions) >= n0 + 100, 10, "2 s more telemetry")
+        assert gcs.mode(2) == "POSCTL"
+        assert d.stop() == 0
+    finally:
+        gcs.close()
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="common")
+    last_sp = 0.0
+    while (m := mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        last_sp = m._timestamp
+    assert 0 < last_sp < t_yield + 0.1  # nothing sent after the pilot took over

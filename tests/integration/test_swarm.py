@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from companion import report
-from companion.config import load_scenario
+from companion.scenario import load_scenario
 from tests.conftest import SCENARIOS
 from tests.integration.harness import free_udp_ports
 

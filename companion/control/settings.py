@@ -1,0 +1,103 @@
+"""The control core's settings and shared records: plain frozen dataclasses, no numpy.
+
+Kept apart from the numerical modules so that the configuration loader and
+the daemon's start-up path (which must send a first hold setpoint quickly)
+never pay for importing numpy, scipy or osqp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class MpcWeights:
+    radius: float = 2.0  # on (r - R_ref)^2, per m^2
+    radial_speed: float = 2.0  # on rdot^2
+    rate: float = 200.0  # on (thdot - w_ref)^2
+    separation: float = 5.0  # on sep^2
+    u_radial: float = 0.2  # on u1^2
+    u_angular: float = 2.0  # on u2^2
+
+
+@dataclass(frozen=True)
+class MpcLimits:
+    u_radial_m_s2: float = 1.0
+    u_angular_rad_s2: float = 0.5
+    radial_speed_m_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    eps_abs: float = 1e-7
+    eps_rel: float = 1e-7
+    max_iter: int = 4000
+    # OSQP prints to stdout when polishing (even with verbose off): off by default.
+    polishing: bool = False
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    dt_s: float = 0.1
+    horizon: int = 8
+    control_horizon: int = 2
+    weights: MpcWeights = field(default_factory=MpcWeights)
+    limits: MpcLimits = field(default_factory=MpcLimits)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.control_horizon <= self.horizon:
+            raise ValueError(
+                f"control_horizon must be between 1 and horizon ({self.horizon}), got {self.control_horizon}"
+            )
+
+
+@dataclass(frozen=True)
+class MpcReference:
+    """What one solve tracks: radius, desired rate and the neighbours' midpoint rate."""
+
+    radius_m: float
+    rate_rad_s: float
+    neighbour_rate_rad_s: float
+
+
+@dataclass(frozen=True)
+class Target:
+    north_m: float = 0.0
+    east_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class Mission:
+    """What the team is asked to do: circle ``target`` at ``radius_m`` and ``rate_rad_s``."""
+
+    target: Target = field(default_factory=Target)
+    radius_m: float = 2.0
+    rate_rad_s: float = 0.15
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    mpc: MpcSettings = field(default_factory=MpcSettings)
+    formation_gain: float = 0.5  # gamma of the generalized eq. (20), 1/s
+    # Below this radius the polar angle is too ill-conditioned to control;
+    # the controller then steers radially out to the circle instead.
+    min_radius_m: float = 0.1
+    # Invert the FL over the control period the setpoint is held for
+    # (sampled-data map) instead of instantaneously; see feedback_lin.
+    sampled_fl: bool = True
+    # Teammate angles are extrapolated with their shared rate by at most this long.
+    max_extrapolation_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class TeammateReport:
+    """A teammate's last shared state (what travels on the team bus)."""
+
+    sysid: int
+    angle_rad: float
+    rate_rad_s: float
+    radius_m: float
+    stamp_s: float  # on the same clock as the controller's ``now_s``
+
+

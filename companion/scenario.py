@@ -1,0 +1,189 @@
+"""Scenario files: a team, its start, the mission and what a run must achieve.
+
+Loaded with the same rules as every config (``companion.config``): validated
+once, unknown keys rejected, errors naming file and key.  Used by
+``companion simulate`` and ``companion swarm``; the daemon never needs it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion.config import (
+    NONNEG,
+    POSITIVE,
+    RANGE_RULES,
+    ConfigError,
+    build,
+    read_yaml,
+    section_or_file,
+)
+from companion.control.model import VehicleModel
+from companion.control.settings import ControllerSettings, Mission, Target
+from sim_vehicle.dynamics import Disturbance
+
+RANGE_RULES.update(
+    {
+        (Disturbance, "gust_std_m_s2"): NONNEG,
+        (Disturbance, "gust_tau_s"): POSITIVE,
+        (Disturbance, "noise_std_m_s2"): NONNEG,
+    }
+)
+
+
+
+@dataclass(frozen=True)
+class Start:
+    """A start position: Cartesian (north_m, east_m) or polar about the target (radius_m, angle_deg)."""
+
+    north_m: float | None = None
+    east_m: float | None = None
+    radius_m: float | None = None
+    angle_deg: float | None = None
+    vn_m_s: float = 0.0
+    ve_m_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        cart = self.north_m is not None or self.east_m is not None
+        polar = self.radius_m is not None or self.angle_deg is not None
+        if cart == polar:
+            raise ValueError("give either north_m and east_m, or radius_m and angle_deg")
+        if cart and (self.north_m is None or self.east_m is None):
+            raise ValueError("give both north_m and east_m")
+        if polar and (self.radius_m is None or self.angle_deg is None):
+            raise ValueError("give both radius_m and angle_deg")
+        if polar and self.radius_m < 0:
+            raise ValueError("radius_m must be >= 0")
+
+    def position(self, target: Target) -> tuple[float, float]:
+        if self.north_m is not None:
+            return self.north_m, self.east_m  # type: ignore[return-value]
+        a = math.radians(self.angle_deg)  # type: ignore[arg-type]
+        return target.north_m + self.radius_m * math.cos(a), target.east_m + self.radius_m * math.sin(a)  # type: ignore[operator]
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    sysid: int
+    start: Start
+
+
+@dataclass(frozen=True)
+class TeamSettings:
+    share_delay_s: float = 0.0  # age of a teammate's shared angle when it is used
+
+
+@dataclass(frozen=True)
+class Requirements:
+    """What a run must achieve for t >= after_s (checked by simulate and swarm)."""
+
+    after_s: float = 60.0
+    radius_tol_m: float = 0.02
+    rate_tol_rad_s: float = 0.005
+    gap_tol_rad: float = 0.02
+
+    def scaled(self, factor: float) -> "Requirements":
+        return Requirements(self.after_s, self.radius_tol_m * factor, self.rate_tol_rad_s * factor, self.gap_tol_rad * factor)
+
+    def for_duration(self, duration_s: float, scenario_duration_s: float) -> "Requirements":
+        """The same share of a shortened (or lengthened) run: after_s scales with the duration."""
+        return dataclasses.replace(self, after_s=self.after_s * duration_s / scenario_duration_s)
+
+
+# What a run through real processes and sockets must achieve: the loop then
+# carries transport latency, scheduling jitter and the emulators' clock slips.
+NETWORKED_REQUIREMENTS = Requirements(after_s=60.0, radius_tol_m=0.05, rate_tol_rad_s=0.01, gap_tol_rad=0.05)
+
+
+@dataclass(frozen=True)
+class _ScenarioFile:
+    """Schema of a scenario file (model/control as a path or inline)."""
+
+    name: str
+    vehicles: tuple[VehicleSpec, ...]
+    duration_s: float = 120.0
+    description: str = ""
+    model: Any = None
+    plant_model: Any = None
+    control: Any = None
+    mission: Mission = field(default_factory=Mission)
+    team: TeamSettings = field(default_factory=TeamSettings)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    seed: int = 0
+    requirements: Requirements = field(default_factory=Requirements)
+    swarm_requirements: Requirements = field(default_factory=lambda: NETWORKED_REQUIREMENTS)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration_s: float
+    model: VehicleModel  # what the controllers believe
+    plant_model: VehicleModel  # what the emulated vehicles are
+    control: ControllerSettings
+    mission: Mission
+    vehicles: tuple[VehicleSpec, ...]
+    team: TeamSettings
+    disturbance: Disturbance
+    seed: int
+    requirements: Requirements  # in-process (companion simulate)
+    swarm_requirements: Requirements  # over MAVLink/UDP between processes (companion swarm)
+    source: str
+
+
+RANGE_RULES.update(
+    {
+        (_ScenarioFile, "duration_s"): POSITIVE,
+        (VehicleSpec, "sysid"): (1, True, 255, True),
+        (TeamSettings, "share_delay_s"): NONNEG,
+        (Requirements, "after_s"): NONNEG,
+        (Requirements, "radius_tol_m"): POSITIVE,
+        (Requirements, "rate_tol_rad_s"): POSITIVE,
+        (Requirements, "gap_tol_rad"): POSITIVE,
+    }
+)
+
+DEFAULT_MODEL = "../qball.yaml"
+DEFAULT_CONTROL = "../control.yaml"
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    raw = build(_ScenarioFile, read_yaml(path), path)
+    if not raw.vehicles:
+        raise ConfigError(path, "vehicles", "expected at least one vehicle")
+    seen: set[int] = set()
+    for i, v in enumerate(raw.vehicles):
+        if v.sysid in seen:
+            raise ConfigError(path, f"vehicles[{i}].sysid", f"duplicate sysid {v.sysid}")
+        seen.add(v.sysid)
+    for key in ("requirements", "swarm_requirements"):
+        after = getattr(raw, key).after_s
+        if after >= raw.duration_s:
+            raise ConfigError(path, f"{key}.after_s", f"expected a time before duration_s ({raw.duration_s:g} s), got {after:g}")
+    model = section_or_file(raw.model if raw.model is not None else DEFAULT_MODEL, path, path, "model", VehicleModel, "model")
+    plant = model if raw.plant_model is None else section_or_file(raw.plant_model, path, path, "plant_model", VehicleModel, "model")
+    control = section_or_file(raw.control if raw.control is not None else DEFAULT_CONTROL, path, path, "control", ControllerSettings, "control")
+    return Scenario(
+        name=raw.name,
+        description=raw.description,
+        duration_s=raw.duration_s,
+        model=model,
+        plant_model=plant,
+        control=control,
+        mission=raw.mission,
+        vehicles=raw.vehicles,
+        team=raw.team,
+        disturbance=raw.disturbance,
+        seed=raw.seed,
+        requirements=raw.requirements,
+        swarm_requirements=raw.swarm_requirements,
+        source=str(path),
+    )
+
+
