@@ -11,6 +11,10 @@ SIGTERM the daemons (they hand their vehicles to AUTO.LOITER), then the
 vehicles, and parse the final ``companion stats`` / ``sim-vehicle stats``
 lines.
 
+The emulators are started first and the daemons only once every emulator is
+up (a real autopilot runs before its companion starts), so the start-up
+figures are the daemons' own, 20 of them starting at once on 2 cores.
+
 Per N it prints
   * missed control deadlines: daemon ``missed_deadlines`` / ``control_ticks``
     (the daemon measures lateness on the vehicle clock of the arriving
@@ -226,7 +230,16 @@ class Fleet:
                 sys.executable, "-m", "sim_vehicle", "--sysid", str(sysid), f"--start={r * math.cos(a)!r},{r * math.sin(a)!r}",
                 "--speedup", repr(self.speedup), "--seed", str(k), "--offboard", f"127.0.0.1:{ports[k]}", "--gcs", "off",
                 "--world", str(self.work / "world.clock"),  # one emulated world, as `companion swarm` runs it
+                "-v",  # logs a line once its sockets are open
             ])
+        # A real autopilot is running before its companion starts: wait until every
+        # emulator is up, so the daemons' start-up is measured, not the emulators'.
+        deadline = time.monotonic() + 60.0
+        while not all(": offboard -> " in v.log.read_text(errors="replace") for v in self.of("sim-vehicle")):
+            if time.monotonic() > deadline:
+                raise RuntimeError("emulators did not come up within 60 s")
+            time.sleep(0.05)
+        self.vehicles_up_s = time.monotonic()
         for k in range(self.n):
             sysid = k + 1
             self.spawn(f"companion-{sysid}", "companion", [

@@ -85,7 +85,7 @@ class Daemon:
         self.bus_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER)
         self.team = TeamTable(sysid, cfg.team.name, cfg.team.stale_after_s)
         # The control core (numpy, scipy.sparse, osqp: ~0.5 s of imports) is loaded in a
-        # thread once the first hold setpoint is out; see _load_controller.
+        # thread once the vehicle is engaged and climbing; see _load_controller.
         self.controller = None
         self._controller_task: asyncio.Future | None = None
         self.dt_s = cfg.control.mpc.dt_s
@@ -321,7 +321,6 @@ class Daemon:
         await self._until(lambda: self.position is not None, stop)
         assert self.position is not None and self.vehicle_time_s is not None
         self._hold_here()
-        self._load_controller()
         start = self.vehicle_time_s
         self._set_phase(Phase.PRESTREAM, f"hold setpoints for {v.prestream_s:g} s")
         await self._until(lambda: self.vehicle_time_s - start >= v.prestream_s, stop)
@@ -346,6 +345,9 @@ class Daemon:
             self._set_phase(Phase.WAIT_PILOT, "engage: manual; waiting for the pilot to select OFFBOARD and arm")
             await self._until(lambda: self._in_offboard() and bool(self.heartbeat and self.heartbeat.armed), stop)
         self._engaged_at_wall = time.monotonic()
+        # Only now load the control core (needed at encircle): on a machine where many
+        # daemons start at once, it then does not compete with their first setpoints.
+        self._load_controller()
         self._hold_here(-v.altitude_m)
         t_climb = self.vehicle_time_s
         self._set_phase(Phase.CLIMB, f"to {v.altitude_m:g} m")
@@ -368,7 +370,7 @@ class Daemon:
         await self._until(lambda: False, stop)
 
     def _load_controller(self) -> None:
-        """Import and build the control core in a thread while hold setpoints stream.
+        """Import and build the control core in a thread while the climb setpoints stream.
 
         The event loop keeps running (the import releases the GIL every few
         ms), so the first setpoint does not wait for numpy/osqp and the

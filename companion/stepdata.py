@@ -19,8 +19,10 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 COLUMNS = ("t_s", "axis", "setpoint_m", "position_m")
 AXES = ("north", "east")
@@ -64,6 +66,8 @@ def read_csv(path: str | Path) -> dict[str, AxisRecord]:
             if not all(math.isfinite(v) for v in (t, sp, x)):
                 raise DataError(f"{path}: line {lineno}: non-finite value")
             rows[axis].append((t, sp, x))
+    import numpy as np
+
     out = {}
     for axis, vals in rows.items():
         if vals:
@@ -94,6 +98,8 @@ def read_tlog(path: str | Path, sysid: int | None = None) -> dict[str, AxisRecor
     axis whose setpoint never changes is left out (nothing was stepped on it).
     """
     import os
+
+    import numpy as np
 
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil

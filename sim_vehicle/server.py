@@ -24,6 +24,8 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from companion.control.model import HorizontalState, VehicleModel
 from companion.link import codec
 from companion.link.codec import M, Codec, Command, Heartbeat, Other, PositionTarget
@@ -75,19 +77,18 @@ class WorldClock:
 
     def limit(self) -> float:
         """How far this emulator may advance now (inf when alone)."""
-        now = time.monotonic()
-        slowest = math.inf
-        for i in range(1, self.SLOTS):
-            if i == self.sysid:
-                continue
-            t, wall = self.SLOT.unpack_from(self._map, i * self.SLOT.size)
-            if wall > 0.0 and now - wall <= self.alive_s:
-                slowest = min(slowest, t)
-        return slowest + self.max_lead_s
+        slots = np.frombuffer(self._map, dtype=np.float64).reshape(self.SLOTS, 2)
+        t, wall = slots[:, 0].copy(), slots[:, 1].copy()
+        wall[self.sysid] = 0.0
+        alive = (wall > 0.0) & (time.monotonic() - wall <= self.alive_s)
+        return float(t[alive].min()) + self.max_lead_s if alive.any() else math.inf
 
     def close(self) -> None:
         self.SLOT.pack_into(self._map, self.sysid * self.SLOT.size, 0.0, 0.0)
-        self._map.close()
+        try:
+            self._map.close()
+        except BufferError:  # a numpy view from limit() is still alive; the OS unmaps at exit
+            pass
 
 
 @dataclass(frozen=True)
