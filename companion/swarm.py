@@ -42,6 +42,10 @@ from companion.link.codec import Codec, Heartbeat, LocalPosition
 log = logging.getLogger(__name__)
 
 ENGAGE_TIMEOUT_S = 60.0  # emulator seconds for every vehicle to be up, in OFFBOARD and at altitude
+# Keep flying this long past the judged window before stopping: samples are placed
+# on the common clock with a ~1 s window, so the stop (daemons handing the vehicles
+# to hold) must not be near enough to leak into the last judged samples.
+TAIL_S = 3.0
 
 
 @dataclass
@@ -245,10 +249,10 @@ async def _watch(sw: Swarm, gcs: _Gcs) -> tuple[float, float]:
                 missing = [s for s in sysids if not gcs.engaged(s, o.altitude_m)]
                 raise RuntimeError(f"vehicles {missing} not engaged after {ENGAGE_TIMEOUT_S:g} s (see logs in {o.log_dir})")
             continue
-        if t >= next_progress:
+        if t >= next_progress and t <= t_start + duration:
             print(_fmt_progress(t - t_start, gcs, sc, sysids), flush=True)
             next_progress += o.progress_interval_s
-        if t >= t_start + duration:
+        if t >= t_start + duration + TAIL_S:
             return t_start, t_start + duration
 
 
