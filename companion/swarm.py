@@ -5,13 +5,13 @@ scenario (separate OS processes, real UDP, real MAVLink 2), listens to the
 vehicles' ground-station stream, prints live progress, and at the end
 judges the run with the same metrics as ``companion simulate``.
 
-Time: the vehicles share wall time (the team bus is real time), so samples
-are placed on one common clock, wall time x speedup.  Each sample's own
-``time_boot_ms`` keeps its spacing exact, shifted by the lower envelope (a
-rolling minimum over ~1 s) of its arrival delay: robust both to this
-process reading late and to an emulator's clock slipping under load.  The
-run's t = 0 is the moment the last vehicle is engaged (OFFBOARD, armed, at
-altitude); it then lasts the scenario's duration.
+Time: the emulators of one swarm share a world clock (``--world``, see
+``sim_vehicle.server.WorldClock``): none runs more than two physics steps
+ahead of the slowest, and one that starts late is waited for.  So every
+sample's own ``time_boot_ms`` is already on the common clock, and the world
+time is the slowest vehicle's latest sample.  The run's t = 0 is the moment
+the last vehicle is engaged (OFFBOARD, armed, at altitude); it then lasts
+the scenario's duration.
 """
 
 from __future__ import annotations
@@ -42,10 +42,9 @@ from companion.link.codec import Codec, Heartbeat, LocalPosition
 log = logging.getLogger(__name__)
 
 ENGAGE_TIMEOUT_S = 60.0  # emulator seconds for every vehicle to be up, in OFFBOARD and at altitude
-# Keep flying this long past the judged window before stopping: samples are placed
-# on the common clock with a ~1 s window, so the stop (daemons handing the vehicles
-# to hold) must not be near enough to leak into the last judged samples.
-TAIL_S = 3.0
+# Keep flying a little past the judged window before stopping, so the shutdown
+# (daemons handing the vehicles to hold) is well clear of the last judged sample.
+TAIL_S = 1.0
 
 
 @dataclass
@@ -73,11 +72,22 @@ class _Gcs(asyncio.DatagramProtocol):
         self.codec = Codec(255, 190)
         self.tracks: dict[int, _Track] = {}
 
-    def now(self) -> float:
+    def wall_emulated(self) -> float:
+        """Wall time since start x speedup: only for time-outs."""
         return (time.monotonic() - self.t0) * self.speedup
 
+    def world_time(self, sysids: list[int]) -> float | None:
+        """The slowest vehicle's latest time_boot (the shared world clock), once all are heard."""
+        latest = []
+        for s in sysids:
+            tr = self.tracks.get(s)
+            if tr is None or not tr.raw:
+                return None
+            latest.append(tr.raw[-1][1])
+        return min(latest)
+
     def datagram_received(self, data: bytes, addr) -> None:
-        arrival = self.now()
+        arrival = self.wall_emulated()
         for m in self.codec.decode(data):
             tr = self.tracks.setdefault(m.sysid, _Track()) if isinstance(m, (LocalPosition, Heartbeat)) else None
             if isinstance(m, Heartbeat):
@@ -93,20 +103,14 @@ class _Gcs(asyncio.DatagramProtocol):
         return hb.armed and codec.px4_main_mode(hb.custom_mode) == codec.PX4_MAIN_OFFBOARD and abs(tr.raw[-1][2][4] + altitude_m) < 0.2
 
     def series(self, sysid: int) -> tuple[np.ndarray, np.ndarray]:
-        """(t on the common clock, states) of one vehicle, in time_boot order."""
-        from scipy.ndimage import minimum_filter1d
-
+        """(t on the world clock, states) of one vehicle, in time order, duplicates dropped."""
         tr = self.tracks[sysid]
-        arrival = np.array([a for a, _, _ in tr.raw])
         tb = np.array([b for _, b, _ in tr.raw])
         x = np.array([s for _, _, s in tr.raw])
         order = np.argsort(tb, kind="stable")
-        arrival, tb, x = arrival[order], tb[order], x[order]
-        window = max(3, int(round(1.0 / max(np.median(np.diff(tb)), 1e-3))))  # ~1 s of samples
-        offset = minimum_filter1d(arrival - tb, size=window, mode="nearest")
-        t = tb + offset
-        keep = np.concatenate([[True], np.diff(t) > 0])
-        return t[keep], x[keep]
+        tb, x = tb[order], x[order]
+        keep = np.concatenate([[True], np.diff(tb) > 0])
+        return tb[keep], x[keep]
 
 
 def _pdeathsig() -> None:
@@ -236,16 +240,16 @@ async def _watch(sw: Swarm, gcs: _Gcs) -> tuple[float, float]:
     wall_step = min(0.2, 1.0 / o.speedup)
     while True:
         await asyncio.sleep(wall_step)
-        t = gcs.now()
         dead = sw.dead()
         if dead:
             raise RuntimeError(f"process exited early: {', '.join(dead)}")
+        t = gcs.world_time(sysids)
         if t_start is None:
-            if all(gcs.engaged(s, o.altitude_m) for s in sysids):
+            if t is not None and all(gcs.engaged(s, o.altitude_m) for s in sysids):
                 t_start = t
-                print(f"all {len(sysids)} vehicles engaged at t {t:.1f} s (emulator clock); running {duration:g} s", flush=True)
+                print(f"all {len(sysids)} vehicles engaged at t {t:.1f} s (world clock); running {duration:g} s", flush=True)
                 next_progress = t_start
-            elif t > ENGAGE_TIMEOUT_S:
+            elif gcs.wall_emulated() > ENGAGE_TIMEOUT_S:
                 missing = [s for s in sysids if not gcs.engaged(s, o.altitude_m)]
                 raise RuntimeError(f"vehicles {missing} not engaged after {ENGAGE_TIMEOUT_S:g} s (see logs in {o.log_dir})")
             continue
