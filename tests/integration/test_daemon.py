@@ -175,3 +175,43 @@ def test_manual_engage_waits_for_the_pilot_and_yields_to_the_pilot(procs, tmp_pa
     while (m := mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
         last_sp = m._timestamp
     assert 0 < last_sp < t_yield + 0.1  # nothing sent after the pilot took over
+
+
+def test_tcp_link_reconnects_to_the_autopilot(procs, tmp_path):
+    """`tcp:HOST:PORT` (e.g. a serial-to-TCP bridge): the test is the autopilot's TCP server."""
+    import socket
+
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    srv.settimeout(30)
+    port = srv.getsockname()[1]
+    bus_port = free_udp_ports(1)
+    d = procs.spawn("companion-8", "-m", "companion", "--sysid", "8",
+                    "--config", str(daemon_config(tmp_path, f"tcp:127.0.0.1:{port}", bus_port)))
+    vehicle, rx = Codec(8, 1), Codec(250, 1)
+    loiter = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
+    try:
+        for connection in range(2):  # the second time after we drop the connection
+            conn, _ = srv.accept()
+            conn.settimeout(0.02)
+            got: list = []
+            t_ms, deadline = 0, time.monotonic() + 20
+            while time.monotonic() < deadline and not any(isinstance(m, PositionTarget) for m in got):
+                t_ms += 20
+                frames = vehicle.local_position(t_ms + connection * 100_000, 3.0, -1.0, 0.0, 0.0, 0.0, 0.0)
+                if t_ms % 1000 == 20:
+                    frames += vehicle.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, loiter, M.MAV_STATE_STANDBY)
+                conn.sendall(frames)
+                try:
+                    got += rx.decode_stream(conn.recv(65536))
+                except socket.timeout:
+                    pass  # nothing yet: the 50 Hz telemetry pace
+            sp = [m for m in got if isinstance(m, PositionTarget)]
+            assert sp and (sp[0].north_m, sp[0].east_m) == pytest.approx((3.0, -1.0)), f"connection {connection}"
+            conn.close()
+        assert "tcp 127.0.0.1:%d connected" % port in d.log()
+        assert d.stop() == 0
+    finally:
+        srv.close()
