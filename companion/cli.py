@@ -38,10 +38,22 @@ def _setup_logging(verbose: int) -> None:
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "companion.yaml"
 
 
-def _run_daemon(args: argparse.Namespace) -> int:
+def _run_until_signal(run) -> None:
+    """asyncio.run(run(stop)) with ``stop`` set by SIGINT/SIGTERM (the daemon's lifecycle)."""
     import asyncio
     import signal
 
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await run(stop)
+
+    asyncio.run(main())
+
+
+def _run_daemon(args: argparse.Namespace) -> int:
     from companion.config import load_companion
     from companion.daemon import Daemon
 
@@ -49,15 +61,7 @@ def _run_daemon(args: argparse.Namespace) -> int:
         raise _Usage(f"--sysid: expected 1-255, got {args.sysid}")
     cfg = load_companion(args.config)
     daemon = Daemon(args.sysid, cfg, tlog_path=str(args.tlog) if args.tlog else None)
-
-    async def main() -> None:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await daemon.run(stop)
-
-    asyncio.run(main())
+    _run_until_signal(daemon.run)
     return EXIT_OK
 
 
@@ -110,9 +114,6 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
 
 
 def _cmd_steptest(args: argparse.Namespace) -> int:
-    import asyncio
-    import signal
-
     from companion.config import load_companion
     from companion.daemon import StepTest
 
@@ -122,15 +123,7 @@ def _cmd_steptest(args: argparse.Namespace) -> int:
         raise _Usage("--step-m: expected a non-zero step of at most 10 m")
     cfg = load_companion(args.config)
     test = StepTest(args.sysid, cfg, str(args.tlog), args.axis, args.step_m, args.before_s, args.after_s)
-
-    async def main() -> None:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await test.run(stop)
-
-    asyncio.run(main())
+    _run_until_signal(test.run)
     if not test.done:
         print(f"companion: step test not completed (phase {test.phase.value}); {args.tlog} holds what was recorded", file=sys.stderr)
         return EXIT_FAILED

@@ -44,6 +44,7 @@ from companion.team import TeamTable
 log = logging.getLogger(__name__)
 
 PX4_OFFBOARD = codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD)
+_RESULT_NAMES = {v: k.removeprefix("MAV_RESULT_") for k, v in vars(M).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
 PX4_LOITER = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
 
 
@@ -110,12 +111,11 @@ class Daemon:
         self._next_control_ms: int | None = None
         self._next_stream_ms: int | None = None
         self._changed = asyncio.Event()
-        self._engaged_at_wall: float | None = None
         self.stats: Counter[str] = Counter()
         self.tick_cpu_us_max = 0.0  # CPU time of the slowest control tick (preemption excluded)
         self.first_setpoint_wall_s: float | None = None
         self._heartbeat_requested_wall = -math.inf
-        self.acks: dict[int, int] = {}
+        self.acks: dict[int, int] = {}  # last COMMAND_ACK result per command (logged, never trusted)
 
     # -- sending -------------------------------------------------------------
 
@@ -292,17 +292,21 @@ class Daemon:
         hb = self.heartbeat
         return hb is not None and codec.px4_main_mode(hb.custom_mode) == codec.PX4_MAIN_OFFBOARD
 
-    async def _confirmed(self, what: str, send: Callable[[], None], pred: Callable[[], bool], stop: asyncio.Event) -> bool:
-        """Send a command until HEARTBEAT shows its effect; bounded retries."""
+    async def _confirmed(self, what: str, command: int, params: tuple[float, ...], pred: Callable[[], bool], stop: asyncio.Event) -> bool:
+        """Send a command until HEARTBEAT shows its effect; bounded retries; the ACK is only logged."""
         v = self.cfg.vehicle
         for attempt in range(1, v.command_retries + 1):
             if pred():
                 return True
             log.info("%s (attempt %d/%d)", what, attempt, v.command_retries)
-            send()
+            self.acks.pop(command, None)
+            self._command(command, *params)
             if await self._until(pred, stop, v.command_retry_interval_s):
                 log.info("%s: confirmed by heartbeat", what)
                 return True
+            ack = self.acks.get(command)
+            log.warning("%s: heartbeat does not show it yet (ACK: %s)", what,
+                        "none" if ack is None else _RESULT_NAMES.get(ack, str(ack)))
         log.error("%s: not confirmed after %d attempts", what, v.command_retries)
         return False
 
@@ -327,16 +331,15 @@ class Daemon:
         if v.engage == "auto":
             self._set_phase(Phase.REQUEST_OFFBOARD)
             ok = await self._confirmed(
-                "request OFFBOARD",
-                lambda: self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, codec.PX4_MAIN_OFFBOARD, 0),
-                self._in_offboard, stop,
+                "request OFFBOARD", M.MAV_CMD_DO_SET_MODE,
+                (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, codec.PX4_MAIN_OFFBOARD, 0), self._in_offboard, stop,
             )
             if not ok:
                 self._set_phase(Phase.REFUSED, "vehicle would not enter OFFBOARD; holding, hands off")
                 await self._until(lambda: False, stop)
             self._set_phase(Phase.ARM)
             ok = await self._confirmed(
-                "arm", lambda: self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), lambda: bool(self.heartbeat and self.heartbeat.armed), stop
+                "arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1,), lambda: bool(self.heartbeat and self.heartbeat.armed), stop
             )
             if not ok:
                 self._set_phase(Phase.REFUSED, "vehicle would not arm; hands off")
@@ -344,7 +347,6 @@ class Daemon:
         else:
             self._set_phase(Phase.WAIT_PILOT, "engage: manual; waiting for the pilot to select OFFBOARD and arm")
             await self._until(lambda: self._in_offboard() and bool(self.heartbeat and self.heartbeat.armed), stop)
-        self._engaged_at_wall = time.monotonic()
         # Only now load the control core (needed at encircle): on a machine where many
         # daemons start at once, it then does not compete with their first setpoints.
         self._load_controller()

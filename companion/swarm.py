@@ -62,7 +62,7 @@ class SwarmOptions:
 
 @dataclass
 class _Track:
-    raw: list[tuple[float, float, tuple]] = field(default_factory=list)  # (arrival, time_boot_s, (n, e, vn, ve, down))
+    raw: list[tuple[float, tuple]] = field(default_factory=list)  # (time_boot_s, (n, e, vn, ve, down))
     heartbeat: Heartbeat | None = None
 
 
@@ -83,30 +83,29 @@ class _Gcs(asyncio.DatagramProtocol):
             tr = self.tracks.get(s)
             if tr is None or not tr.raw:
                 return None
-            latest.append(tr.raw[-1][1])
+            latest.append(tr.raw[-1][0])
         return min(latest)
 
     def datagram_received(self, data: bytes, addr) -> None:
-        arrival = self.wall_emulated()
         for m in self.codec.decode(data):
             tr = self.tracks.setdefault(m.sysid, _Track()) if isinstance(m, (LocalPosition, Heartbeat)) else None
             if isinstance(m, Heartbeat):
                 tr.heartbeat = m
             elif isinstance(m, LocalPosition):
-                tr.raw.append((arrival, m.time_boot_ms / 1000.0, (m.north_m, m.east_m, m.vn_m_s, m.ve_m_s, m.down_m)))
+                tr.raw.append((m.time_boot_ms / 1000.0, (m.north_m, m.east_m, m.vn_m_s, m.ve_m_s, m.down_m)))
 
     def engaged(self, sysid: int, altitude_m: float) -> bool:
         tr = self.tracks.get(sysid)
         if tr is None or tr.heartbeat is None or not tr.raw:
             return False
         hb = tr.heartbeat
-        return hb.armed and codec.px4_main_mode(hb.custom_mode) == codec.PX4_MAIN_OFFBOARD and abs(tr.raw[-1][2][4] + altitude_m) < 0.2
+        return hb.armed and codec.px4_main_mode(hb.custom_mode) == codec.PX4_MAIN_OFFBOARD and abs(tr.raw[-1][1][4] + altitude_m) < 0.2
 
     def series(self, sysid: int) -> tuple[np.ndarray, np.ndarray]:
         """(t on the world clock, states) of one vehicle, in time order, duplicates dropped."""
         tr = self.tracks[sysid]
-        tb = np.array([b for _, b, _ in tr.raw])
-        x = np.array([s for _, _, s in tr.raw])
+        tb = np.array([b for b, _ in tr.raw])
+        x = np.array([s for _, s in tr.raw])
         order = np.argsort(tb, kind="stable")
         tb, x = tb[order], x[order]
         keep = np.concatenate([[True], np.diff(tb) > 0])
@@ -215,7 +214,7 @@ def _fmt_progress(t: float, gcs: _Gcs, sc: Scenario, sysids: list[int]) -> str:
         if tr is None or not tr.raw:
             cells.append(f"{s}: -")
             continue
-        n, e, vn, ve, _ = tr.raw[-1][2]
+        n, e, vn, ve, _ = tr.raw[-1][1]
         px, py = n - tgt.north_m, e - tgt.east_m
         r = math.hypot(px, py)
         rate = (px * ve - py * vn) / (r * r) if r > 1e-6 else 0.0
