@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import enum
+import gc
 import json
 import logging
 import math
@@ -394,6 +395,9 @@ class Daemon:
         if not self._controller_task.done():
             log.info("waiting for the control core to load")
         self.controller = await self._controller_task
+        # Everything loaded so far lives for the whole flight: keep it out of the
+        # cyclic GC, whose full passes over it took ~10 ms in the loop thread.
+        gc.freeze()
         self._set_phase(Phase.ENCIRCLE)
         await self._until(lambda: not self._in_offboard(), stop)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import logging
 import os
 import signal
@@ -62,6 +63,7 @@ async def _serve(server) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     await server.open()
+    gc.freeze()  # module objects live for the whole run: keep full GC passes off the physics loop
     try:
         await server.run(stop)
     finally:
