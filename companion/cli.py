@@ -4,7 +4,7 @@
     companion swarm SCENARIO.yaml [--speedup K] [--csv PATH] [--plot PATH]
     companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
     companion steptest --sysid N --axis north --step-m 1 --tlog PATH [--config PATH]
-    companion identify DATA.csv|STEP.tlog [--base MODEL.yaml] [--output MODEL.yaml]
+    companion identify DATA.csv|STEP.tlog [MORE ...] [--base MODEL.yaml] [--output MODEL.yaml]
 
 Exit codes: 0 success, 1 the run did not meet its scenario's requirements,
 2 bad configuration, data or usage (one clear message, no traceback).
@@ -137,7 +137,12 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     from companion.control.identify import IdentificationError, fit_axis
     from companion.control.model import VehicleModel
 
-    records = stepdata.read_tlog(args.data) if args.data.suffix == ".tlog" else stepdata.read_csv(args.data)
+    records: dict = {}
+    for path in args.data:  # e.g. one steptest tlog per axis
+        for axis, rec in (stepdata.read_tlog(path) if path.suffix == ".tlog" else stepdata.read_csv(path)).items():
+            if axis in records:
+                raise _Usage(f"{path}: axis {axis!r} is also in an earlier file; give each axis once")
+            records[axis] = rec
     base = load_model(args.base) if args.base else None
     axes = {}
     for name in stepdata.AXES:
@@ -146,7 +151,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
             try:
                 fit = fit_axis(rec.t_s, rec.setpoint_m, rec.position_m)
             except IdentificationError as exc:
-                raise _Usage(f"{args.data}: axis {name}: {exc}") from None
+                raise _Usage(f"axis {name}: {exc}") from None
             m = fit.model
             print(
                 f"{name}: a1 = {m.a1_per_s:.4f} 1/s, a0 = {m.a0_per_s2:.4f} 1/s^2, b = {m.b_per_s2:.4f} 1/s^2 "
@@ -159,10 +164,11 @@ def _cmd_identify(args: argparse.Namespace) -> int:
             axes[name] = base.axis(name)
             print(f"{name}: no samples, kept from {args.base}", file=sys.stderr)
         else:
-            raise _Usage(f"{args.data}: no samples for axis {name!r}; record it too, or pass --base MODEL.yaml to keep that axis")
+            raise _Usage(f"{' '.join(map(str, args.data))}: no samples for axis {name!r}; "
+                         "record it too (one file per axis is fine), or pass --base MODEL.yaml to keep that axis")
     model = VehicleModel(north=axes["north"], east=axes["east"])
     header = (
-        f"Identified by `companion identify {args.data}` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.\n"
+        f"Identified by `companion identify {' '.join(map(str, args.data))}` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.\n"
         "xddot = -a1*xdot - a0*x + b*Xd per axis (see configs/qball.yaml)."
     )
     text = model_to_yaml(model, header)
@@ -217,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(func=_cmd_steptest)
 
     i = sub.add_parser("identify", help="fit the per-axis second-order model from step-test data")
-    i.add_argument("data", type=Path, help="CSV with columns t_s,axis,setpoint_m,position_m, or a steptest .tlog")
+    i.add_argument("data", type=Path, nargs="+", help="CSV with columns t_s,axis,setpoint_m,position_m, or steptest .tlog (one per axis)")
     i.add_argument("--base", type=Path, default=None, help="model YAML supplying any axis the data lacks")
     i.add_argument("-o", "--output", type=Path, default=None, help="model YAML to write (default: stdout)")
     i.set_defaults(func=_cmd_identify)

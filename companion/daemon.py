@@ -32,6 +32,7 @@ import os
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Callable
 
 from companion.config import CompanionConfig, expand_address
@@ -122,8 +123,7 @@ class Daemon:
 
     def _send(self, frame: bytes) -> None:
         assert self.link is not None
-        self.link.send(frame)
-        if self.tlog is not None:
+        if self.link.send(frame) and self.tlog is not None:
             self.tlog.write(frame)
 
     def _command(self, command: int, *params: float) -> None:
@@ -154,8 +154,11 @@ class Daemon:
                     self._changed.set()
 
     def _on_heartbeat(self, hb: Heartbeat) -> None:
-        if hb.sysid != self.sysid or hb.mav_type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER):
-            return  # another system, a GCS or a companion on the same link
+        if hb.sysid != self.sysid or hb.autopilot == M.MAV_AUTOPILOT_INVALID or hb.mav_type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER):
+            # another system, or not the flight controller (GCS, companion, camera, gimbal...
+            # send MAV_AUTOPILOT_INVALID): its custom_mode says nothing about the vehicle's mode
+            self.stats["heartbeat_not_autopilot"] += 1
+            return
         prev = self.heartbeat
         self.heartbeat = hb
         if prev is None:
@@ -176,6 +179,7 @@ class Daemon:
             if t_ms < self.vehicle_time_ms - 1000:
                 log.warning("vehicle clock went back %.1f s -> %.1f s: vehicle rebooted?", self.vehicle_time_ms / 1000, t_ms / 1000)
                 self._next_control_ms = self._next_stream_ms = None
+                self.team.clear()  # their arrival stamps are on the old clock
             elif t_ms <= self.vehicle_time_ms:
                 self.stats["position_out_of_order"] += 1
                 return
@@ -320,7 +324,7 @@ class Daemon:
         if hb.autopilot != codec.MAV_AUTOPILOT_PX4:
             self._set_phase(Phase.REFUSED, f"autopilot {hb.autopilot} is not PX4 ({codec.MAV_AUTOPILOT_PX4}); "
                                            "no profile for it, sending no commands")
-            await self._until(lambda: False, stop)
+            await self._hands_off(stop)
         self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000)  # 50 Hz
         self._set_phase(Phase.WAIT_POSITION)
         await self._until(lambda: self.position is not None, stop)
@@ -337,14 +341,14 @@ class Daemon:
             )
             if not ok:
                 self._set_phase(Phase.REFUSED, "vehicle would not enter OFFBOARD; holding, hands off")
-                await self._until(lambda: False, stop)
+                await self._hands_off(stop)
             self._set_phase(Phase.ARM)
             ok = await self._confirmed(
                 "arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1,), lambda: bool(self.heartbeat and self.heartbeat.armed), stop
             )
             if not ok:
                 self._set_phase(Phase.REFUSED, "vehicle would not arm; hands off")
-                await self._until(lambda: False, stop)
+                await self._hands_off(stop)
         else:
             self._set_phase(Phase.WAIT_PILOT, "engage: manual; waiting for the pilot to select OFFBOARD and arm")
             await self._until(lambda: self._in_offboard() and bool(self.heartbeat and self.heartbeat.armed), stop)
@@ -362,7 +366,7 @@ class Daemon:
         if not self._in_offboard():
             self._set_phase(Phase.PILOT, f"vehicle left OFFBOARD ({self._mode_name(self.heartbeat)}) while climbing")
             self.setpoint = None
-            await self._until(lambda: False, stop)
+            await self._hands_off(stop)
         if reached and abs(self.position.down_m + v.altitude_m) > v.climb_tolerance_m:
             log.warning("climb: altitude not reached in %g s (at %.2f m); going on anyway", v.climb_timeout_s, -self.position.down_m)
         await self._mission(stop)
@@ -370,6 +374,10 @@ class Daemon:
             raise _Stop
         self._set_phase(Phase.PILOT, f"vehicle left OFFBOARD ({self._mode_name(self.heartbeat)}): not fighting the pilot")
         self.setpoint = None
+        await self._hands_off(stop)
+
+    async def _hands_off(self, stop: asyncio.Event) -> None:
+        """Nothing more to command (refused, or the pilot has the vehicle): wait to be stopped."""
         await self._until(lambda: False, stop)
 
     def _load_controller(self) -> None:
@@ -516,6 +524,7 @@ class StepTest(Daemon):  # flies no encirclement: never loads the control core
 
     def __init__(self, sysid: int, cfg: CompanionConfig, tlog_path: str, axis: str, step_m: float,
                  before_s: float = 3.0, after_s: float = 15.0) -> None:
+        Path(tlog_path).unlink(missing_ok=True)  # one step test per file (the daemon's own tlog appends)
         super().__init__(sysid, cfg, tlog_path=tlog_path, join_team=False)
         if axis not in ("north", "east"):
             raise ValueError(f"axis must be 'north' or 'east', got {axis!r}")
@@ -524,6 +533,12 @@ class StepTest(Daemon):  # flies no encirclement: never loads the control core
 
     def _load_controller(self) -> None:
         pass
+
+    async def _hands_off(self, stop: asyncio.Event) -> None:
+        """A step test that cannot go on ends (exit 1) instead of waiting for a signal."""
+        log.error("step test cannot go on (phase %s)", self.phase.value)
+        stop.set()
+        raise _Stop
 
     async def _wait_vehicle_s(self, duration_s: float, stop: asyncio.Event) -> bool:
         """Wait ``duration_s`` of vehicle time; False if the vehicle left OFFBOARD first."""

@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     import numpy as np
 
 COLUMNS = ("t_s", "axis", "setpoint_m", "position_m")
+MIN_STEP_M = 0.05  # in a tlog, an axis counts as stepped when its setpoint jumps at least this much at once
 AXES = ("north", "east")
 
 
@@ -95,7 +96,9 @@ def read_tlog(path: str | Path, sysid: int | None = None) -> dict[str, AxisRecor
     daemon stamps with the vehicle time of the sample it answered, for
     setpoints; so the record is independent of any emulator speed-up.  Each
     position sample is paired with the setpoint in force at its time.  An
-    axis whose setpoint never changes is left out (nothing was stepped on it).
+    axis counts as stepped when its setpoint jumps at once by at least
+    ``MIN_STEP_M`` and a quarter of the largest jump in the record; the
+    others are left out (nothing was stepped on them).
     """
     import os
 
@@ -140,12 +143,17 @@ def read_tlog(path: str | Path, sysid: int | None = None) -> dict[str, AxisRecor
     idx = np.searchsorted(st, pt, side="right") - 1
     valid = idx >= 0  # positions before the first setpoint have no setpoint in force
     out = {}
-    for axis, sp, pos in (("north", np.array(sp_n)[order], np.array(pos_n)), ("east", np.array(sp_e)[order], np.array(pos_e))):
-        if np.ptp(sp) < 1e-3:
+    axes = (("north", np.array(sp_n)[order], np.array(pos_n)), ("east", np.array(sp_e)[order], np.array(pos_e)))
+    biggest = max(float(np.max(np.abs(np.diff(sp)), initial=0.0)) for _, sp, _ in axes)
+    for axis, sp, pos in axes:
+        jumps = np.abs(np.diff(sp))
+        if jumps.size == 0 or jumps.max() < max(MIN_STEP_M, 0.25 * biggest):
+            # not stepped: hold points re-read along the way (at the climb, at the
+            # final hand-back to hold) move by millimetres to centimetres
             continue
-        # from 3 s before the setpoint first moves (the steady hold before the step) to the end
-        first_move = st[np.argmax(np.abs(sp - sp[0]) > 1e-3)]
-        keep = valid & (pt >= first_move - 3.0)
+        step_t = st[int(np.argmax(jumps)) + 1]
+        # from 3 s before the step (the steady hold) to the end
+        keep = valid & (pt >= step_t - 3.0)
         out[axis] = AxisRecord(pt[keep], sp[idx[keep]], pos[keep])
     if not out:
         raise DataError(f"{path}: no axis was stepped (the setpoint never changes)")

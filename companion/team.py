@@ -67,6 +67,10 @@ class TeamTable:
         self.accepted += 1
         return True
 
+    def clear(self) -> None:
+        """Forget every teammate (e.g. our clock restarted)."""
+        self._entries.clear()
+
     def fresh(self, now_s: float) -> list[TeammateReport]:
         """Teammates heard from within ``stale_after_s``; logs joins and losses."""
         out = [e.report for e in self._entries.values() if now_s - e.report.stamp_s <= self.stale_after_s]

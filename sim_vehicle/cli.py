@@ -84,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--offboard", default=None, help="offboard endpoint HOST:PORT (default from the config: 127.0.0.1:14540+N-1)")
     p.add_argument("--gcs", default=None, help="ground-station endpoint HOST:PORT, or 'off'")
     p.add_argument("--world", default=None, help="shared world-clock file: emulators of one swarm keep one clock (see server.WorldClock)")
+    p.add_argument("--ack-mode-not-taken", action="store_true",
+                   help="fault: ACK mode changes as accepted but do not take them (seen on real autopilots)")
     p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
     p.add_argument("--step-m", type=float, default=1.0)
     p.add_argument("--csv", type=Path, default=None, help="with --step-response: write t_s,axis,setpoint_m,position_m")
@@ -119,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
 
     server = SimVehicleServer(args.sysid, cfg.model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
                               cfg.settings, args.speedup, args.seed, world=args.world)
+    server.autopilot.ignore_mode_changes = args.ack_mode_not_taken
     asyncio.run(_serve(server))
     return 0
 

@@ -159,7 +159,9 @@ class SimVehicleServer:
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         for name in self._remotes:
-            tr, _ = await loop.create_datagram_endpoint(lambda n=name: _Proto(self, n), local_addr=("127.0.0.1", 0))
+            host = self._remotes[name][0]
+            bind = "127.0.0.1" if host.startswith("127.") or host == "localhost" else "0.0.0.0"
+            tr, _ = await loop.create_datagram_endpoint(lambda n=name: _Proto(self, n), local_addr=(bind, 0))
             self._transports[name] = tr
 
     def local_port(self, name: str) -> int:

@@ -68,7 +68,8 @@ def parse_url(url: str) -> Endpoint:
 
 
 class Link:
-    """Base: ``send`` never blocks or raises; failures are counted in ``tx_errors``."""
+    """Base: ``send`` never blocks or raises; it returns whether the bytes went out
+    (failures are counted in ``tx_errors`` / ``tx_dropped_no_peer``)."""
 
     def __init__(self, endpoint: Endpoint, on_data: OnData) -> None:
         self.endpoint = endpoint
@@ -81,7 +82,7 @@ class Link:
     async def open(self) -> None:
         raise NotImplementedError
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes) -> bool:
         raise NotImplementedError
 
     def close(self) -> None:
@@ -132,15 +133,17 @@ class UdpLink(Link):
             self.peer = addr
         self.on_data(data, False)
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes) -> bool:
         if self._transport is None or self.peer is None:
             self.tx_dropped_no_peer += 1
-            return
+            return False
         try:
             self._transport.sendto(data, self.peer)
-            self.tx_bytes += len(data)
         except OSError:
             self.tx_errors += 1
+            return False
+        self.tx_bytes += len(data)
+        return True
 
     @property
     def connected(self) -> bool:
@@ -185,15 +188,17 @@ class TcpLink(Link):
                 writer.close()
             await asyncio.sleep(1.0)
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes) -> bool:
         if self._writer is None:
             self.tx_dropped_no_peer += 1
-            return
+            return False
         try:
             self._writer.write(data)
-            self.tx_bytes += len(data)
         except (OSError, RuntimeError):
             self.tx_errors += 1
+            return False
+        self.tx_bytes += len(data)
+        return True
 
     @property
     def connected(self) -> bool:
@@ -243,19 +248,20 @@ class SerialLink(Link):
             self.rx_bytes += len(data)
             self.on_data(data, True)
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes) -> bool:
         if self._fd is None:
             self.tx_dropped_no_peer += 1
-            return
+            return False
         try:
             n = os.write(self._fd, data)
-            self.tx_bytes += n
-            if n < len(data):
-                self.tx_errors += 1  # UART buffer full: drop the rest (a newer setpoint follows)
-        except BlockingIOError:
+        except OSError:  # BlockingIOError included: UART buffer full
             self.tx_errors += 1
-        except OSError:
-            self.tx_errors += 1
+            return False
+        self.tx_bytes += n
+        if n < len(data):
+            self.tx_errors += 1  # partly written: the frame is cut (a newer setpoint follows)
+            return False
+        return True
 
     def close(self) -> None:
         if self._fd is not None:

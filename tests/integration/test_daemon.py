@@ -84,18 +84,20 @@ def test_steptest_and_identify_recover_the_emulators_model(procs, tmp_path):
     vport, bus_port = base, base + 1
     procs.sim_vehicle(4, vport, "--config", str(sim_cfg), speedup=4.0)
     cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port)
+    tlogs = []
     for axis in ("north", "east"):
         tlog = tmp_path / f"step-{axis}.tlog"
         st = procs.spawn(f"steptest-{axis}", "-m", "companion", "steptest", "--sysid", "4", "--axis", axis,
                          "--step-m", "1", "--tlog", str(tlog), "--config", str(cfg), "--after-s", "12")
         assert st.popen.wait(timeout=90) == 0, st.log()
-        out = tmp_path / f"model-{axis}.yaml"
-        idf = procs.spawn(f"identify-{axis}", "-m", "companion", "identify", str(tlog),
-                          "--base", str(REPO / "configs" / "qball.yaml"), "-o", str(out))
-        assert idf.popen.wait(timeout=60) == 0, idf.log()
-        got = yaml.safe_load(out.read_text())["model"][axis]
+        tlogs.append(str(tlog))
+    out = tmp_path / "model.yaml"
+    idf = procs.spawn("identify", "-m", "companion", "identify", *tlogs, "-o", str(out))
+    assert idf.popen.wait(timeout=60) == 0, idf.log()
+    got = yaml.safe_load(out.read_text())["model"]
+    for axis in ("north", "east"):
         for key, want in zip(("a1_per_s", "a0_per_s2", "b_per_s2"), true[axis]):
-            assert got[key] == pytest.approx(want, rel=0.05), (axis, key, got)
+            assert got[axis][key] == pytest.approx(want, rel=0.05), (axis, key, got[axis])
 
 
 def test_serial_link_over_a_real_pty(procs, tmp_path):
@@ -106,6 +108,7 @@ def test_serial_link_over_a_real_pty(procs, tmp_path):
     dev = os.ttyname(slave)
     bus_port = free_udp_ports(1)
     vehicle = Codec(9, 1)
+    camera = Codec(9, M.MAV_COMP_ID_CAMERA)
     d = procs.spawn("companion-9", "-m", "companion", "--sysid", "9",
                     "--config", str(daemon_config(tmp_path, f"serial:{dev}:921600", bus_port)))
     got: list = []
@@ -119,6 +122,8 @@ def test_serial_link_over_a_real_pty(procs, tmp_path):
             frames = vehicle.local_position(t_ms, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
             if t_ms % 1000 == 0 or t_ms == 20:
                 frames += vehicle.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, loiter, M.MAV_STATE_STANDBY)
+                # a camera on the same system: its heartbeat says nothing about flight modes
+                frames += camera.heartbeat(M.MAV_TYPE_CAMERA, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
             os.write(master, frames)
             try:
                 got += rx.decode_stream(os.read(master, 65536))
@@ -132,6 +137,8 @@ def test_serial_link_over_a_real_pty(procs, tmp_path):
         assert sp and sp[0].target_system == 9 and (sp[0].north_m, sp[0].east_m) == pytest.approx((1.0, 1.0))
         assert sp[0].type_mask == codec.TYPE_MASK_POSITION and sp[0].frame == codec.MAV_FRAME_LOCAL_NED
         assert d.stop() == 0
+        assert "vehicle mode" not in d.log()  # the camera's custom_mode 0 was never taken as a mode change
+        assert '"heartbeat_not_autopilot": ' in d.log()
     finally:
         os.close(master)
         os.close(slave)
@@ -215,3 +222,30 @@ def test_tcp_link_reconnects_to_the_autopilot(procs, tmp_path):
         assert d.stop() == 0
     finally:
         srv.close()
+
+
+def test_mode_acked_but_not_taken_bounded_retries_then_hands_off(procs, tmp_path):
+    """The ACK says ACCEPTED but HEARTBEAT never shows OFFBOARD: retry, give up, hold, say why."""
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)
+    try:
+        v = procs.sim_vehicle(3, vport, "--ack-mode-not-taken", gcs_port=gcs_port)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retries=3, command_retry_interval_s=0.5)
+        d = procs.spawn("companion-3", "-m", "companion", "--sysid", "3", "--config", str(cfg))
+        wait_for(lambda: "phase request_offboard -> refused" in d.log(), 30, "the daemon to give up", watch=(v, d))
+        log = d.log()
+        assert log.count("request OFFBOARD (attempt") == 3
+        assert "heartbeat does not show it yet (ACK: ACCEPTED)" in log
+        assert "arm (attempt" not in log  # it never arms a vehicle that is not in OFFBOARD
+        assert gcs.mode(3) == "AUTO.LOITER" and not gcs.armed(3)
+        assert d.stop() == 0
+        # A step test against the same vehicle ends by itself, exit 1.
+        st = procs.spawn("steptest-3", "-m", "companion", "steptest", "--sysid", "3", "--axis", "north",
+                         "--tlog", str(tmp_path / "s.tlog"), "--config", str(cfg))
+        assert st.popen.wait(timeout=60) == 1, st.log()
+        assert "step test cannot go on" in st.log()
+        assert v.stop() == 0
+        assert '"mode_change_acked_not_taken": 6' in v.log()
+    finally:
+        gcs.close()

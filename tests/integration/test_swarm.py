@@ -10,7 +10,7 @@ import pytest
 from companion import report
 from companion.scenario import load_scenario
 from tests.conftest import SCENARIOS
-from tests.integration.harness import free_udp_ports
+from tests.integration.harness import free_udp_ports, processes_mentioning
 
 # The bounds for the networked system, over the last half of the run.
 RADIUS_TOL_M, RATE_TOL_RAD_S, GAP_TOL_RAD = 0.05, 0.01, 0.05
@@ -24,18 +24,6 @@ def read_csv(path: Path):
     return t, states
 
 
-def processes_mentioning(text: str) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                if text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
-                    out.append(int(d.name))
-            except OSError:
-                pass
-    return out
-
-
 def run_swarm(procs, tmp_path, name, speedup, duration_s=None):
     base = free_udp_ports(24)
     csv_path = tmp_path / "run.csv"
@@ -47,7 +35,8 @@ def run_swarm(procs, tmp_path, name, speedup, duration_s=None):
     sw = procs.spawn("swarm", *args)
     duration = duration_s or load_scenario(SCENARIOS / f"{name}.yaml").duration_s
     rc = sw.popen.wait(timeout=duration / speedup + 120)
-    assert not processes_mentioning(f"127.0.0.1:{base}"), "swarm left vehicle/daemon processes behind"
+    # every vehicle and daemon names a file under the log dir (--world, --config)
+    assert not processes_mentioning(str(tmp_path / "logs")), "swarm left vehicle/daemon processes behind"
     assert rc == 0, sw.log()[-4000:]
     t, states = read_csv(csv_path)
     assert t[-1] == pytest.approx(duration, abs=0.2)

@@ -86,11 +86,16 @@ def test_unknown_command_gets_unsupported_and_requests_are_answered(procs):
         peer.send(peer.codec.command_long(SYSID, 1, M.MAV_CMD_DO_FLIGHTTERMINATION, 1))
         peer.send(peer.codec.command_long(SYSID, 1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
         peer.send(peer.codec.command_long(SYSID + 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1))  # not for this vehicle
-        wait_for(lambda: len(peer.get(SYSID).acks) >= 2, 5, "two acks")
+        peer.send(peer.codec.command_long(SYSID, 1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT))
+        # commands are handled in order: once the last is answered, the one for sysid 6 was dropped
+        wait_for(lambda: len(peer.get(SYSID).acks) >= 3, 5, "three acks")
+        hb = peer.get(SYSID).heartbeat
+        wait_for(lambda: peer.get(SYSID).heartbeat is not hb, 5, "a heartbeat after the commands")
         results = {a.command: a.result for a in peer.get(SYSID).acks}
         assert results[M.MAV_CMD_DO_FLIGHTTERMINATION] == M.MAV_RESULT_UNSUPPORTED
         assert results[M.MAV_CMD_REQUEST_MESSAGE] == M.MAV_RESULT_ACCEPTED
         assert M.MAV_CMD_COMPONENT_ARM_DISARM not in results and not peer.armed(SYSID)
+        assert len(peer.get(SYSID).acks) == 3
         assert v.stop() == 0
     finally:
         peer.close()

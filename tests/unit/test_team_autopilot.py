@@ -1,0 +1,87 @@
+"""Pure pieces without sockets: the teammate table and the emulated PX4's rules."""
+
+import math
+
+from companion.link import codec
+from companion.link.codec import M, PositionTarget, TeamShare
+from companion.team import TeamTable
+from sim_vehicle.autopilot import LOITER, OFFBOARD, OffboardRules, Px4Autopilot, Target3D
+
+
+def share(sysid, usec, angle=1.0, rate=0.15, radius=2.0, team="encircle"):
+    return TeamShare(sysid, team, usec, angle, rate, radius)
+
+
+def test_team_table_accepts_teammates_and_counts_every_rejection():
+    t = TeamTable(own_sysid=1, team_name="encircle", stale_after_s=1.0)
+    assert t.on_share(share(2, 1_000_000), now_s=10.0)
+    assert not t.on_share(share(1, 1_000_000), 10.0)  # own echo
+    assert not t.on_share(share(3, 1, team="other"), 10.0)
+    assert not t.on_share(share(3, 1, angle=math.nan), 10.0)
+    assert not t.on_share(share(3, 1, radius=-1.0), 10.0)
+    assert not t.on_share(share(3, 1, rate=50.0), 10.0)
+    assert not t.on_share(share(2, 1_000_000), 10.1)  # replay (same timestamp)
+    assert not t.on_share(share(2, 900_000), 10.1)  # reordered
+    assert t.on_share(share(2, 1_100_000), 10.1)
+    assert dict(t.dropped) == {"own_echo": 1, "other_team": 1, "non_finite": 1, "out_of_range": 2, "out_of_order": 2}
+    assert t.size(10.1) == 2 and [r.sysid for r in t.fresh(10.1)] == [2]
+    # the share is stamped with its arrival on our clock
+    assert t.fresh(10.1)[0].stamp_s == 10.1
+
+
+def test_team_table_ages_out_and_accepts_a_restarted_sender():
+    t = TeamTable(1, "encircle", stale_after_s=1.0)
+    t.on_share(share(2, 50_000_000), 10.0)
+    t.on_share(share(3, 50_000_000), 10.0)
+    t.on_share(share(3, 50_100_000), 10.9)
+    assert t.size(10.95) == 3
+    assert t.size(11.5) == 2  # sysid 2 unheard for 1.5 s: stale
+    assert [r.sysid for r in t.fresh(11.5)] == [3]
+    # sysid 2's clock restarted (far back): taken as a restart, not a replay
+    assert t.on_share(share(2, 1_000), 12.0)
+    t.clear()
+    assert t.size(12.0) == 1
+
+
+def sp(t_ms, mask=codec.TYPE_MASK_POSITION, frame=codec.MAV_FRAME_LOCAL_NED):
+    return PositionTarget(1, 1, t_ms, frame, mask, 1.0, 2.0, -2.0, 0.5, 0.0, 0.0)
+
+
+def test_offboard_rule_stream_and_failover():
+    ap = Px4Autopilot(OffboardRules(min_stream_rate_hz=2.0, min_stream_duration_s=1.0, loss_timeout_s=1.0))
+    here = Target3D(0.0, 0.0, 0.0)
+    assert ap.custom_mode == LOITER and not ap.armed
+    assert ap.set_mode(0.0, 1, 6, 0, here) == M.MAV_RESULT_DENIED  # no stream
+    for k in range(10):  # 0.0 .. 0.9 s at 10 Hz: not yet 1 s
+        ap.on_setpoint(k * 0.1, sp(k * 100))
+    assert ap.set_mode(0.9, 1, 6, 0, here) == M.MAV_RESULT_DENIED
+    ap.on_setpoint(1.0, sp(1000))
+    assert ap.set_mode(1.0, 1, 6, 0, here) == M.MAV_RESULT_ACCEPTED and ap.custom_mode == OFFBOARD
+    assert ap.target() is None  # disarmed: nothing tracked
+    ap.arm(1.0, True, False, landed=True)
+    assert ap.target() == Target3D(1.0, 2.0, -2.0, 0.0, 0.0)  # position-only mask: no feed-forward
+    ap.tick(1.9, here)
+    assert ap.custom_mode == OFFBOARD
+    ap.tick(2.01, Target3D(3.0, 4.0, -2.0))  # 1.01 s without setpoints
+    assert ap.custom_mode == LOITER and ap.target() == Target3D(3.0, 4.0, -2.0)
+    assert ap.events["offboard_lost_failover"] == 1
+
+
+def test_setpoint_masks_and_frames():
+    ap = Px4Autopilot()
+    assert ap.on_setpoint(0.0, sp(0, mask=codec.TYPE_MASK_POSITION_VELOCITY))
+    assert ap.offboard_target.vn_m_s == 0.5  # velocity feed-forward used
+    assert not ap.on_setpoint(0.0, sp(0, mask=0b110111000111))  # velocity only: unsupported
+    assert not ap.on_setpoint(0.0, sp(0, frame=M.MAV_FRAME_BODY_NED))
+    assert ap.events["setpoint_unsupported_mask"] == 1 and ap.events["setpoint_bad_frame"] == 1
+
+
+def test_no_disarm_in_the_air_unless_forced_and_acked_not_taken():
+    ap = Px4Autopilot()
+    ap.arm(0.0, True, False, landed=True)
+    assert ap.arm(1.0, False, False, landed=False) == M.MAV_RESULT_DENIED and ap.armed
+    assert ap.arm(1.0, False, True, landed=False) == M.MAV_RESULT_ACCEPTED and not ap.armed
+    ap.ignore_mode_changes = True
+    assert ap.set_mode(0.0, 1, codec.PX4_MAIN_POSCTL, 0, Target3D(0, 0, 0)) == M.MAV_RESULT_ACCEPTED
+    assert ap.custom_mode == LOITER
+    assert ap.set_mode(0.0, 1, 42, 0, Target3D(0, 0, 0)) == M.MAV_RESULT_UNSUPPORTED
