@@ -40,7 +40,7 @@ from companion.control.model import HorizontalState
 from companion.control.polar import SingularPolarState, to_polar
 from companion.link import codec
 from companion.link.codec import M, Codec, CommandAck, Heartbeat, LocalPosition, TeamShare
-from companion.link.transport import Link, TeamBus, TlogWriter, make_link
+from companion.link.transport import Link, TeamBus, TlogWriter, UdpLink, make_link
 from companion.team import TeamTable
 
 log = logging.getLogger(__name__)
@@ -161,6 +161,8 @@ class Daemon:
             return
         prev = self.heartbeat
         self.heartbeat = hb
+        if isinstance(self.link, UdpLink):
+            self.link.pin_peer()  # this datagram came from the flight controller
         if prev is None:
             log.info("vehicle %d: heartbeat, autopilot %d, type %d", hb.sysid, hb.autopilot, hb.mav_type)
         elif prev.custom_mode != hb.custom_mode or prev.armed != hb.armed:
@@ -448,7 +450,10 @@ class Daemon:
                 async with asyncio.timeout(self.cfg.status_interval_s):
                     await stop.wait()
             except TimeoutError:
-                log.info("%s", self.status_line())
+                try:
+                    log.info("%s", self.status_line())
+                except Exception:  # a reporting bug must never take the control loop down with it
+                    log.exception("status line failed")
 
     def status_line(self) -> str:
         out, t = self.last_output, self.vehicle_time_s
@@ -459,7 +464,11 @@ class Daemon:
             parts.append(f"r {p.radius_m:.3f} m rate {p.rate_rad_s:.4f} rad/s")
             if nb is not None and nb.n_vehicles > 1:
                 parts.append(f"gaps ahead {nb.gap_ahead_rad:.3f} behind {nb.gap_behind_rad:.3f} rad")
-        drops = dict(self.team.dropped) | {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()} | {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
+        drops = dict(self.team.dropped)
+        drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}
+        drops |= {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
+        if isinstance(self.link, UdpLink) and self.link.rx_other_peer:
+            drops["vehicle_other_sender"] = self.link.rx_other_peer
         if drops:
             parts.append("dropped " + ",".join(f"{k}={v}" for k, v in sorted(drops.items())))
         if self.stats["missed_deadlines"]:
@@ -477,6 +486,7 @@ class Daemon:
             "team_dropped": dict(self.team.dropped),
             "team_accepted": self.team.accepted,
             "vehicle_rx_errors": dict(self.codec.rx_errors),
+            "vehicle_other_sender": self.link.rx_other_peer if isinstance(self.link, UdpLink) else 0,
             "bus_rx_errors": dict(self.bus_codec.rx_errors),
             "controller_events": dict(self.controller.events) if self.controller is not None else {},
             "tick_cpu_us_max": round(self.tick_cpu_us_max, 1),

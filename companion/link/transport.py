@@ -105,10 +105,27 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
 
 class UdpLink(Link):
+    # A pinned udpin peer silent this long is released (the autopilot restarted on a new port).
+    RELEASE_PEER_AFTER_S = 5.0
+
     def __init__(self, endpoint: Endpoint, on_data: OnData) -> None:
         super().__init__(endpoint, on_data)
         self._transport: asyncio.DatagramTransport | None = None
         self.peer: tuple[str, int] | None = None if endpoint.kind == "udpin" else (endpoint.host, endpoint.port)
+        self._pinned: tuple[str, int] | None = None
+        self._pinned_heard = 0.0
+        self.rx_other_peer = 0
+
+    def pin_peer(self) -> None:
+        """Keep replying to the current peer only (call once its datagram proved to be the vehicle).
+
+        Without this a ``udpin`` link answers whoever sent last, so one stray
+        datagram on the vehicle port would redirect the setpoint stream.
+        """
+        if self.endpoint.kind == "udpin" and self.peer is not None and self._pinned is None:
+            self._pinned = self.peer
+            self._pinned_heard = time.monotonic()
+            log.info("vehicle link pinned to %s:%d", *self._pinned)
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -128,6 +145,16 @@ class UdpLink(Link):
         return self._transport.get_extra_info("sockname")
 
     def _received(self, data: bytes, addr) -> None:
+        if self._pinned is not None:
+            now = time.monotonic()
+            if addr == self._pinned:
+                self._pinned_heard = now
+            elif now - self._pinned_heard < self.RELEASE_PEER_AFTER_S:
+                self.rx_other_peer += 1  # not our vehicle: dropped, counted
+                return
+            else:
+                log.warning("vehicle %s:%d silent for %.0f s: accepting %s:%d", *self._pinned, now - self._pinned_heard, *addr)
+                self._pinned = None
         self.rx_bytes += len(data)
         if self.endpoint.kind == "udpin":
             self.peer = addr

@@ -43,12 +43,29 @@ def test_encircles_then_sigterm_exits_0_and_leaves_the_vehicle_holding(procs, tm
                  20, "the vehicle to circle")
         assert gcs.mode(1) == "OFFBOARD" and gcs.armed(1)
         assert abs(gcs.get(1).position.down_m + 2.0) < 0.2
+
+        # A stray sender on the vehicle port must not take the setpoint stream away.
+        import socket
+
+        stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stray.bind(("127.0.0.1", 0))
+        stray.settimeout(0.05)
+        fake = Codec(1, 1)
+        for _ in range(5):
+            stray.sendto(fake.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_ACTIVE), ("127.0.0.1", vport))
+        n0 = len(gcs.get(1).positions)
+        wait_for(lambda: len(gcs.get(1).positions) >= n0 + 100, 10, "2 s of telemetry after the stray datagrams")
+        assert gcs.mode(1) == "OFFBOARD"  # no offboard-loss failover: setpoints kept flowing to the vehicle
+        with pytest.raises(socket.timeout):
+            stray.recvfrom(65536)  # and nothing was sent to the stray sender
+        stray.close()
         for phase in ("wait_vehicle -> wait_position", "prestream", "request_offboard -> arm", "arm -> climb"):
             assert phase in d.log()
         assert "confirmed by heartbeat" in d.log()
 
         assert d.stop() == 0
         assert "vehicle holding in AUTO.LOITER" in d.log()
+        assert '"vehicle_other_sender": 5' in d.log()
         wait_for(lambda: gcs.mode(1) == "AUTO.LOITER", 5, "AUTO.LOITER in HEARTBEAT")
         hold = gcs.get(1).position
         n0 = len(gcs.get(1).positions)
