@@ -63,7 +63,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
+from companion.config import companion_yaml  # noqa: E402
 
 from companion.link import codec  # noqa: E402
 from companion.link.codec import M, Codec, Command, PositionTarget, TeamShare  # noqa: E402
@@ -170,16 +170,13 @@ def main() -> int:
     bus_port = bus.getsockname()[1]
     daemon_port = free_udp_port()
     veh = FakeVehicle(args.sysid, daemon_port)
-    cfg = {
-        "vehicle": {"url": f"udpin:127.0.0.1:{daemon_port}", "engage": "auto", "altitude_m": ALTITUDE_M},
-        "team": {"name": "encircle", "broadcast_address": "127.255.255.255", "port": bus_port},
-        "mission": {"target": {"north_m": 0.0, "east_m": 0.0}, "radius_m": RADIUS_M, "rate_rad_s": RATE_RAD_S},
-        "model": str(REPO / "configs" / "qball.yaml"),
-        "control": str(REPO / "configs" / "control.yaml"),
-        "status_interval_s": 5.0,
-    }
+    cfg_text = companion_yaml(
+        f"udpin:127.0.0.1:{daemon_port}", bus_port, engage="auto", altitude_m=ALTITUDE_M,
+        mission={"target": {"north_m": 0.0, "east_m": 0.0}, "radius_m": RADIUS_M, "rate_rad_s": RATE_RAD_S},
+        model=str(REPO / "configs" / "qball.yaml"), control=str(REPO / "configs" / "control.yaml"),
+    )
     cpath = work / "companion.yaml"
-    cpath.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    cpath.write_text(cfg_text)
     log_path = work / "companion.log"
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     print(f"python {platform.python_version()}, {os.cpu_count()} cores; daemon link udp 127.0.0.1:{daemon_port}, "

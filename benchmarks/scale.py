@@ -76,7 +76,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import yaml  # noqa: E402
+from companion.config import companion_yaml  # noqa: E402
 
 from companion.swarm import _pdeathsig  # noqa: E402
 
@@ -213,15 +213,12 @@ class Fleet:
         bus_port = free_bus_port()
         for k in range(self.n):
             sysid = k + 1
-            cfg = {
-                "vehicle": {"url": f"udpin:127.0.0.1:{ports[k]}", "engage": "auto", "altitude_m": ALTITUDE_M},
-                "team": {"name": "encircle", "broadcast_address": "127.255.255.255", "port": bus_port},
-                "mission": {"target": {"north_m": 0.0, "east_m": 0.0}, "radius_m": RADIUS_M, "rate_rad_s": RATE_RAD_S},
-                "model": str(REPO / "configs" / "qball.yaml"),
-                "control": str(REPO / "configs" / "control.yaml"),
-                "status_interval_s": 5.0,
-            }
-            (self.work / f"companion-{sysid}.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+            cfg_text = companion_yaml(
+                f"udpin:127.0.0.1:{ports[k]}", bus_port, engage="auto", altitude_m=ALTITUDE_M,
+                mission={"target": {"north_m": 0.0, "east_m": 0.0}, "radius_m": RADIUS_M, "rate_rad_s": RATE_RAD_S},
+                model=str(REPO / "configs" / "qball.yaml"), control=str(REPO / "configs" / "control.yaml"),
+            )
+            (self.work / f"companion-{sysid}.yaml").write_text(cfg_text)
         for k in range(self.n):  # vehicles first, as `companion swarm` does
             sysid = k + 1
             a = math.radians(0.8 * 360.0 * k / self.n + 10.0)  # uneven angles: the formation law has work to do

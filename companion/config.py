@@ -365,3 +365,27 @@ def load_companion(path: str | Path) -> CompanionConfig:
     model = section_or_file(raw.model if raw.model is not None else "qball.yaml", path, path, "model", VehicleModel, "model")
     control = section_or_file(raw.control if raw.control is not None else "control.yaml", path, path, "control", ControllerSettings, "control")
     return CompanionConfig(raw.vehicle, raw.team, raw.mission, model, control, raw.status_interval_s, str(path))
+
+
+def companion_yaml(
+    url: str,
+    team_port: int,
+    *,
+    model: str | dict,
+    control: str | dict,
+    mission: dict | None = None,
+    status_interval_s: float = 5.0,
+    **vehicle: Any,
+) -> str:
+    """The text of a daemon config (the schema above), for tools that generate one per vehicle
+    (``companion swarm``, the benchmarks, the tests). ``model``/``control``: a path or a mapping."""
+    data: dict[str, Any] = {
+        "vehicle": {"url": url, **vehicle},
+        "team": {"name": TeamBusSettings.name, "broadcast_address": TeamBusSettings.broadcast_address, "port": team_port},
+        "model": model,
+        "control": control,
+        "status_interval_s": status_interval_s,
+    }
+    if mission is not None:
+        data["mission"] = mission
+    return yaml.safe_dump(data, sort_keys=False)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.scenario import Scenario
+from companion.control.feedback_lin import accel_for_setpoint
 from companion.control.controller import ControlOutput, EncirclementController, Mpc, TeammateReport
 from companion.control.model import HorizontalState
 from companion.control.mpc import MpcSettings
@@ -114,7 +115,6 @@ def run(
 
 def _commanded_accel(scenario: Scenario, st: HorizontalState, out: ControlOutput) -> float:
     """|Cartesian acceleration| the controller's model predicts for this setpoint, now."""
-    n, e = scenario.model.north, scenario.model.east
-    an = -n.a1_per_s * st.vn_m_s - n.a0_per_s2 * st.north_m + n.b_per_s2 * out.setpoint_north_m
-    ae = -e.a1_per_s * st.ve_m_s - e.a0_per_s2 * st.east_m + e.b_per_s2 * out.setpoint_east_m
-    return math.hypot(an, ae)
+    return math.hypot(*accel_for_setpoint(
+        scenario.model, st.north_m, st.east_m, st.vn_m_s, st.ve_m_s, out.setpoint_north_m, out.setpoint_east_m,
+    ))

@@ -113,6 +113,22 @@ def fl_setpoint(
     return setpoint_for_accel(model, north_m, east_m, vn_m_s, ve_m_s, an, ae, hold_s)
 
 
+def accel_for_setpoint(
+    model: VehicleModel,
+    north_m: float,
+    east_m: float,
+    vn_m_s: float,
+    ve_m_s: float,
+    setpoint_north_m: float,
+    setpoint_east_m: float,
+) -> tuple[float, float]:
+    """Forward model: the Cartesian (north, east) acceleration a setpoint commands at this state."""
+    n, e = model.north, model.east
+    an = -n.a1_per_s * vn_m_s - n.a0_per_s2 * north_m + n.b_per_s2 * setpoint_north_m
+    ae = -e.a1_per_s * ve_m_s - e.a0_per_s2 * east_m + e.b_per_s2 * setpoint_east_m
+    return an, ae
+
+
 def polar_accel(
     model: VehicleModel,
     north_m: float,
@@ -125,9 +141,7 @@ def polar_accel(
     target_east_m: float = 0.0,
 ) -> tuple[float, float]:
     """Forward model: (rddot, thddot) produced by a setpoint at this state (r > 0)."""
-    n, e = model.north, model.east
-    an = -n.a1_per_s * vn_m_s - n.a0_per_s2 * north_m + n.b_per_s2 * setpoint_north_m
-    ae = -e.a1_per_s * ve_m_s - e.a0_per_s2 * east_m + e.b_per_s2 * setpoint_east_m
+    an, ae = accel_for_setpoint(model, north_m, east_m, vn_m_s, ve_m_s, setpoint_north_m, setpoint_east_m)
     px, py = north_m - target_north_m, east_m - target_east_m
     r = math.hypot(px, py)
     c, s = px / r, py / r

@@ -8,6 +8,7 @@ import tty
 import pytest
 import yaml
 
+from companion.config import companion_yaml
 from companion.link import codec
 from companion.link.codec import M, Codec, Heartbeat, PositionTarget
 from tests.integration.harness import REPO, Peer, free_udp_ports, wait_for
@@ -16,15 +17,9 @@ pytestmark = pytest.mark.timeout(180)
 
 
 def daemon_config(tmp_path, url, bus_port, **vehicle):
-    cfg = {
-        "vehicle": {"url": url, **vehicle},
-        "team": {"port": bus_port},
-        "model": str(REPO / "configs" / "qball.yaml"),
-        "control": str(REPO / "configs" / "control.yaml"),
-        "status_interval_s": 1.0,
-    }
     p = tmp_path / "companion.yaml"
-    p.write_text(yaml.safe_dump(cfg))
+    p.write_text(companion_yaml(url, bus_port, model=str(REPO / "configs" / "qball.yaml"),
+                                control=str(REPO / "configs" / "control.yaml"), status_interval_s=1.0, **vehicle))
     return p
 
 
