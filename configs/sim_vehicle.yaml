@@ -21,3 +21,9 @@ sim_vehicle:
     min_stream_rate_hz: 2.0               # OFFBOARD only after setpoints at > 2 Hz ...
     min_stream_duration_s: 1.0            # ... for 1 s
     loss_timeout_s: 1.0                   # COM_OF_LOSS_T: then fail over to hold
+  autopilot: px4                          # px4 | ardupilot (ArduCopter on the wire: GUIDED, takeoff, no streams until asked)
+  ardupilot:                              # ArduCopter's rules (autopilot: ardupilot)
+    ekf_settle_s: 3.0                     # no LOCAL_POSITION_NED and no arming ("Need Position Estimate") before this
+    disarm_delay_s: 10.0                  # DISARM_DELAY: armed on the ground this long -> disarmed
+    takeoff_tolerance_m: 0.1
+  origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}   # EKF origin of the local frame (--origin)

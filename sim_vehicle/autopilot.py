@@ -1,6 +1,11 @@
-"""A PX4-like autopilot personality for the emulated vehicle.  Pure: time in, decisions out.
+"""Autopilot personalities for the emulated vehicle.  Pure: time in, decisions out.
 
-Rules (as PX4 behaves for an offboard companion):
+``make_autopilot("px4" | "ardupilot")``.  Both share arming, hold targets,
+setpoint checks and the "ACKed but not taken" fault; they differ where the
+real autopilots differ.  Every DO_SET_MODE received is logged with its raw
+params (``mode_requests``) so a test can prove what a companion sent.
+
+PX4 rules (as PX4 behaves for an offboard companion):
 
 * Starts disarmed, landed, in AUTO.LOITER (hold).
 * OFFBOARD (custom main mode 6) is accepted only after position setpoints
@@ -13,6 +18,21 @@ Rules (as PX4 behaves for an offboard companion):
 * SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, position or
   position + velocity (feed-forward); other type_mask combinations are
   counted and ignored.
+
+ArduCopter rules (``ArduCopterAutopilot``, as ArduCopter 4.x behaves for a companion):
+
+* HEARTBEAT autopilot MAV_AUTOPILOT_ARDUPILOTMEGA (3), Copter custom modes
+  (STABILIZE 0, GUIDED 4, LOITER 5, RTL 6, LAND 9); starts disarmed in STABILIZE.
+* Nothing but HEARTBEAT is streamed until asked (MAV_CMD_SET_MESSAGE_INTERVAL),
+  and LOCAL_POSITION_NED only once the EKF has an origin (``ekf_settle_s``).
+* Arming is refused ("PreArm: Need Position Estimate", MAV_RESULT_FAILED)
+  until the EKF has settled; armed and still on the ground for
+  ``disarm_delay_s`` it disarms itself (DISARM_DELAY).
+* GUIDED: MAV_CMD_NAV_TAKEOFF(param7 = altitude) while armed on the ground;
+  position targets move the vehicle only once it is airborne and in GUIDED,
+  and they never time out (GUID_TIMEOUT covers velocity/acceleration only).
+* RTL flies back over the origin and lands; LAND lands where it is; LOITER
+  holds where it entered.
 """
 
 from __future__ import annotations
@@ -49,41 +69,125 @@ class Target3D:
     ve_m_s: float = 0.0
 
 
-class Px4Autopilot:
-    autopilot_id = codec.MAV_AUTOPILOT_PX4
+class EmulatedAutopilot:
+    """What both personalities share."""
 
-    def __init__(self, rules: OffboardRules = OffboardRules()) -> None:
-        self.rules = rules
+    autopilot_id = M.MAV_AUTOPILOT_INVALID
+    streams_by_default = True
+    initial_mode = 0
+    supported_masks = _SUPPORTED_MASKS
+    yaw_bits = _YAW_BITS
+
+    def __init__(self) -> None:
         self.armed = False
-        self.custom_mode = LOITER
+        self.custom_mode = self.initial_mode
         self.offboard_target: Target3D | None = None
         self.hold_target: Target3D | None = None
-        self._stream_start_s: float | None = None
-        self._last_setpoint_s: float | None = None
         self.events: Counter[str] = Counter()
         self.mode_log: list[tuple[float, str]] = []
+        self.mode_requests: list[tuple[float, int, int, int]] = []  # (t_s, base_mode, custom_main, custom_sub) as received
         # Fault injection: ACK a mode change but do not take it (a real autopilot can).
         self.ignore_mode_changes = False
+
+    def mode_name(self, mode: int) -> str:
+        raise NotImplementedError
+
+    def has_position_estimate(self, t_s: float) -> bool:
+        return True
+
+    def _setpoint_usable(self, sp: PositionTarget) -> bool:
+        if sp.frame != codec.MAV_FRAME_LOCAL_NED:
+            self.events["setpoint_bad_frame"] += 1
+            return False
+        if (sp.type_mask & ~self.yaw_bits) not in self.supported_masks:
+            self.events["setpoint_unsupported_mask"] += 1
+            return False
+        return True
+
+    @staticmethod
+    def _target_of(sp: PositionTarget) -> Target3D:
+        use_vel = not (sp.type_mask & codec.IGNORE_VX)
+        return Target3D(sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s if use_vel else 0.0, sp.ve_m_s if use_vel else 0.0)
+
+    def request_mode(self, t_s: float, base_mode: float, custom_main: float, custom_sub: float, position: Target3D) -> int:
+        """MAV_CMD_DO_SET_MODE -> MAV_RESULT (logged raw first)."""
+        self.mode_requests.append((t_s, int(base_mode), int(custom_main), int(custom_sub)))
+        if not int(base_mode) & codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return M.MAV_RESULT_UNSUPPORTED
+        return self.set_mode(t_s, base_mode, custom_main, custom_sub, position)
+
+    def set_mode(self, t_s: float, base_mode: float, custom_main: float, custom_sub: float, position: Target3D) -> int:
+        raise NotImplementedError
+
+    def takeoff(self, t_s: float, altitude_m: float, position: Target3D, landed: bool) -> int:
+        return M.MAV_RESULT_UNSUPPORTED
+
+    land_mode = 0
+
+    def land(self, t_s: float, position: Target3D) -> int:
+        """MAV_CMD_NAV_LAND: land where it is."""
+        self._enter(t_s, self.land_mode, position)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _enter(self, t_s: float, mode: int, position: Target3D) -> None:
+        if mode != self.custom_mode:
+            self.mode_log.append((t_s, self.mode_name(mode)))
+        self.custom_mode = mode
+
+    def arm(self, t_s: float, arm: bool, force: bool, landed: bool) -> int:
+        if arm:
+            if not self.armed:
+                self.mode_log.append((t_s, "ARMED"))
+            self.armed = True
+            return M.MAV_RESULT_ACCEPTED
+        if not landed and not force:
+            return M.MAV_RESULT_DENIED  # no disarming in the air
+        self._disarm(t_s)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _disarm(self, t_s: float) -> None:
+        if self.armed:
+            self.mode_log.append((t_s, "DISARMED"))
+        self.armed = False
+
+    def tick(self, t_s: float, position: Target3D, landed: bool) -> None:
+        pass
+
+    @property
+    def base_mode(self) -> int:
+        return codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (codec.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+
+
+class Px4Autopilot(EmulatedAutopilot):
+    autopilot_id = codec.MAV_AUTOPILOT_PX4
+    initial_mode = LOITER
+    land_mode = LAND
+
+    def __init__(self, rules: OffboardRules = OffboardRules()) -> None:
+        super().__init__()
+        self.rules = rules
+        self._stream_start_s: float | None = None
+        self._last_setpoint_s: float | None = None
+
+    def mode_name(self, mode: int) -> str:
+        return codec.px4_mode_name(mode)
 
     # -- inputs --------------------------------------------------------------
 
     def on_setpoint(self, t_s: float, sp: PositionTarget) -> bool:
-        if sp.frame != codec.MAV_FRAME_LOCAL_NED:
-            self.events["setpoint_bad_frame"] += 1
-            return False
-        if (sp.type_mask & ~_YAW_BITS) not in _SUPPORTED_MASKS:
-            self.events["setpoint_unsupported_mask"] += 1
+        if not self._setpoint_usable(sp):
             return False
         gap_ok = self._last_setpoint_s is not None and t_s - self._last_setpoint_s <= 1.0 / self.rules.min_stream_rate_hz
         if not gap_ok:
             self._stream_start_s = t_s
         self._last_setpoint_s = t_s
-        use_vel = not (sp.type_mask & codec.IGNORE_VX)
-        self.offboard_target = Target3D(
-            sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s if use_vel else 0.0, sp.ve_m_s if use_vel else 0.0
-        )
+        self.offboard_target = self._target_of(sp)
         self.events["setpoints"] += 1
         return True
+
+    @property
+    def in_control_mode(self) -> bool:
+        return self.custom_mode == OFFBOARD
 
     def stream_ok(self, t_s: float) -> bool:
         return (
@@ -94,9 +198,6 @@ class Px4Autopilot:
         )
 
     def set_mode(self, t_s: float, base_mode: float, custom_main: float, custom_sub: float, position: Target3D) -> int:
-        """MAV_CMD_DO_SET_MODE -> MAV_RESULT."""
-        if not int(base_mode) & codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return M.MAV_RESULT_UNSUPPORTED
         main, sub = int(custom_main), int(custom_sub)
         if main == codec.PX4_MAIN_OFFBOARD:
             if not self.stream_ok(t_s):
@@ -117,29 +218,16 @@ class Px4Autopilot:
         self._enter(t_s, mode, position)
         return M.MAV_RESULT_ACCEPTED
 
-    def arm(self, t_s: float, arm: bool, force: bool, landed: bool) -> int:
-        if arm:
-            self.armed = True
-            self.mode_log.append((t_s, "ARMED"))
-            return M.MAV_RESULT_ACCEPTED
-        if not landed and not force:
-            return M.MAV_RESULT_DENIED  # no disarming in the air
-        self.armed = False
-        self.mode_log.append((t_s, "DISARMED"))
-        return M.MAV_RESULT_ACCEPTED
-
     def _enter(self, t_s: float, mode: int, position: Target3D) -> None:
-        if mode != self.custom_mode:
-            self.mode_log.append((t_s, codec.px4_mode_name(mode)))
+        super()._enter(t_s, mode, position)
         if mode in (LOITER, POSCTL):
             self.hold_target = position
         if mode == LAND:
             self.hold_target = Target3D(position.north_m, position.east_m, 0.0)
-        self.custom_mode = mode
 
     # -- per physics step ----------------------------------------------------
 
-    def tick(self, t_s: float, position: Target3D) -> None:
+    def tick(self, t_s: float, position: Target3D, landed: bool) -> None:
         if self.custom_mode == OFFBOARD and (
             self._last_setpoint_s is None or t_s - self._last_setpoint_s > self.rules.loss_timeout_s
         ):
@@ -154,6 +242,137 @@ class Px4Autopilot:
             return self.offboard_target
         return self.hold_target
 
+
+# ArduCopter custom modes (the same numbers as companion.autopilots; kept here so
+# the emulator does not read the daemon's profile to decide what it accepts).
+COPTER_STABILIZE, COPTER_GUIDED, COPTER_LOITER, COPTER_RTL, COPTER_LAND = 0, 4, 5, 6, 9
+COPTER_NAMES = {COPTER_STABILIZE: "STABILIZE", COPTER_GUIDED: "GUIDED", COPTER_LOITER: "LOITER",
+                COPTER_RTL: "RTL", COPTER_LAND: "LAND"}
+
+
+@dataclass(frozen=True)
+class ArduCopterRules:
+    ekf_settle_s: float = 3.0  # no position estimate (no LOCAL_POSITION_NED, no arming) before this
+    disarm_delay_s: float = 10.0  # DISARM_DELAY: armed on the ground this long -> disarmed
+    takeoff_tolerance_m: float = 0.1  # GUIDED takeoff complete within this of its altitude
+
+
+class ArduCopterAutopilot(EmulatedAutopilot):
+    autopilot_id = codec.MAV_AUTOPILOT_ARDUPILOTMEGA
+    streams_by_default = False
+    initial_mode = COPTER_STABILIZE
+    land_mode = COPTER_LAND
+    # ArduCopter takes position-only targets with or without the force bit (0x0DF8, 0x0FF8).
+    supported_masks = _SUPPORTED_MASKS
+    yaw_bits = _YAW_BITS | codec.FORCE_SETPOINT
+
+    def __init__(self, rules: ArduCopterRules = ArduCopterRules()) -> None:
+        super().__init__()
+        self.rules = rules
+        self._armed_on_ground_s: float | None = None
+        self._takeoff_down_m: float | None = None  # a GUIDED takeoff in progress, to this down
+        self.airborne_guided = False  # takeoff done: position targets move the vehicle
+
+    def mode_name(self, mode: int) -> str:
+        return COPTER_NAMES.get(mode, f"mode{mode}")
+
+    def has_position_estimate(self, t_s: float) -> bool:
+        return t_s >= self.rules.ekf_settle_s
+
     @property
-    def base_mode(self) -> int:
-        return codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (codec.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+    def in_control_mode(self) -> bool:
+        return self.custom_mode == COPTER_GUIDED
+
+    def on_setpoint(self, t_s: float, sp: PositionTarget) -> bool:
+        if not self._setpoint_usable(sp):
+            return False
+        if self.custom_mode != COPTER_GUIDED or not self.armed:
+            self.events["setpoint_not_guided"] += 1
+            return False
+        if not self.airborne_guided:
+            self.events["setpoint_before_takeoff"] += 1  # a GUIDED copter on the ground needs NAV_TAKEOFF
+            return False
+        self.offboard_target = self._target_of(sp)
+        self._takeoff_down_m = None
+        self.events["setpoints"] += 1
+        return True
+
+    def set_mode(self, t_s: float, base_mode: float, custom_main: float, custom_sub: float, position: Target3D) -> int:
+        mode = int(custom_main)
+        if mode not in COPTER_NAMES:
+            self.events["mode_unsupported"] += 1
+            return M.MAV_RESULT_FAILED
+        if self.ignore_mode_changes:
+            self.events["mode_change_acked_not_taken"] += 1
+            return M.MAV_RESULT_ACCEPTED
+        self._enter(t_s, mode, position)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _enter(self, t_s: float, mode: int, position: Target3D) -> None:
+        if mode == self.custom_mode:
+            return
+        super()._enter(t_s, mode, position)
+        self.hold_target = position
+        if mode == COPTER_GUIDED:
+            # entering GUIDED in the air: hold here until a target comes
+            self.offboard_target = position
+            self.airborne_guided = position.down_m < -0.2
+        else:
+            self.airborne_guided = False
+            self._takeoff_down_m = None
+        if mode == COPTER_LAND:
+            self.hold_target = Target3D(position.north_m, position.east_m, 0.0)
+
+    def arm(self, t_s: float, arm: bool, force: bool, landed: bool) -> int:
+        if arm and not self.armed and not force and not self.has_position_estimate(t_s):
+            self.events["arm_refused_need_position_estimate"] += 1
+            return M.MAV_RESULT_FAILED
+        result = super().arm(t_s, arm, force, landed)
+        if arm and self.armed and landed:
+            self._armed_on_ground_s = t_s
+        return result
+
+    def takeoff(self, t_s: float, altitude_m: float, position: Target3D, landed: bool) -> int:
+        if self.custom_mode != COPTER_GUIDED or not self.armed or not landed or not altitude_m > 0:
+            self.events["takeoff_refused"] += 1
+            return M.MAV_RESULT_FAILED
+        self._takeoff_down_m = -altitude_m
+        self.offboard_target = Target3D(position.north_m, position.east_m, -altitude_m)
+        self.events["takeoffs"] += 1
+        return M.MAV_RESULT_ACCEPTED
+
+    def tick(self, t_s: float, position: Target3D, landed: bool) -> None:
+        if self.armed and landed and self._takeoff_down_m is None and self.custom_mode != COPTER_LAND:
+            if self._armed_on_ground_s is None:
+                self._armed_on_ground_s = t_s
+            elif t_s - self._armed_on_ground_s >= self.rules.disarm_delay_s:
+                self.events["auto_disarm_on_ground"] += 1
+                self._disarm(t_s)
+        else:
+            self._armed_on_ground_s = None
+        if self._takeoff_down_m is not None and abs(position.down_m - self._takeoff_down_m) <= self.rules.takeoff_tolerance_m:
+            self._takeoff_down_m = None
+            self.airborne_guided = True
+            self.events["takeoff_complete"] += 1
+        if self.custom_mode == COPTER_RTL and self.hold_target is not None:
+            if self.hold_target.north_m or self.hold_target.east_m:
+                self.hold_target = Target3D(0.0, 0.0, position.down_m)  # back over the origin at this altitude
+            elif abs(position.north_m) < 0.2 and abs(position.east_m) < 0.2:
+                self._enter(t_s, COPTER_LAND, position)
+        if self.custom_mode == COPTER_LAND and landed and self.armed:
+            self._disarm(t_s)
+
+    def target(self) -> Target3D | None:
+        if not self.armed:
+            return None
+        if self.custom_mode == COPTER_GUIDED:
+            return self.offboard_target
+        return self.hold_target
+
+
+def make_autopilot(kind: str, offboard: OffboardRules = OffboardRules(), ardu: ArduCopterRules = ArduCopterRules()) -> EmulatedAutopilot:
+    if kind == "px4":
+        return Px4Autopilot(offboard)
+    if kind == "ardupilot":
+        return ArduCopterAutopilot(ardu)
+    raise ValueError(f"unknown autopilot {kind!r} (expected 'px4' or 'ardupilot')")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import gc
 import logging
 import os
@@ -74,8 +75,9 @@ async def _serve(server) -> None:
 def main(argv: list[str] | None = None) -> int:
     from companion.config import ConfigError, expand_address, load_model, parse_host_port
     from sim_vehicle.config import load_sim_vehicle
+    from sim_vehicle.server import Origin
 
-    p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4.")
+    p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4 or ArduCopter.")
     p.add_argument("--sysid", type=int, help="MAVLink system id (1-255)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="sim-vehicle YAML (default: configs/sim_vehicle.yaml)")
     p.add_argument("--start", default="0,0", help="start position NORTH_M,EAST_M in the local frame (default 0,0; write --start=-1,2 for negatives)")
@@ -84,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--offboard", default=None, help="offboard endpoint HOST:PORT (default from the config: 127.0.0.1:14540+N-1)")
     p.add_argument("--gcs", default=None, help="ground-station endpoint HOST:PORT, or 'off'")
     p.add_argument("--world", default=None, help="shared world-clock file: emulators of one swarm keep one clock (see server.WorldClock)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
+                   help="personality on the wire (default from the config: px4)")
+    p.add_argument("--origin", default=None, help="EKF origin LAT_DEG,LON_DEG[,ALT_M] of the local frame (default from the config)")
     p.add_argument("--ack-mode-not-taken", action="store_true",
                    help="fault: ACK mode changes as accepted but do not take them (seen on real autopilots)")
     p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
@@ -113,6 +118,17 @@ def main(argv: list[str] | None = None) -> int:
         offboard = parse_host_port(args.offboard or expand_address(cfg.offboard_remote, args.sysid, cfg.source, "sim_vehicle.offboard_remote"), "--offboard", "")
         gcs_text = args.gcs if args.gcs is not None else cfg.gcs_remote
         gcs = None if gcs_text in (None, "off") else parse_host_port(gcs_text, "--gcs", "")
+        settings = cfg.settings
+        if args.autopilot is not None:
+            settings = dataclasses.replace(settings, autopilot=args.autopilot)
+        if args.origin is not None:
+            try:
+                vals = [float(v) for v in args.origin.split(",")]
+                if len(vals) not in (2, 3):
+                    raise ValueError("expected 2 or 3 numbers")
+                settings = dataclasses.replace(settings, origin=Origin(*vals))
+            except ValueError as exc:
+                p.error(f"--origin: expected LAT_DEG,LON_DEG[,ALT_M], got {args.origin!r} ({exc})")
     except ConfigError as exc:
         print(f"sim-vehicle: config error: {exc}", file=sys.stderr)
         return 2
@@ -120,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     from sim_vehicle.server import Endpoints, SimVehicleServer
 
     server = SimVehicleServer(args.sysid, cfg.model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
-                              cfg.settings, args.speedup, args.seed, world=args.world)
+                              settings, args.speedup, args.seed, world=args.world)
     server.autopilot.ignore_mode_changes = args.ack_mode_not_taken
     asyncio.run(_serve(server))
     return 0

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from companion.config import (
     NONNEG,
@@ -21,9 +21,9 @@ from companion.config import (
     section_or_file,
 )
 from companion.control.model import VehicleModel
-from sim_vehicle.autopilot import OffboardRules
+from sim_vehicle.autopilot import ArduCopterRules, OffboardRules
 from sim_vehicle.dynamics import AltitudeModel, Disturbance
-from sim_vehicle.server import SimVehicleSettings
+from sim_vehicle.server import Origin, SimVehicleSettings
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,9 @@ class _SimVehicleFile:
     altitude: AltitudeModel = field(default_factory=AltitudeModel)
     disturbance: Disturbance = field(default_factory=Disturbance)
     offboard: OffboardRules = field(default_factory=OffboardRules)
+    autopilot: Literal["px4", "ardupilot"] = "px4"
+    ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
+    origin: Origin = field(default_factory=Origin)
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,11 @@ RANGE_RULES.update(
         (OffboardRules, "min_stream_rate_hz"): POSITIVE,
         (OffboardRules, "min_stream_duration_s"): NONNEG,
         (OffboardRules, "loss_timeout_s"): POSITIVE,
+        (ArduCopterRules, "ekf_settle_s"): NONNEG,
+        (ArduCopterRules, "disarm_delay_s"): POSITIVE,
+        (ArduCopterRules, "takeoff_tolerance_m"): POSITIVE,
+        (Origin, "lat_deg"): (-90.0, True, 90.0, True),
+        (Origin, "lon_deg"): (-180.0, True, 180.0, True),
     }
 )
 
@@ -73,5 +81,8 @@ def load_sim_vehicle(path: str | Path) -> SimVehicleConfig:
         altitude=raw.altitude,
         disturbance=raw.disturbance,
         offboard=raw.offboard,
+        autopilot=raw.autopilot,
+        ardupilot=raw.ardupilot,
+        origin=raw.origin,
     )
     return SimVehicleConfig(model, settings, raw.offboard_remote, raw.gcs_remote, str(path))

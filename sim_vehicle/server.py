@@ -1,4 +1,4 @@
-"""The emulated vehicle on the wire: a PX4-like MAVLink 2 endpoint over UDP.
+"""The emulated vehicle on the wire: a PX4- or ArduCopter-like MAVLink 2 endpoint over UDP.
 
 Like PX4 SITL instance N-1 it sends its offboard link to 127.0.0.1:(14540+N-1)
 and answers whoever talks to it; it also streams to a ground-station
@@ -8,6 +8,12 @@ Everything runs on the emulator's clock, which advances ``speedup`` times
 faster than wall time: physics at ``physics_rate_hz``, LOCAL_POSITION_NED
 at ``position_rate_hz``, HEARTBEAT and SYS_STATUS at ``heartbeat_rate_hz``,
 all of emulator time.  ``time_boot_ms`` is that clock.
+
+Its local NED frame is anchored at ``origin`` (GPS_GLOBAL_ORIGIN and
+HOME_POSITION, on request), so vehicles of one swarm can have different EKF
+origins, as GPS vehicles do.  The personality (``autopilot``: px4 or
+ardupilot, see ``sim_vehicle.autopilot``) decides what the wire says and
+accepts; the ArduPilot one streams nothing but HEARTBEAT until asked.
 """
 
 from __future__ import annotations
@@ -29,12 +35,25 @@ import numpy as np
 from companion.control.model import HorizontalState, VehicleModel
 from companion.link import codec
 from companion.link.codec import M, Codec, Command, Heartbeat, Other, PositionTarget
-from sim_vehicle.autopilot import OffboardRules, Px4Autopilot, Target3D
+from sim_vehicle.autopilot import ArduCopterRules, OffboardRules, Target3D, make_autopilot
 from sim_vehicle.dynamics import AltitudeModel, Disturbance, EmulatedVehicle
 
 log = logging.getLogger(__name__)
 
 HOME_LAT_E7, HOME_LON_E7, HOME_ALT_MM = 473977420, 85455940, 488000  # PX4 SITL's default home
+
+
+@dataclass(frozen=True)
+class Origin:
+    """The geodetic point of the local frame's (0, 0, 0)."""
+
+    lat_deg: float = HOME_LAT_E7 / 1e7
+    lon_deg: float = HOME_LON_E7 / 1e7
+    alt_m: float = HOME_ALT_MM / 1000.0
+
+    def __post_init__(self) -> None:
+        if not (-90.0 <= self.lat_deg <= 90.0 and -180.0 <= self.lon_deg <= 180.0):
+            raise ValueError(f"origin {self.lat_deg}, {self.lon_deg}: expected latitude in [-90, 90] and longitude in [-180, 180] degrees")
 
 
 @dataclass(frozen=True)
@@ -45,6 +64,9 @@ class SimVehicleSettings:
     altitude: AltitudeModel = field(default_factory=AltitudeModel)
     disturbance: Disturbance = field(default_factory=Disturbance)
     offboard: OffboardRules = field(default_factory=OffboardRules)
+    autopilot: str = "px4"  # px4 | ardupilot
+    ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
+    origin: Origin = field(default_factory=Origin)
 
 
 class WorldClock:
@@ -125,14 +147,15 @@ class SimVehicleServer:
         self.endpoints = endpoints
         self.speedup = speedup
         self.vehicle = EmulatedVehicle(model, start, settings.altitude, settings.disturbance, seed)
-        self.autopilot = Px4Autopilot(settings.offboard)
+        self.autopilot = make_autopilot(settings.autopilot, settings.offboard, settings.ardupilot)
         self.codecs = {"offboard": Codec(sysid, codec.MAV_COMP_ID_AUTOPILOT1), "gcs": Codec(sysid, codec.MAV_COMP_ID_AUTOPILOT1)}
         self._transports: dict[str, asyncio.DatagramTransport] = {}
         self._remotes: dict[str, tuple[str, int]] = {"offboard": endpoints.offboard}
         if endpoints.gcs is not None:
             self._remotes["gcs"] = endpoints.gcs
         self.t_s = 0.0
-        self.position_interval_s = 1.0 / settings.position_rate_hz
+        # ArduPilot streams nothing on a companion port until asked (SET_MESSAGE_INTERVAL).
+        self.position_interval_s = 1.0 / settings.position_rate_hz if self.autopilot.streams_by_default else math.inf
         self.stats: Counter[str] = Counter()
         self.max_setpoint_gap_s = 0.0
         self._last_sp_t: float | None = None
@@ -196,7 +219,7 @@ class SimVehicleServer:
         if not all(math.isfinite(v) for v in (sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s, sp.ve_m_s)):
             self.stats["setpoint_non_finite"] += 1
             return
-        if self.autopilot.on_setpoint(self.t_s, sp) and self.autopilot.custom_mode == codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD):
+        if self.autopilot.on_setpoint(self.t_s, sp) and self.autopilot.in_control_mode:
             if self._last_sp_t is not None:
                 gap = self.t_s - self._last_sp_t
                 self.max_setpoint_gap_s = max(self.max_setpoint_gap_s, gap)
@@ -216,19 +239,23 @@ class SimVehicleServer:
         if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
             result = ap.arm(self.t_s, p[0] >= 0.5, int(p[1]) == 21196, self.vehicle.landed)
         elif c == M.MAV_CMD_DO_SET_MODE:
-            result = ap.set_mode(self.t_s, p[0], p[1], p[2], self._position3d())
+            result = ap.request_mode(self.t_s, p[0], p[1], p[2], self._position3d())
+        elif c == M.MAV_CMD_NAV_TAKEOFF:
+            result = ap.takeoff(self.t_s, p[6], self._position3d(), self.vehicle.landed)
         elif c in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             msg_id = int(p[0]) if c == M.MAV_CMD_REQUEST_MESSAGE else M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
             result = self._send_requested(link, msg_id, addr)
         elif c == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(int(p[0]), p[1])
         elif c == M.MAV_CMD_NAV_LAND:
-            result = ap.set_mode(self.t_s, 1, codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LAND, self._position3d())
+            result = ap.land(self.t_s, self._position3d())
         else:
             result = M.MAV_RESULT_UNSUPPORTED
             self.stats["command_unsupported"] += 1
         self.stats[f"cmd_{c}_{result}"] += 1
         self._send(link, self.codecs[link].command_ack(c, result, cmd.sysid, cmd.compid), addr)
+        if c == M.MAV_CMD_COMPONENT_ARM_DISARM and result == M.MAV_RESULT_FAILED:
+            self._send(link, self.codecs[link].statustext("PreArm: Need Position Estimate", M.MAV_SEVERITY_CRITICAL), addr)
 
     def _send_requested(self, link: str, msg_id: int, addr) -> int:
         cd = self.codecs[link]
@@ -240,10 +267,16 @@ class SimVehicleServer:
                 | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
             )
             self._send(link, cd.autopilot_version(caps, 0x5EED0000 + self.sysid), addr)
-        elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-            self._send(link, cd.home_position(HOME_LAT_E7, HOME_LON_E7, HOME_ALT_MM, 0.0, 0.0, 0.0), addr)
-        elif msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            self._send(link, self._position_bytes(cd), addr)
+        elif msg_id in (M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+            if not self.autopilot.has_position_estimate(self.t_s):
+                return M.MAV_RESULT_TEMPORARILY_REJECTED  # no EKF origin yet
+            o = self.settings.origin
+            if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+                self._send(link, cd.home_position(round(o.lat_deg * 1e7), round(o.lon_deg * 1e7), round(o.alt_m * 1000), 0.0, 0.0, 0.0), addr)
+            elif msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+                self._send(link, cd.gps_global_origin(o.lat_deg, o.lon_deg, o.alt_m), addr)
+            else:
+                self._send(link, self._position_bytes(cd), addr)
         elif msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
             self._send(link, self._heartbeat_bytes(cd), addr)
         else:
@@ -274,7 +307,7 @@ class SimVehicleServer:
 
     def step(self, dt_s: float) -> None:
         """Advance physics and autopilot by one physics step (pure w.r.t. the clock)."""
-        self.autopilot.tick(self.t_s, self._position3d())
+        self.autopilot.tick(self.t_s, self._position3d(), self.vehicle.landed)
         tgt = self.autopilot.target()
         self.vehicle.step(dt_s, None if tgt is None else (tgt.north_m, tgt.east_m, tgt.down_m, tgt.vn_m_s, tgt.ve_m_s))
         self.t_s += dt_s
@@ -317,7 +350,8 @@ class SimVehicleServer:
                     self._broadcast(lambda cd: cd.sys_status())
                 if self.t_s + 1e-9 >= next_pos:
                     next_pos = max(next_pos + self.position_interval_s, self.t_s) if math.isfinite(self.position_interval_s) else math.inf
-                    self._broadcast(self._position_bytes)
+                    if self.autopilot.has_position_estimate(self.t_s):  # LOCAL_POSITION_NED needs an EKF origin
+                        self._broadcast(self._position_bytes)
             wake = min(next_pos, next_hb, self.t_s + dt)
             delay = wall0 + wake / self.speedup - loop.time()
             if self.world is not None:
@@ -338,7 +372,9 @@ class SimVehicleServer:
         return {
             "sysid": self.sysid,
             "t_s": round(self.t_s, 3),
+            "autopilot": self.settings.autopilot,
             "mode_log": [(round(t, 2), m) for t, m in self.autopilot.mode_log],
+            "mode_requests": [(round(t, 2), b, m, sub) for t, b, m, sub in self.autopilot.mode_requests],
             "autopilot_events": dict(self.autopilot.events),
             "stats": dict(self.stats),
             "max_setpoint_gap_s": round(self.max_setpoint_gap_s, 4),

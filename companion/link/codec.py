@@ -166,6 +166,24 @@ class TeamShare:
 
 
 @dataclass(frozen=True)
+class GpsOrigin:
+    """GPS_GLOBAL_ORIGIN: the geodetic point the vehicle's local NED frame is anchored at."""
+
+    sysid: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+@dataclass(frozen=True)
+class StatusText:
+    sysid: int
+    compid: int
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True)
 class Other:
     """Any other well-formed message: kept for logging, not interpreted."""
 
@@ -271,6 +289,15 @@ class Codec:
                 )
             if name == "COMMAND_ACK":
                 return CommandAck(src, comp, m.command, m.result, m.target_system, m.target_component)
+            if name == "GPS_GLOBAL_ORIGIN":
+                lat, lon = m.latitude / 1e7, m.longitude / 1e7
+                if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                    self.rx_errors["origin_out_of_range"] += 1
+                    return None
+                return GpsOrigin(src, lat, lon, m.altitude / 1000.0)
+            if name == "STATUSTEXT":
+                text = m.text if isinstance(m.text, str) else bytes(m.text).split(b"\0")[0].decode("ascii", "replace")
+                return StatusText(src, comp, m.severity, text.rstrip("\0"))
             if name == "DEBUG_VECT":
                 team = m.name if isinstance(m.name, str) else bytes(m.name).split(b"\0")[0].decode("ascii", "replace")
                 return TeamShare(src, team.rstrip("\0"), m.time_usec, m.x, m.y, m.z)
@@ -326,6 +353,9 @@ class Codec:
         return self._pack(
             self.mav.home_position_encode(lat_e7, lon_e7, alt_mm, north_m, east_m, down_m, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
         )
+
+    def gps_global_origin(self, lat_deg: float, lon_deg: float, alt_m: float, time_usec: int = 0) -> bytes:
+        return self._pack(self.mav.gps_global_origin_encode(round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1000), time_usec))
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> bytes:
         return self._pack(self.mav.statustext_encode(severity, text.encode("ascii", "replace")[:50]))

@@ -60,9 +60,9 @@ def test_offboard_rule_stream_and_failover():
     assert ap.target() is None  # disarmed: nothing tracked
     ap.arm(1.0, True, False, landed=True)
     assert ap.target() == Target3D(1.0, 2.0, -2.0, 0.0, 0.0)  # position-only mask: no feed-forward
-    ap.tick(1.9, here)
+    ap.tick(1.9, here, False)
     assert ap.custom_mode == OFFBOARD
-    ap.tick(2.01, Target3D(3.0, 4.0, -2.0))  # 1.01 s without setpoints
+    ap.tick(2.01, Target3D(3.0, 4.0, -2.0), False)  # 1.01 s without setpoints
     assert ap.custom_mode == LOITER and ap.target() == Target3D(3.0, 4.0, -2.0)
     assert ap.events["offboard_lost_failover"] == 1
 
@@ -85,3 +85,76 @@ def test_no_disarm_in_the_air_unless_forced_and_acked_not_taken():
     assert ap.set_mode(0.0, 1, codec.PX4_MAIN_POSCTL, 0, Target3D(0, 0, 0)) == M.MAV_RESULT_ACCEPTED
     assert ap.custom_mode == LOITER
     assert ap.set_mode(0.0, 1, 42, 0, Target3D(0, 0, 0)) == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_arducopter_rules_guided_arm_takeoff_and_targets_that_never_time_out():
+    from sim_vehicle.autopilot import COPTER_GUIDED, COPTER_LAND, COPTER_RTL, COPTER_STABILIZE, ArduCopterAutopilot, ArduCopterRules
+
+    ap = ArduCopterAutopilot(ArduCopterRules(ekf_settle_s=3.0, disarm_delay_s=10.0))
+    ground = Target3D(1.0, 1.0, 0.0)
+    assert ap.autopilot_id == M.MAV_AUTOPILOT_ARDUPILOTMEGA and ap.custom_mode == COPTER_STABILIZE
+    assert not ap.streams_by_default and not ap.has_position_estimate(2.9)
+    assert ap.request_mode(0.0, 1, COPTER_GUIDED, 0, ground) == M.MAV_RESULT_ACCEPTED and ap.in_control_mode
+    assert ap.arm(1.0, True, False, landed=True) == M.MAV_RESULT_FAILED  # "Need Position Estimate"
+    assert ap.arm(3.0, True, False, landed=True) == M.MAV_RESULT_ACCEPTED
+    assert not ap.on_setpoint(3.1, sp(3100))  # on the ground: targets do not move it
+    assert ap.events["setpoint_before_takeoff"] == 1
+    assert ap.takeoff(3.2, 2.0, ground, landed=True) == M.MAV_RESULT_ACCEPTED
+    assert ap.target() == Target3D(1.0, 1.0, -2.0)
+    ap.tick(5.0, Target3D(1.0, 1.0, -1.95), landed=False)
+    assert ap.airborne_guided and ap.events["takeoff_complete"] == 1
+    assert ap.on_setpoint(5.1, sp(5100, mask=codec.TYPE_MASK_POSITION | codec.FORCE_SETPOINT))  # 0x0FF8
+    ap.tick(500.0, Target3D(1.0, 2.0, -2.0), landed=False)  # no setpoints for minutes: no failover
+    assert ap.in_control_mode and ap.target() == Target3D(1.0, 2.0, -2.0)
+    # PX4's OFFBOARD number is RTL here: it flies home and lands
+    assert ap.request_mode(501.0, 1, 6, 0, Target3D(1.0, 2.0, -2.0)) == M.MAV_RESULT_ACCEPTED
+    assert ap.custom_mode == COPTER_RTL and ap.mode_requests[-1] == (501.0, 1, 6, 0)
+    ap.tick(501.1, Target3D(1.0, 2.0, -2.0), landed=False)
+    assert ap.target() == Target3D(0.0, 0.0, -2.0)
+    ap.tick(510.0, Target3D(0.05, 0.0, -2.0), landed=False)
+    assert ap.custom_mode == COPTER_LAND
+    ap.tick(515.0, Target3D(0.05, 0.0, 0.0), landed=True)
+    assert not ap.armed
+
+
+def test_arducopter_disarms_when_left_armed_on_the_ground():
+    from sim_vehicle.autopilot import COPTER_GUIDED, ArduCopterAutopilot, ArduCopterRules
+
+    ap = ArduCopterAutopilot(ArduCopterRules(ekf_settle_s=0.0, disarm_delay_s=10.0))
+    ground = Target3D(0.0, 0.0, 0.0)
+    ap.request_mode(0.0, 1, COPTER_GUIDED, 0, ground)
+    ap.arm(0.0, True, False, landed=True)
+    ap.tick(9.9, ground, landed=True)
+    assert ap.armed
+    ap.tick(10.0, ground, landed=True)
+    assert not ap.armed and ap.events["auto_disarm_on_ground"] == 1
+    assert ap.request_mode(11.0, 1, 42, 0, ground) == M.MAV_RESULT_FAILED  # not a Copter mode
+
+
+def test_daemon_profiles_never_share_mode_numbers():
+    from companion import autopilots
+
+    px4, ardu = autopilots.PX4, autopilots.ARDUCOPTER
+    assert autopilots.profile_for(M.MAV_AUTOPILOT_PX4, M.MAV_TYPE_QUADROTOR)[0] is px4
+    assert autopilots.profile_for(M.MAV_AUTOPILOT_ARDUPILOTMEGA, M.MAV_TYPE_HEXAROTOR)[0] is ardu
+    p, why = autopilots.profile_for(M.MAV_AUTOPILOT_ARDUPILOTMEGA, M.MAV_TYPE_FIXED_WING)
+    assert p is None and "not a copter" in why
+    p, why = autopilots.profile_for(M.MAV_AUTOPILOT_GENERIC, M.MAV_TYPE_QUADROTOR)
+    assert p is None and "no profile" in why
+    assert px4.control_mode_params == (1.0, 6, 0) and ardu.control_mode_params == (1.0, 4, 0)
+    assert px4.in_control_mode(codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD)) and not px4.in_control_mode(4)
+    assert ardu.in_control_mode(4) and not ardu.in_control_mode(codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD))
+    assert ardu.mode_name(6) == "RTL" and px4.mode_name(codec.px4_custom_mode(4, 3)) == "AUTO.LOITER"
+
+
+def test_flat_earth_conversion_round_trip_and_error_scale():
+    from companion import geo
+
+    lat0, lon0 = 47.397742, 8.545594
+    n, e = geo.to_ned(lat0, lon0, *geo.from_ned(lat0, lon0, 123.4, -56.7))
+    assert abs(n - 123.4) < 1e-9 and abs(e + 56.7) < 1e-9
+    # one arc-second of latitude is ~30.9 m here; of longitude ~20.9 m
+    n, e = geo.to_ned(lat0, lon0, lat0 + 1 / 3600, lon0 + 1 / 3600)
+    assert abs(n - 30.87) < 0.05 and abs(e - 20.94) < 0.05
+    # across the antimeridian
+    assert geo.to_ned(0.0, 179.9999, 0.0, -179.9999)[1] > 0
