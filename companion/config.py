@@ -31,7 +31,8 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import yaml
 
 from companion.control.model import AxisModel, VehicleModel
-from companion.control.settings import ControllerSettings, Mission, MpcLimits, MpcSettings, MpcWeights, SolverSettings
+from companion.geo import GeoPoint
+from companion.control.settings import ControllerSettings, Mission, MpcLimits, MpcSettings, MpcWeights, SolverSettings, Target
 
 
 class ConfigError(Exception):
@@ -68,6 +69,10 @@ RANGE_RULES: dict[tuple[type, str], _Rule] = {
     (ControllerSettings, "min_radius_m"): POSITIVE,
     (ControllerSettings, "max_extrapolation_s"): NONNEG,
     (Mission, "radius_m"): POSITIVE,
+    (Target, "lat_deg"): (-90.0, True, 90.0, True),
+    (Target, "lon_deg"): (-180.0, True, 180.0, True),
+    (GeoPoint, "lat_deg"): (-90.0, True, 90.0, True),
+    (GeoPoint, "lon_deg"): (-180.0, True, 180.0, True),
 }
 for _name in MpcWeights.__dataclass_fields__:
     RANGE_RULES[(MpcWeights, _name)] = NONNEG
@@ -290,7 +295,19 @@ class VehicleLinkSettings:
     """How the daemon talks to its own vehicle."""
 
     url: str = "udpin:127.0.0.1:{offboard_port}"  # pymavlink-style; {offboard_port} = 14540 + sysid - 1
-    engage: Literal["auto", "manual"] = "auto"  # manual: wait for the pilot to select OFFBOARD and arm
+    # Which autopilot to expect; "detect" takes it from HEARTBEAT.autopilot. If set and the
+    # HEARTBEAT says otherwise, the daemon refuses (a wrong mode number can mean RTL).
+    autopilot: Literal["detect", "px4", "ardupilot"] = "detect"
+    engage: Literal["auto", "manual"] = "auto"  # manual: wait for the pilot to select OFFBOARD/GUIDED and arm
+    # After the vehicle left the control mode while we could see it (the pilot or a GCS took over):
+    # hands_off: send nothing more until restarted; wait_pilot: stream harmless hold-here setpoints
+    # and fly again when the pilot selects the control mode; reengage: request it again after
+    # reengage_delay_s.
+    after_override: Literal["hands_off", "wait_pilot", "reengage"] = "hands_off"
+    reengage_delay_s: float = 10.0
+    position_rate_hz: float = 50.0  # LOCAL_POSITION_NED requested with MAV_CMD_SET_MESSAGE_INTERVAL
+    stream_timeout_s: float = 3.0  # no LOCAL_POSITION_NED this long (wall) after asking: ask again, warn
+    telemetry_timeout_s: float = 1.0  # engaged and no position this long (wall): stop commanding
     altitude_m: float = 2.0  # encirclement altitude above the local origin
     setpoint_rate_hz: float = 20.0  # SET_POSITION_TARGET_LOCAL_NED stream (vehicle clock)
     heartbeat_rate_hz: float = 1.0
@@ -343,6 +360,10 @@ RANGE_RULES.update(
         (VehicleLinkSettings, "climb_tolerance_m"): POSITIVE,
         (VehicleLinkSettings, "climb_timeout_s"): POSITIVE,
         (VehicleLinkSettings, "max_setpoint_offset_m"): POSITIVE,
+        (VehicleLinkSettings, "reengage_delay_s"): NONNEG,
+        (VehicleLinkSettings, "position_rate_hz"): (1.0, True, 500.0, True),
+        (VehicleLinkSettings, "stream_timeout_s"): POSITIVE,
+        (VehicleLinkSettings, "telemetry_timeout_s"): (0.05, True, 60.0, True),
         (TeamBusSettings, "port"): (1, True, 65535, True),
         (TeamBusSettings, "stale_after_s"): POSITIVE,
         (_CompanionFile, "status_interval_s"): POSITIVE,

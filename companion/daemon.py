@@ -8,23 +8,43 @@ the team bus.  Each sample that crosses the next stream deadline (every
 the same at any emulator ``--speedup``, and when telemetry stops, setpoints
 stop too: the autopilot's own offboard-loss failover then holds the vehicle.
 
-Engagement (PX4 profile), each step logged and each mode change confirmed
-from HEARTBEAT, never from the ACK alone:
+Autopilot.  The HEARTBEAT's ``autopilot`` field picks a profile
+(``companion.autopilots``: PX4 OFFBOARD or ArduCopter GUIDED); every mode
+number sent comes from it.  An unknown autopilot gets no command at all.
 
-    wait_vehicle -> wait_position -> prestream (hold setpoints)
-      -> request_offboard -> arm -> climb -> encircle
-    (engage: manual waits for the pilot to select OFFBOARD and arm instead)
+Engagement, each step logged, each mode change confirmed from HEARTBEAT (never
+from the ACK alone), each command retried a bounded number of times:
 
-If the vehicle leaves OFFBOARD after engaging (the pilot took over, or a
-failover), the daemon stops sending setpoints and does not re-engage.
-SIGINT/SIGTERM: hold at the current position, ask for AUTO.LOITER, exit 0.
+    wait_vehicle -> wait_position (SET_MESSAGE_INTERVAL, re-asked while absent)
+      [-> wait_origin: GPS_GLOBAL_ORIGIN, for a latitude/longitude target]
+      -> prestream (PX4: hold setpoints) -> request_mode (OFFBOARD or GUIDED)
+      -> arm -> climb (ArduCopter: NAV_TAKEOFF first) -> encircle
+    (engage: manual waits for the pilot to select the mode and arm instead)
+
+A vehicle found armed, airborne and in the control mode (a restarted daemon)
+is re-attached with a hold-here setpoint and no arming or climb.
+
+While encircling:
+
+* telemetry lost (no position for ``telemetry_timeout_s`` of wall time):
+  stop commanding (no setpoint is sent on stale data); when it returns, fly
+  on if the vehicle is still in the control mode, re-engage if it failed over
+  to its hold mode while we were blind, otherwise treat it as an override.
+* the vehicle left the control mode (the pilot or a GCS): stop sending
+  setpoints; then ``after_override``: hands_off (default), wait_pilot or
+  reengage.
+
+SIGINT/SIGTERM: hold at the current position, ask for the profile's hold mode
+(AUTO.LOITER / LOITER), exit 0.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import enum
 import gc
+import itertools
 import json
 import logging
 import math
@@ -35,32 +55,35 @@ from collections import Counter
 from pathlib import Path
 from typing import Callable
 
+from companion import autopilots, geo
 from companion.config import CompanionConfig, expand_address
 from companion.control.model import HorizontalState
 from companion.control.polar import SingularPolarState, to_polar
 from companion.link import codec
-from companion.link.codec import M, Codec, CommandAck, Heartbeat, LocalPosition, TeamShare
+from companion.link.codec import M, Codec, CommandAck, GpsOrigin, Heartbeat, LocalPosition, StatusText, TeamShare
 from companion.link.transport import Link, TeamBus, TlogWriter, UdpLink, make_link
 from companion.team import TeamTable
 
 log = logging.getLogger(__name__)
 
-PX4_OFFBOARD = codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD)
 _RESULT_NAMES = {v: k.removeprefix("MAV_RESULT_") for k, v in vars(M).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
-PX4_LOITER = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
+AIRBORNE_M = 0.3  # armed and this high above the local origin: flying (no arming or takeoff needed)
+_TICK_S = 0.1  # wall-clock conditions (telemetry staleness) are checked at least this often
 
 
 class Phase(enum.Enum):
     WAIT_VEHICLE = "wait_vehicle"
     WAIT_POSITION = "wait_position"
+    WAIT_ORIGIN = "wait_origin"
     PRESTREAM = "prestream"
-    REQUEST_OFFBOARD = "request_offboard"
+    REQUEST_MODE = "request_mode"  # the profile's control mode: OFFBOARD, GUIDED
     WAIT_PILOT = "wait_pilot"
     ARM = "arm"
     CLIMB = "climb"
     ENCIRCLE = "encircle"
     STEP_TEST = "step_test"
-    PILOT = "pilot"  # the vehicle left OFFBOARD: hands off
+    TELEMETRY_LOST = "telemetry_lost"  # no position: not commanding
+    PILOT = "pilot"  # the vehicle left the control mode: the pilot has it
     REFUSED = "refused"  # unknown autopilot, or engagement gave up: hands off
     STOPPING = "stopping"
 
@@ -102,7 +125,11 @@ class Daemon:
         self.bus: TeamBus | None = None
         self.phase = Phase.WAIT_VEHICLE
         self.heartbeat: Heartbeat | None = None
+        self.profile: autopilots.Profile | None = None
+        self.origin: GpsOrigin | None = None
+        self.mission = cfg.mission  # its target converted to the local frame when given as lat/lon
         self.position: LocalPosition | None = None
+        self._last_position_wall = -math.inf
         self.vehicle_time_s: float | None = None
         self.vehicle_time_ms: int | None = None  # exact, for deadlines and stamps
         self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m
@@ -134,7 +161,8 @@ class Daemon:
         if self.setpoint is None or self.vehicle_time_s is None:
             return
         n, e, d = self.setpoint
-        self._send(self.codec.position_target(self.vehicle_time_ms, self.sysid, codec.MAV_COMP_ID_AUTOPILOT1, n, e, d))
+        mask = self.profile.type_mask if self.profile is not None else codec.TYPE_MASK_POSITION
+        self._send(self.codec.position_target(self.vehicle_time_ms, self.sysid, codec.MAV_COMP_ID_AUTOPILOT1, n, e, d, type_mask=mask))
         self.stats["setpoints_sent"] += 1
         if self.first_setpoint_wall_s is None:
             self.first_setpoint_wall_s = process_age_s()
@@ -149,9 +177,14 @@ class Daemon:
             elif isinstance(msg, Heartbeat):
                 self._on_heartbeat(msg)
             elif isinstance(msg, CommandAck):
-                if msg.target_system in (0, self.sysid):
+                if msg.target_system in (0, self.sysid) and msg.sysid == self.sysid:
                     self.acks[msg.command] = msg.result
                     self._changed.set()
+            elif isinstance(msg, GpsOrigin):
+                self._on_origin(msg)
+            elif isinstance(msg, StatusText):
+                if msg.sysid == self.sysid:
+                    log.info("vehicle says: %s", msg.text)
 
     def _on_heartbeat(self, hb: Heartbeat) -> None:
         if hb.sysid != self.sysid or hb.autopilot == M.MAV_AUTOPILOT_INVALID or hb.mav_type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -169,8 +202,8 @@ class Daemon:
             log.info("vehicle mode %s, %s", self._mode_name(hb), "armed" if hb.armed else "disarmed")
         self._changed.set()
 
-    def _mode_name(self, hb: Heartbeat) -> str:
-        return codec.px4_mode_name(hb.custom_mode) if hb.autopilot == codec.MAV_AUTOPILOT_PX4 else str(hb.custom_mode)
+    def _mode_name(self, hb: Heartbeat | None) -> str:
+        return "unknown" if hb is None else autopilots.mode_name(hb.autopilot, hb.custom_mode)
 
     def _on_position(self, pos: LocalPosition) -> None:
         if pos.sysid != self.sysid:
@@ -186,6 +219,7 @@ class Daemon:
                 self.stats["position_out_of_order"] += 1
                 return
         self.position = pos
+        self._last_position_wall = time.monotonic()
         self.vehicle_time_ms = t_ms
         self.vehicle_time_s = t_ms / 1000.0
         self._changed.set()
@@ -228,12 +262,14 @@ class Daemon:
         t = t_ms / 1000.0
         self.stats["control_ticks"] += 1
         own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)
-        tgt = self.cfg.mission.target
-        try:
-            p = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tgt.north_m, tgt.east_m,
-                         min_radius_m=self.cfg.control.min_radius_m)
-        except SingularPolarState:
-            p = None
+        tgt = self.mission.target
+        p = None  # nothing true to share while a lat/lon target is not placed in our frame yet
+        if not tgt.geodetic or self.origin is not None:
+            try:
+                p = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tgt.north_m, tgt.east_m,
+                             min_radius_m=self.cfg.control.min_radius_m)
+            except SingularPolarState:
+                pass
         if p is not None and self.bus is not None:
             self.bus.send(self.bus_codec.team_share(self.cfg.team.name, t_ms * 1000, p.angle_rad, p.rate_rad_s, p.radius_m))
         mates = self.team.fresh(t)
@@ -270,7 +306,11 @@ class Daemon:
             self.phase = phase
 
     async def _until(self, pred: Callable[[], bool], stop: asyncio.Event, timeout_s: float | None = None) -> bool:
-        """Wait (wall time) until ``pred()``; False on timeout; raises _Stop when stopping."""
+        """Wait (wall time) until ``pred()``; False on timeout; raises _Stop when stopping.
+
+        ``pred`` is evaluated on every received message and at least every
+        ``_TICK_S`` (for wall-clock conditions such as telemetry staleness).
+        """
         loop = asyncio.get_running_loop()
         deadline = None if timeout_s is None else loop.time() + timeout_s
         while True:
@@ -284,8 +324,9 @@ class Daemon:
             self._changed.clear()
             waiter = asyncio.ensure_future(self._changed.wait())
             stopper = asyncio.ensure_future(stop.wait())
+            wait_s = _TICK_S if remaining is None else min(remaining, _TICK_S)
             try:
-                await asyncio.wait({waiter, stopper}, timeout=remaining, return_when=asyncio.FIRST_COMPLETED)
+                await asyncio.wait({waiter, stopper}, timeout=wait_s, return_when=asyncio.FIRST_COMPLETED)
             finally:
                 waiter.cancel()
                 stopper.cancel()
@@ -295,88 +336,234 @@ class Daemon:
         assert p is not None
         self.setpoint = (p.north_m, p.east_m, p.down_m if down_m is None else down_m)
 
-    def _in_offboard(self) -> bool:
-        hb = self.heartbeat
-        return hb is not None and codec.px4_main_mode(hb.custom_mode) == codec.PX4_MAIN_OFFBOARD
+    def _in_control_mode(self) -> bool:
+        """In the profile's control mode (PX4 OFFBOARD, ArduCopter GUIDED)."""
+        hb, pr = self.heartbeat, self.profile
+        return hb is not None and pr is not None and pr.in_control_mode(hb.custom_mode)
 
-    async def _confirmed(self, what: str, command: int, params: tuple[float, ...], pred: Callable[[], bool], stop: asyncio.Event) -> bool:
-        """Send a command until HEARTBEAT shows its effect; bounded retries; the ACK is only logged."""
+    def _armed(self) -> bool:
+        return bool(self.heartbeat and self.heartbeat.armed)
+
+    def _airborne(self) -> bool:
+        return self._armed() and self.position is not None and -self.position.down_m >= AIRBORNE_M
+
+    def _telemetry_stale(self) -> bool:
+        return time.monotonic() - self._last_position_wall > self.cfg.vehicle.telemetry_timeout_s
+
+    async def _confirmed(self, what: str, command: int, params: tuple[float, ...], pred: Callable[[], bool], stop: asyncio.Event,
+                         attempts: int | None = None, evidence: str = "heartbeat") -> bool:
+        """Send a command until HEARTBEAT (or telemetry: ``evidence``) shows its effect; bounded retries; the ACK is only logged."""
         v = self.cfg.vehicle
-        for attempt in range(1, v.command_retries + 1):
+        attempts = attempts or v.command_retries
+        for attempt in range(1, attempts + 1):
             if pred():
                 return True
-            log.info("%s (attempt %d/%d)", what, attempt, v.command_retries)
+            log.info("%s (attempt %d/%d)", what, attempt, attempts)
             self.acks.pop(command, None)
             self._command(command, *params)
             if await self._until(pred, stop, v.command_retry_interval_s):
-                log.info("%s: confirmed by heartbeat", what)
+                log.info("%s: confirmed by %s", what, evidence)
                 return True
             ack = self.acks.get(command)
-            log.warning("%s: heartbeat does not show it yet (ACK: %s)", what,
-                        "none" if ack is None else _RESULT_NAMES.get(ack, str(ack)))
-        log.error("%s: not confirmed after %d attempts", what, v.command_retries)
+            log.warning("%s: %s does not show it yet (ACK: %s)", what, evidence, "none" if ack is None else _RESULT_NAMES.get(ack, str(ack)))
+        log.error("%s: not confirmed after %d attempts", what, attempts)
         return False
 
-    async def _engage(self, stop: asyncio.Event) -> None:
-        v = self.cfg.vehicle
-        self._set_phase(Phase.WAIT_VEHICLE)
-        await self._until(lambda: self.heartbeat is not None, stop)
+    def _pick_profile(self) -> str:
+        """The profile for the vehicle's HEARTBEAT; '' or why there is none."""
         hb = self.heartbeat
         assert hb is not None
-        if hb.autopilot != codec.MAV_AUTOPILOT_PX4:
-            self._set_phase(Phase.REFUSED, f"autopilot {hb.autopilot} is not PX4 ({codec.MAV_AUTOPILOT_PX4}); "
-                                           "no profile for it, sending no commands")
+        prof, why = autopilots.profile_for(hb.autopilot, hb.mav_type)
+        want = self.cfg.vehicle.autopilot
+        if prof is not None and want != "detect" and prof.name != want:
+            prof, why = None, f"configured vehicle.autopilot: {want}, but the HEARTBEAT says {prof.name}"
+        self.profile = prof
+        return why
+
+    async def _engage(self, stop: asyncio.Event) -> None:
+        self._set_phase(Phase.WAIT_VEHICLE)
+        await self._until(lambda: self.heartbeat is not None, stop)
+        why = self._pick_profile()
+        if self.profile is None:
+            self._set_phase(Phase.REFUSED, f"{why}; sending no commands")
             await self._hands_off(stop)
-        self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000)  # 50 Hz
+        pr = self.profile
+        log.info("autopilot profile %s: control mode %s, hold mode %s", pr.name, pr.control_mode_name, pr.hold_mode_name)
         self._set_phase(Phase.WAIT_POSITION)
+        await self._request_position_stream(stop)
+        if self.cfg.mission.target.geodetic:
+            await self._resolve_target(stop)
+        while True:
+            if not await self._take_control(stop):
+                continue
+            why = await self._mission(stop)
+            if stop.is_set():
+                raise _Stop
+            if why == "telemetry_lost" and await self._telemetry_lost(stop):
+                continue
+            await self._after_override(stop)
+
+    async def _request_position_stream(self, stop: asyncio.Event) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED, re-sent (bounded) while it does not come."""
+        v = self.cfg.vehicle
+        interval_us = round(1e6 / v.position_rate_hz)
+        for attempt in range(1, v.command_retries + 1):
+            self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us)
+            if await self._until(lambda: self.position is not None, stop, v.stream_timeout_s):
+                return
+            ack = self.acks.get(M.MAV_CMD_SET_MESSAGE_INTERVAL)
+            log.warning("no LOCAL_POSITION_NED %g s after asking (attempt %d/%d, ACK %s): no EKF origin yet, "
+                        "or the stream is not routed to this link", v.stream_timeout_s, attempt, v.command_retries,
+                        "none" if ack is None else _RESULT_NAMES.get(ack, str(ack)))
+            self.stats["position_stream_missing"] += 1
+        log.error("LOCAL_POSITION_NED never came; waiting for it, nothing engaged")
         await self._until(lambda: self.position is not None, stop)
-        assert self.position is not None and self.vehicle_time_s is not None
-        self._hold_here()
-        start = self.vehicle_time_s
-        self._set_phase(Phase.PRESTREAM, f"hold setpoints for {v.prestream_s:g} s")
-        await self._until(lambda: self.vehicle_time_s - start >= v.prestream_s, stop)
-        if v.engage == "auto":
-            self._set_phase(Phase.REQUEST_OFFBOARD)
-            ok = await self._confirmed(
-                "request OFFBOARD", M.MAV_CMD_DO_SET_MODE,
-                (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, codec.PX4_MAIN_OFFBOARD, 0), self._in_offboard, stop,
-            )
-            if not ok:
-                self._set_phase(Phase.REFUSED, "vehicle would not enter OFFBOARD; holding, hands off")
-                await self._hands_off(stop)
-            self._set_phase(Phase.ARM)
-            ok = await self._confirmed(
-                "arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1,), lambda: bool(self.heartbeat and self.heartbeat.armed), stop
-            )
-            if not ok:
-                self._set_phase(Phase.REFUSED, "vehicle would not arm; hands off")
-                await self._hands_off(stop)
+
+    async def _resolve_target(self, stop: asyncio.Event) -> None:
+        """A geodetic target: ask for GPS_GLOBAL_ORIGIN until it comes; the target is then known locally."""
+        v = self.cfg.vehicle
+        self._set_phase(Phase.WAIT_ORIGIN, "the target is given as latitude/longitude")
+        for attempt in itertools.count(1):
+            if attempt % 10 == 1:
+                log.info("asking for GPS_GLOBAL_ORIGIN (attempt %d)", attempt)
+            self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+            if await self._until(lambda: self.origin is not None, stop, v.command_retry_interval_s):
+                return
+
+    def _on_origin(self, o: GpsOrigin) -> None:
+        if o.sysid != self.sysid:
+            return
+        if self.origin == o:
+            return
+        if self.origin is not None:
+            log.warning("vehicle EKF origin moved: %.7f, %.7f -> %.7f, %.7f", self.origin.lat_deg, self.origin.lon_deg, o.lat_deg, o.lon_deg)
+        self.origin = o
+        tgt = self.cfg.mission.target
+        if tgt.geodetic:
+            n, e = geo.to_ned(o.lat_deg, o.lon_deg, tgt.lat_deg, tgt.lon_deg)
+            self.mission = dataclasses.replace(self.cfg.mission, target=dataclasses.replace(tgt, north_m=n, east_m=e))
+            if self.controller is not None:
+                self.controller.mission = self.mission
+            log.info("target %.7f, %.7f is %.2f m north, %.2f m east of this vehicle's origin %.7f, %.7f",
+                     tgt.lat_deg, tgt.lon_deg, n, e, o.lat_deg, o.lon_deg)
+        self._changed.set()
+
+    async def _take_control(self, stop: asyncio.Event) -> bool:
+        """From whatever the vehicle is doing, reach: control mode, armed, at altitude.
+
+        Returns False to start over (the vehicle left the control mode while
+        climbing and the override policy allows another try); hands off when
+        engagement fails.
+        """
+        v, pr = self.cfg.vehicle, self.profile
+        assert pr is not None and self.position is not None
+        if self._in_control_mode() and self._airborne():
+            # a restarted daemon: the vehicle still flies the last setpoints (ArduPilot), or
+            # PX4 has not failed over yet.  Hold here (no jump) and fly on.
+            log.info("re-attaching: vehicle already in %s, armed, airborne at %.2f m", pr.control_mode_name, -self.position.down_m)
+            self._hold_here()
+            self._load_controller()
         else:
-            self._set_phase(Phase.WAIT_PILOT, "engage: manual; waiting for the pilot to select OFFBOARD and arm")
-            await self._until(lambda: self._in_offboard() and bool(self.heartbeat and self.heartbeat.armed), stop)
-        # Only now load the control core (needed at encircle): on a machine where many
-        # daemons start at once, it then does not compete with their first setpoints.
+            if self._airborne():
+                log.info("vehicle armed and airborne in %s: taking it back", self._mode_name(self.heartbeat))
+                self._load_controller()  # no climb to hide the load behind
+            if pr.needs_prestream:
+                # PX4 accepts OFFBOARD only after a setpoint stream (also when the pilot selects it);
+                # hold-here setpoints are harmless outside OFFBOARD
+                self._hold_here()
+                start = self.vehicle_time_s
+                self._set_phase(Phase.PRESTREAM, f"hold setpoints for {v.prestream_s:g} s")
+                await self._until(lambda: self._track_hold() or self.vehicle_time_s - start >= v.prestream_s, stop)
+        if v.engage == "manual" and not (self._in_control_mode() and self._armed()):
+            self._set_phase(Phase.WAIT_PILOT, f"engage: manual; waiting for the pilot to select {pr.control_mode_name} and arm")
+            await self._until(lambda: self._track_hold() or (self._in_control_mode() and self._armed()), stop)
+        elif v.engage == "auto":
+            self._set_phase(Phase.REQUEST_MODE, f"{pr.control_mode_name} ({pr.name})")
+            if not await self._confirmed(f"request {pr.control_mode_name}", M.MAV_CMD_DO_SET_MODE, pr.control_mode_params, self._in_control_mode, stop):
+                self.setpoint = None
+                self._set_phase(Phase.REFUSED, f"vehicle would not enter {pr.control_mode_name}; hands off")
+                await self._hands_off(stop)
+            if not self._armed():
+                self._set_phase(Phase.ARM)
+                if not await self._confirmed("arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1,), self._armed, stop,
+                                             attempts=max(v.command_retries, pr.arm_attempts)):
+                    self.setpoint = None
+                    self._set_phase(Phase.REFUSED, "vehicle would not arm; hands off")
+                    await self._hands_off(stop)
+        # Load the control core now (needed at encircle): where many daemons start at
+        # once it then does not compete with their first setpoints.
         self._load_controller()
-        self._hold_here(-v.altitude_m)
+        return await self._climb(stop)
+
+    def _track_hold(self) -> bool:
+        """While waiting to be given the vehicle, keep the hold setpoint on the vehicle (never a jump)."""
+        if self.position is not None and self.setpoint is not None and not self._in_control_mode():
+            self._hold_here()
+        return False
+
+    async def _climb(self, stop: asyncio.Event) -> bool:
+        v, pr = self.cfg.vehicle, self.profile
+        at_alt = lambda: abs(self.position.down_m + v.altitude_m) <= v.climb_tolerance_m  # noqa: E731
         t_climb = self.vehicle_time_s
         self._set_phase(Phase.CLIMB, f"to {v.altitude_m:g} m")
-        reached = await self._until(
-            lambda: abs(self.position.down_m + v.altitude_m) <= v.climb_tolerance_m or not self._in_offboard()
-            or self.vehicle_time_s - t_climb > v.climb_timeout_s,
-            stop,
-        )
-        if not self._in_offboard():
-            self._set_phase(Phase.PILOT, f"vehicle left OFFBOARD ({self._mode_name(self.heartbeat)}) while climbing")
+        if pr.takeoff_command and not self._airborne():
+            # ArduCopter: no targets until NAV_TAKEOFF has lifted it (targets would not move it)
             self.setpoint = None
-            await self._hands_off(stop)
-        if reached and abs(self.position.down_m + v.altitude_m) > v.climb_tolerance_m:
-            log.warning("climb: altitude not reached in %g s (at %.2f m); going on anyway", v.climb_timeout_s, -self.position.down_m)
-        await self._mission(stop)
-        if stop.is_set():
-            raise _Stop
-        self._set_phase(Phase.PILOT, f"vehicle left OFFBOARD ({self._mode_name(self.heartbeat)}): not fighting the pilot")
+            ok = await self._confirmed(f"take off to {v.altitude_m:g} m", M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, v.altitude_m),
+                                       lambda: self._airborne() or not self._in_control_mode(), stop, evidence="altitude")
+            if not ok and self._in_control_mode():
+                self._set_phase(Phase.REFUSED, "vehicle would not take off; hands off")
+                await self._hands_off(stop)
+        if self._in_control_mode():
+            self._hold_here(-v.altitude_m)
+            reached = await self._until(
+                lambda: at_alt() or not self._in_control_mode() or self.vehicle_time_s - t_climb > v.climb_timeout_s, stop
+            )
+            if reached and self._in_control_mode() and not at_alt():
+                log.warning("climb: altitude not reached in %g s (at %.2f m); going on anyway", v.climb_timeout_s, -self.position.down_m)
+        if not self._in_control_mode():
+            self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({self._mode_name(self.heartbeat)}) while climbing")
+            self.setpoint = None
+            await self._after_override(stop)
+            return False
+        return True
+
+    async def _telemetry_lost(self, stop: asyncio.Event) -> bool:
+        """No position for ``telemetry_timeout_s``: stop commanding; True to re-engage when it is back."""
+        v, pr = self.cfg.vehicle, self.profile
+        self.setpoint = None  # nothing is sent on stale data, and nothing stale when it returns
+        self.stats["telemetry_lost"] += 1
+        self._set_phase(Phase.TELEMETRY_LOST, f"no position for {v.telemetry_timeout_s:g} s: not commanding; "
+                        + ("the vehicle's offboard-loss failover holds it" if pr.failover_mode_name else "the vehicle holds its last target"))
+        t0 = time.monotonic()
+        await self._until(lambda: not self._telemetry_stale(), stop)
+        log.info("telemetry back after %.1f s; vehicle %s, %s", time.monotonic() - t0, self._mode_name(self.heartbeat),
+                 "armed" if self._armed() else "disarmed")
+        if self._in_control_mode() and self._armed():
+            return True
+        hb = self.heartbeat
+        if self._armed() and pr.failover_mode_name and hb is not None and pr.in_hold_mode(hb.custom_mode):
+            log.info("vehicle failed over to %s while we could not see it (our setpoints stopped): re-engaging", pr.failover_mode_name)
+            return True
+        log.warning("vehicle is in %s after the telemetry loss: taken as an override", self._mode_name(hb))
+        return False
+
+    async def _after_override(self, stop: asyncio.Event) -> None:
+        """The vehicle left the control mode while we could see it: the pilot (or a GCS) has it."""
+        v, pr = self.cfg.vehicle, self.profile
         self.setpoint = None
-        await self._hands_off(stop)
+        self.stats["overrides"] += 1
+        mode = self._mode_name(self.heartbeat)
+        if v.after_override == "hands_off":
+            self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({mode}): not fighting the pilot, hands off")
+            await self._hands_off(stop)
+        if v.after_override == "wait_pilot":
+            self._hold_here()
+            self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({mode}); flying again when the pilot selects it")
+            await self._until(lambda: self._track_hold() or (self._in_control_mode() and self._armed()), stop)
+            return
+        self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({mode}); re-engaging in {v.reengage_delay_s:g} s (after_override: reengage)")
+        await self._until(lambda: False, stop, v.reengage_delay_s)
 
     async def _hands_off(self, stop: asyncio.Event) -> None:
         """Nothing more to command (refused, or the pilot has the vehicle): wait to be stopped."""
@@ -395,27 +582,34 @@ class Daemon:
         def build():
             from companion.control.controller import EncirclementController
 
-            return EncirclementController(self.sysid, self.cfg.mission, self.cfg.model, self.cfg.control)
+            return EncirclementController(self.sysid, self.mission, self.cfg.model, self.cfg.control)
 
         self._controller_task = asyncio.ensure_future(asyncio.to_thread(build))
 
-    async def _mission(self, stop: asyncio.Event) -> None:
-        """What to fly once engaged; returns when the vehicle leaves OFFBOARD."""
+    async def _mission(self, stop: asyncio.Event) -> str:
+        """What to fly once engaged; returns why it ended: 'left_mode' or 'telemetry_lost'."""
         assert self._controller_task is not None
         if not self._controller_task.done():
             log.info("waiting for the control core to load")
-        self.controller = await self._controller_task
-        # Everything loaded so far lives for the whole flight: keep it out of the
-        # cyclic GC, whose full passes over it took ~10 ms in the loop thread.
-        gc.freeze()
+        if self.controller is None:
+            self.controller = await self._controller_task
+            self.controller.mission = self.mission
+            # Everything loaded so far lives for the whole flight: keep it out of the
+            # cyclic GC, whose full passes over it took ~10 ms in the loop thread.
+            gc.freeze()
+        reset = getattr(self.controller, "reset", None)
+        if reset is not None:
+            reset()  # no estimate carried over from before a gap
         self._set_phase(Phase.ENCIRCLE)
-        await self._until(lambda: not self._in_offboard(), stop)
+        await self._until(lambda: not self._in_control_mode() or self._telemetry_stale(), stop)
+        return "left_mode" if not self._in_control_mode() else "telemetry_lost"
 
     async def _shutdown(self) -> None:
-        """Hold where we are, then hand the vehicle to AUTO.LOITER (confirmed) before exiting."""
+        """Hold where we are, then hand the vehicle to the profile's hold mode (confirmed) before exiting."""
         was = self.phase
         self._set_phase(Phase.STOPPING)
-        if self.position is None or was in (Phase.PILOT, Phase.REFUSED) or not self._in_offboard():
+        pr = self.profile
+        if pr is None or self.position is None or was in (Phase.PILOT, Phase.REFUSED, Phase.TELEMETRY_LOST) or not self._in_control_mode():
             return
         self._hold_here()
         self._send_setpoint()
@@ -424,13 +618,14 @@ class Daemon:
         try:
             await self._until(lambda: self.vehicle_time_s - t0 >= 0.3, never, 1.0)
             for attempt in range(3):
-                self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
-                if await self._until(lambda: not self._in_offboard(), never, 0.5):
+                self._command(M.MAV_CMD_DO_SET_MODE, *pr.hold_mode_params)
+                if await self._until(lambda: not self._in_control_mode(), never, 0.5):
                     log.info("vehicle holding in %s", self._mode_name(self.heartbeat))
                     return
         except _Stop:
             pass
-        log.warning("vehicle did not confirm AUTO.LOITER; its offboard-loss failover will hold it")
+        log.warning("vehicle did not confirm %s; %s", pr.hold_mode_name,
+                    "its offboard-loss failover will hold it" if pr.failover_mode_name else "it holds the last (hold-here) target")
 
     # -- periodic ------------------------------------------------------------------
 
@@ -553,19 +748,20 @@ class StepTest(Daemon):  # flies no encirclement: never loads the control core
     async def _wait_vehicle_s(self, duration_s: float, stop: asyncio.Event) -> bool:
         """Wait ``duration_s`` of vehicle time; False if the vehicle left OFFBOARD first."""
         t0 = self.vehicle_time_s
-        await self._until(lambda: self.vehicle_time_s - t0 >= duration_s or not self._in_offboard(), stop)
-        return self._in_offboard()
+        await self._until(lambda: self.vehicle_time_s - t0 >= duration_s or not self._in_control_mode(), stop)
+        return self._in_control_mode()
 
-    async def _mission(self, stop: asyncio.Event) -> None:
+    async def _mission(self, stop: asyncio.Event) -> str:
         self._set_phase(Phase.STEP_TEST, f"{self.step_m:+g} m on {self.axis} after {self.before_s:g} s, then {self.after_s:g} s")
         assert self.setpoint is not None
         n, e, d = self.setpoint
         if not await self._wait_vehicle_s(self.before_s, stop):
-            return
+            return "left_mode"
         self.setpoint = (n + self.step_m, e, d) if self.axis == "north" else (n, e + self.step_m, d)
         log.info("step: setpoint %s %+g m", self.axis, self.step_m)
         if not await self._wait_vehicle_s(self.after_s, stop):
-            return
+            return "left_mode"
         log.info("step test complete")
         self.done = True
         stop.set()
+        return "done"

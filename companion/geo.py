@@ -19,6 +19,7 @@ library.  Altitude is carried through unchanged (down = origin alt - alt).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 WGS84_A_M = 6378137.0
 WGS84_E2 = 6.69437999014e-3
@@ -43,3 +44,24 @@ def from_ned(origin_lat_deg: float, origin_lon_deg: float, north_m: float, east_
     rm, rn = radii_m(origin_lat_deg)
     return (origin_lat_deg + math.degrees(north_m / rm),
             origin_lon_deg + math.degrees(east_m / (rn * math.cos(math.radians(origin_lat_deg)))))
+
+
+@dataclass(frozen=True)
+class GeoPoint:
+    """A geodetic point, e.g. the EKF origin of a local frame (default: PX4 SITL's home)."""
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
+
+    def __post_init__(self) -> None:
+        if not (-90.0 <= self.lat_deg <= 90.0 and -180.0 <= self.lon_deg <= 180.0):
+            raise ValueError(f"{self.lat_deg}, {self.lon_deg}: expected latitude in [-90, 90] and longitude in [-180, 180] degrees")
+
+    def offset(self, north_m: float, east_m: float) -> "GeoPoint":
+        """The point ``north_m``/``east_m`` from this one (same altitude)."""
+        return GeoPoint(*from_ned(self.lat_deg, self.lon_deg, north_m, east_m), self.alt_m)
+
+    def ned_of(self, other: "GeoPoint") -> tuple[float, float]:
+        """(north_m, east_m) of ``other`` in the local frame anchored here."""
+        return to_ned(self.lat_deg, self.lon_deg, other.lat_deg, other.lon_deg)

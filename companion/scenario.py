@@ -11,7 +11,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from companion.config import (
     NONNEG,
@@ -24,6 +24,7 @@ from companion.config import (
 )
 from companion.control.model import VehicleModel
 from companion.control.settings import ControllerSettings, Mission, Target
+from companion.geo import GeoPoint
 from sim_vehicle.dynamics import Disturbance
 
 RANGE_RULES.update(
@@ -67,9 +68,22 @@ class Start:
 
 
 @dataclass(frozen=True)
+class Offset:
+    north_m: float = 0.0
+    east_m: float = 0.0
+
+
+Autopilot = Literal["px4", "ardupilot"]
+
+
+@dataclass(frozen=True)
 class VehicleSpec:
     sysid: int
-    start: Start
+    start: Start  # in the scenario's common frame
+    autopilot: Autopilot | None = None  # default: the scenario's
+    # Where this vehicle's EKF origin is, from the common frame's origin (GPS vehicles
+    # do not share one local frame); its local positions are offset by this.
+    origin_offset: Offset = field(default_factory=Offset)
 
 
 @dataclass(frozen=True)
@@ -116,6 +130,8 @@ class _ScenarioFile:
     seed: int = 0
     requirements: Requirements = field(default_factory=Requirements)
     swarm_requirements: Requirements = field(default_factory=lambda: NETWORKED_REQUIREMENTS)
+    autopilot: Autopilot = "px4"  # what the emulated vehicles speak (companion swarm)
+    origin: GeoPoint = field(default_factory=GeoPoint)  # geodetic origin of the common frame
 
 
 @dataclass(frozen=True)
@@ -134,6 +150,11 @@ class Scenario:
     requirements: Requirements  # in-process (companion simulate)
     swarm_requirements: Requirements  # over MAVLink/UDP between processes (companion swarm)
     source: str
+    autopilot: Autopilot = "px4"
+    origin: GeoPoint = field(default_factory=GeoPoint)
+
+    def autopilot_of(self, v: VehicleSpec) -> str:
+        return v.autopilot or self.autopilot
 
 
 RANGE_RULES.update(
@@ -169,6 +190,10 @@ def load_scenario(path: str | Path) -> Scenario:
     model = section_or_file(raw.model if raw.model is not None else DEFAULT_MODEL, path, path, "model", VehicleModel, "model")
     plant = model if raw.plant_model is None else section_or_file(raw.plant_model, path, path, "plant_model", VehicleModel, "model")
     control = section_or_file(raw.control if raw.control is not None else DEFAULT_CONTROL, path, path, "control", ControllerSettings, "control")
+    mission = raw.mission
+    if mission.target.geodetic:  # placed in the common frame (simulate, judging); each daemon places it in its own
+        n, e = raw.origin.ned_of(GeoPoint(mission.target.lat_deg, mission.target.lon_deg))
+        mission = dataclasses.replace(mission, target=dataclasses.replace(mission.target, north_m=n, east_m=e))
     return Scenario(
         name=raw.name,
         description=raw.description,
@@ -176,7 +201,7 @@ def load_scenario(path: str | Path) -> Scenario:
         model=model,
         plant_model=plant,
         control=control,
-        mission=raw.mission,
+        mission=mission,
         vehicles=raw.vehicles,
         team=raw.team,
         disturbance=raw.disturbance,
@@ -184,6 +209,8 @@ def load_scenario(path: str | Path) -> Scenario:
         requirements=raw.requirements,
         swarm_requirements=raw.swarm_requirements,
         source=str(path),
+        autopilot=raw.autopilot,
+        origin=raw.origin,
     )
 
 

@@ -10,8 +10,13 @@ Time: the emulators of one swarm share a world clock (``--world``, see
 ahead of the slowest, and one that starts late is waited for.  So every
 sample's own ``time_boot_ms`` is already on the common clock, and the world
 time is the slowest vehicle's latest sample.  The run's t = 0 is the moment
-the last vehicle is engaged (OFFBOARD, armed, at altitude); it then lasts
-the scenario's duration.
+the last vehicle is engaged (OFFBOARD or GUIDED, armed, at altitude); it
+then lasts the scenario's duration.
+
+Autopilots: each emulator speaks PX4 or ArduCopter (scenario ``autopilot``,
+per vehicle ``vehicles[i].autopilot``, or ``--autopilot px4|ardupilot|mixed``).
+Frames: a vehicle with an ``origin_offset`` has its own EKF origin; the swarm
+moves its positions into the common frame before judging.
 """
 
 from __future__ import annotations
@@ -33,8 +38,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from companion import report
+from companion import autopilots, report
 from companion.config import companion_yaml, offboard_port
+from companion.geo import GeoPoint
 from companion.scenario import Scenario
 from companion.link import codec
 from companion.link.codec import Codec, Heartbeat, LocalPosition
@@ -58,6 +64,7 @@ class SwarmOptions:
     log_dir: Path = Path("out/swarm")
     progress_interval_s: float = 10.0  # emulator seconds
     tolerance_scale: float = 1.0
+    autopilot: str | None = None  # px4 | ardupilot | mixed (alternating); default: the scenario's
 
 
 @dataclass
@@ -67,10 +74,17 @@ class _Track:
 
 
 class _Gcs(asyncio.DatagramProtocol):
-    def __init__(self, t0: float, speedup: float) -> None:
+    """Listens to every vehicle's GCS stream; positions are put into the common frame.
+
+    ``offsets[sysid]`` is where that vehicle's local origin is in the common
+    frame (vehicles with their own EKF origins report in their own frames).
+    """
+
+    def __init__(self, t0: float, speedup: float, offsets: dict[int, tuple[float, float]] | None = None) -> None:
         self.t0, self.speedup = t0, speedup
         self.codec = Codec(255, 190)
         self.tracks: dict[int, _Track] = {}
+        self.offsets = offsets or {}
 
     def wall_emulated(self) -> float:
         """Wall time since start x speedup: only for time-outs."""
@@ -92,14 +106,16 @@ class _Gcs(asyncio.DatagramProtocol):
             if isinstance(m, Heartbeat):
                 tr.heartbeat = m
             elif isinstance(m, LocalPosition):
-                tr.raw.append((m.time_boot_ms / 1000.0, (m.north_m, m.east_m, m.vn_m_s, m.ve_m_s, m.down_m)))
+                dn, de = self.offsets.get(m.sysid, (0.0, 0.0))
+                tr.raw.append((m.time_boot_ms / 1000.0, (m.north_m + dn, m.east_m + de, m.vn_m_s, m.ve_m_s, m.down_m)))
 
     def engaged(self, sysid: int, altitude_m: float) -> bool:
         tr = self.tracks.get(sysid)
         if tr is None or tr.heartbeat is None or not tr.raw:
             return False
         hb = tr.heartbeat
-        return hb.armed and codec.px4_main_mode(hb.custom_mode) == codec.PX4_MAIN_OFFBOARD and abs(tr.raw[-1][1][4] + altitude_m) < 0.2
+        prof = autopilots.PROFILES.get(hb.autopilot)
+        return hb.armed and prof is not None and prof.in_control_mode(hb.custom_mode) and abs(tr.raw[-1][1][4] + altitude_m) < 0.2
 
     def series(self, sysid: int) -> tuple[np.ndarray, np.ndarray]:
         """(t on the world clock, states) of one vehicle, in time order, duplicates dropped."""
@@ -124,15 +140,37 @@ def _plain(obj):
     return json.loads(json.dumps(dataclasses.asdict(obj)))
 
 
+def autopilots_of(sc: Scenario, opts: SwarmOptions) -> dict[int, str]:
+    """Each vehicle's autopilot: --autopilot (px4, ardupilot, or mixed: alternating), else the scenario's."""
+    if opts.autopilot == "mixed":
+        return {v.sysid: ("px4", "ardupilot")[i % 2] for i, v in enumerate(sc.vehicles)}
+    return {v.sysid: opts.autopilot or sc.autopilot_of(v) for v in sc.vehicles}
+
+
+def origin_of(sc: Scenario, v) -> GeoPoint:
+    """The vehicle's EKF origin: the common frame's origin moved by its ``origin_offset``."""
+    return sc.origin.offset(v.origin_offset.north_m, v.origin_offset.east_m)
+
+
+def frame_offsets(sc: Scenario) -> dict[int, tuple[float, float]]:
+    """Where each vehicle's local origin is in the common frame."""
+    return {v.sysid: sc.origin.ned_of(origin_of(sc, v)) for v in sc.vehicles}
+
+
 def write_configs(sc: Scenario, opts: SwarmOptions, gcs_port: int) -> tuple[dict[int, Path], Path]:
     """One daemon config per vehicle (its own link URL) and one sim-vehicle config."""
     opts.log_dir.mkdir(parents=True, exist_ok=True)
     cpaths = {}
+    kinds = autopilots_of(sc, opts)
+    mission = _plain(sc.mission)
+    if sc.mission.target.geodetic:
+        # the daemons get the target as latitude/longitude only: each places it in its own frame
+        mission["target"] = {"lat_deg": sc.mission.target.lat_deg, "lon_deg": sc.mission.target.lon_deg}
     for v in sc.vehicles:
         text = companion_yaml(
             f"udpin:127.0.0.1:{offboard_port(v.sysid, opts.base_port)}", opts.bus_port,
-            model=_plain(sc.model), control=_plain(sc.control), mission=_plain(sc.mission),
-            engage="auto", altitude_m=opts.altitude_m,
+            model=_plain(sc.model), control=_plain(sc.control), mission=mission,
+            engage="auto", altitude_m=opts.altitude_m, autopilot=kinds[v.sysid],
         )
         cpaths[v.sysid] = opts.log_dir / f"companion-{v.sysid}.yaml"
         cpaths[v.sysid].write_text("# generated by companion swarm\n" + text)
@@ -170,13 +208,18 @@ class Swarm:
         sc, o = self.sc, self.opts
         world = o.log_dir / "world.clock"
         world.unlink(missing_ok=True)
+        kinds = autopilots_of(sc, o)
+        offsets = frame_offsets(sc)
         for idx, v in enumerate(sc.vehicles):
-            n, e = v.start.position(sc.mission.target)
+            n, e = v.start.position(sc.mission.target)  # common frame
+            dn, de = offsets[v.sysid]
+            org = origin_of(sc, v)
             port = offboard_port(v.sysid, o.base_port)
             self._spawn(f"sim-vehicle-{v.sysid}", [
                 sys.executable, "-m", "sim_vehicle", "--sysid", str(v.sysid), "--config", str(spath),
-                f"--start={n!r},{e!r}", "--speedup", repr(o.speedup), "--seed", str(sc.seed * 1000 + idx),
+                f"--start={n - dn!r},{e - de!r}", "--speedup", repr(o.speedup), "--seed", str(sc.seed * 1000 + idx),
                 "--offboard", f"127.0.0.1:{port}", "--gcs", f"127.0.0.1:{self.gcs_port}", "--world", str(world),
+                "--autopilot", kinds[v.sysid], f"--origin={org.lat_deg!r},{org.lon_deg!r},{org.alt_m!r}",
             ])
         for v in sc.vehicles:
             self._spawn(f"companion-{v.sysid}", [
@@ -286,7 +329,7 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
 
     async def main() -> tuple[float, float, _Gcs]:
         loop = asyncio.get_running_loop()
-        gcs = _Gcs(time.monotonic(), opts.speedup)
+        gcs = _Gcs(time.monotonic(), opts.speedup, frame_offsets(sc))
         try:
             transport, _ = await loop.create_datagram_endpoint(lambda: gcs, local_addr=("127.0.0.1", sw.gcs_port))
         except OSError as exc:
@@ -321,7 +364,9 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
     series = report.team_series(t_s, states, sc.mission)
     req = sc.swarm_requirements.for_duration(t1 - t0, sc.duration_s).scaled(opts.tolerance_scale)
     rep = report.evaluate(series, sc.mission, req)
-    print(f"scenario {sc.name}: {len(sysids)} vehicles over MAVLink/UDP, {t1 - t0:g} s after engagement, speedup {opts.speedup:g}")
+    kinds = autopilots_of(sc, opts)
+    print(f"scenario {sc.name}: {len(sysids)} vehicles over MAVLink/UDP ({', '.join(f'{s} {kinds[s]}' for s in sysids)}), "
+          f"{t1 - t0:g} s after engagement, speedup {opts.speedup:g}")
     print(report.format_table(rep, sc.mission))
     stats = _final_stats(sw)
     for st in stats:

@@ -23,7 +23,8 @@ sim_vehicle:
     loss_timeout_s: 1.0                   # COM_OF_LOSS_T: then fail over to hold
   autopilot: px4                          # px4 | ardupilot (ArduCopter on the wire: GUIDED, takeoff, no streams until asked)
   ardupilot:                              # ArduCopter's rules (autopilot: ardupilot)
-    ekf_settle_s: 3.0                     # no LOCAL_POSITION_NED and no arming ("Need Position Estimate") before this
+    ekf_settle_s: 3.0                     # no LOCAL_POSITION_NED (no EKF origin) before this
+    arm_ready_s: 8.0                      # arming refused ("PreArm: Need Position Estimate") before this
     disarm_delay_s: 10.0                  # DISARM_DELAY: armed on the ground this long -> disarmed
     takeoff_tolerance_m: 0.1
   origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}   # EKF origin of the local frame (--origin)

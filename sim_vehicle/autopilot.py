@@ -26,7 +26,7 @@ ArduCopter rules (``ArduCopterAutopilot``, as ArduCopter 4.x behaves for a compa
 * Nothing but HEARTBEAT is streamed until asked (MAV_CMD_SET_MESSAGE_INTERVAL),
   and LOCAL_POSITION_NED only once the EKF has an origin (``ekf_settle_s``).
 * Arming is refused ("PreArm: Need Position Estimate", MAV_RESULT_FAILED)
-  until the EKF has settled; armed and still on the ground for
+  until ``arm_ready_s``, even though positions already flow; armed and still on the ground for
   ``disarm_delay_s`` it disarms itself (DISARM_DELAY).
 * GUIDED: MAV_CMD_NAV_TAKEOFF(param7 = altitude) while armed on the ground;
   position targets move the vehicle only once it is airborne and in GUIDED,
@@ -253,6 +253,7 @@ COPTER_NAMES = {COPTER_STABILIZE: "STABILIZE", COPTER_GUIDED: "GUIDED", COPTER_L
 @dataclass(frozen=True)
 class ArduCopterRules:
     ekf_settle_s: float = 3.0  # no position estimate (no LOCAL_POSITION_NED, no arming) before this
+    arm_ready_s: float = 8.0  # arming refused ("Need Position Estimate") before this, though positions flow
     disarm_delay_s: float = 10.0  # DISARM_DELAY: armed on the ground this long -> disarmed
     takeoff_tolerance_m: float = 0.1  # GUIDED takeoff complete within this of its altitude
 
@@ -324,7 +325,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             self.hold_target = Target3D(position.north_m, position.east_m, 0.0)
 
     def arm(self, t_s: float, arm: bool, force: bool, landed: bool) -> int:
-        if arm and not self.armed and not force and not self.has_position_estimate(t_s):
+        if arm and not self.armed and not force and (not self.has_position_estimate(t_s) or t_s < self.rules.arm_ready_s):
             self.events["arm_refused_need_position_estimate"] += 1
             return M.MAV_RESULT_FAILED
         result = super().arm(t_s, arm, force, landed)

@@ -75,7 +75,7 @@ async def _serve(server) -> None:
 def main(argv: list[str] | None = None) -> int:
     from companion.config import ConfigError, expand_address, load_model, parse_host_port
     from sim_vehicle.config import load_sim_vehicle
-    from sim_vehicle.server import Origin
+    from companion.geo import GeoPoint
 
     p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4 or ArduCopter.")
     p.add_argument("--sysid", type=int, help="MAVLink system id (1-255)")
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                 vals = [float(v) for v in args.origin.split(",")]
                 if len(vals) not in (2, 3):
                     raise ValueError("expected 2 or 3 numbers")
-                settings = dataclasses.replace(settings, origin=Origin(*vals))
+                settings = dataclasses.replace(settings, origin=GeoPoint(*vals))
             except ValueError as exc:
                 p.error(f"--origin: expected LAT_DEG,LON_DEG[,ALT_M], got {args.origin!r} ({exc})")
     except ConfigError as exc:

@@ -23,7 +23,8 @@ from companion.config import (
 from companion.control.model import VehicleModel
 from sim_vehicle.autopilot import ArduCopterRules, OffboardRules
 from sim_vehicle.dynamics import AltitudeModel, Disturbance
-from sim_vehicle.server import Origin, SimVehicleSettings
+from companion.geo import GeoPoint
+from sim_vehicle.server import SimVehicleSettings
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class _SimVehicleFile:
     offboard: OffboardRules = field(default_factory=OffboardRules)
     autopilot: Literal["px4", "ardupilot"] = "px4"
     ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
-    origin: Origin = field(default_factory=Origin)
+    origin: GeoPoint = field(default_factory=GeoPoint)
 
 
 @dataclass(frozen=True)
@@ -62,10 +63,9 @@ RANGE_RULES.update(
         (OffboardRules, "min_stream_duration_s"): NONNEG,
         (OffboardRules, "loss_timeout_s"): POSITIVE,
         (ArduCopterRules, "ekf_settle_s"): NONNEG,
+        (ArduCopterRules, "arm_ready_s"): NONNEG,
         (ArduCopterRules, "disarm_delay_s"): POSITIVE,
         (ArduCopterRules, "takeoff_tolerance_m"): POSITIVE,
-        (Origin, "lat_deg"): (-90.0, True, 90.0, True),
-        (Origin, "lon_deg"): (-180.0, True, 180.0, True),
     }
 )
 

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.control.model import HorizontalState, VehicleModel
+from companion.geo import GeoPoint
 from companion.link import codec
 from companion.link.codec import M, Codec, Command, Heartbeat, Other, PositionTarget
 from sim_vehicle.autopilot import ArduCopterRules, OffboardRules, Target3D, make_autopilot
@@ -40,20 +41,6 @@ from sim_vehicle.dynamics import AltitudeModel, Disturbance, EmulatedVehicle
 
 log = logging.getLogger(__name__)
 
-HOME_LAT_E7, HOME_LON_E7, HOME_ALT_MM = 473977420, 85455940, 488000  # PX4 SITL's default home
-
-
-@dataclass(frozen=True)
-class Origin:
-    """The geodetic point of the local frame's (0, 0, 0)."""
-
-    lat_deg: float = HOME_LAT_E7 / 1e7
-    lon_deg: float = HOME_LON_E7 / 1e7
-    alt_m: float = HOME_ALT_MM / 1000.0
-
-    def __post_init__(self) -> None:
-        if not (-90.0 <= self.lat_deg <= 90.0 and -180.0 <= self.lon_deg <= 180.0):
-            raise ValueError(f"origin {self.lat_deg}, {self.lon_deg}: expected latitude in [-90, 90] and longitude in [-180, 180] degrees")
 
 
 @dataclass(frozen=True)
@@ -66,7 +53,7 @@ class SimVehicleSettings:
     offboard: OffboardRules = field(default_factory=OffboardRules)
     autopilot: str = "px4"  # px4 | ardupilot
     ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
-    origin: Origin = field(default_factory=Origin)
+    origin: GeoPoint = field(default_factory=GeoPoint)  # of the local frame (EKF origin)
 
 
 class WorldClock:
@@ -156,6 +143,7 @@ class SimVehicleServer:
         self.t_s = 0.0
         # ArduPilot streams nothing on a companion port until asked (SET_MESSAGE_INTERVAL).
         self.position_interval_s = 1.0 / settings.position_rate_hz if self.autopilot.streams_by_default else math.inf
+        self._next_pos_s = 0.0
         self.stats: Counter[str] = Counter()
         self.max_setpoint_gap_s = 0.0
         self._last_sp_t: float | None = None
@@ -292,6 +280,7 @@ class SimVehicleServer:
             self.position_interval_s = math.inf
         else:
             self.position_interval_s = max(interval_us * 1e-6, 1.0 / self.settings.physics_rate_hz)
+        self._next_pos_s = self.t_s if math.isfinite(self.position_interval_s) else math.inf
         return M.MAV_RESULT_ACCEPTED
 
     def _heartbeat_bytes(self, cd: Codec) -> bytes:
@@ -316,7 +305,8 @@ class SimVehicleServer:
         loop = asyncio.get_running_loop()
         dt = 1.0 / self.settings.physics_rate_hz
         hb_interval = 1.0 / self.settings.heartbeat_rate_hz
-        next_pos, next_hb = 0.0, 0.0
+        next_hb = 0.0
+        self._next_pos_s = 0.0
         wall0 = loop.time()
         log.info("sim-vehicle %d: offboard -> %s:%d, gcs -> %s, speedup %g", self.sysid, *self.endpoints.offboard,
                  "%s:%d" % self.endpoints.gcs if self.endpoints.gcs else "off", self.speedup)
@@ -348,11 +338,12 @@ class SimVehicleServer:
                     next_hb += hb_interval
                     self._broadcast(self._heartbeat_bytes)
                     self._broadcast(lambda cd: cd.sys_status())
-                if self.t_s + 1e-9 >= next_pos:
-                    next_pos = max(next_pos + self.position_interval_s, self.t_s) if math.isfinite(self.position_interval_s) else math.inf
+                if self.t_s + 1e-9 >= self._next_pos_s:
+                    nxt = self._next_pos_s + self.position_interval_s
+                    self._next_pos_s = max(nxt, self.t_s) if math.isfinite(nxt) else math.inf
                     if self.autopilot.has_position_estimate(self.t_s):  # LOCAL_POSITION_NED needs an EKF origin
                         self._broadcast(self._position_bytes)
-            wake = min(next_pos, next_hb, self.t_s + dt)
+            wake = min(self._next_pos_s, next_hb, self.t_s + dt)
             delay = wall0 + wake / self.speedup - loop.time()
             if self.world is not None:
                 self.world.publish(self.t_s)

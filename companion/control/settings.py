@@ -63,8 +63,25 @@ class MpcReference:
 
 @dataclass(frozen=True)
 class Target:
+    """The point to circle: in the shared local frame (north_m, east_m), or geodetic.
+
+    With ``lat_deg``/``lon_deg`` each daemon converts the target into its own
+    vehicle's local NED frame from the vehicle's GPS_GLOBAL_ORIGIN (see
+    ``companion.geo``); ``north_m``/``east_m`` then hold that conversion.
+    """
+
     north_m: float = 0.0
     east_m: float = 0.0
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        if (self.lat_deg is None) != (self.lon_deg is None):
+            raise ValueError("give both lat_deg and lon_deg, or neither")
+
+    @property
+    def geodetic(self) -> bool:
+        return self.lat_deg is not None
 
 
 @dataclass(frozen=True)

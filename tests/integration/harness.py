@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from companion import autopilots
 from companion.link import codec
 from companion.link.codec import Codec, CommandAck, Heartbeat, LocalPosition
 from companion.swarm import _pdeathsig
@@ -183,7 +184,7 @@ class Peer:
 
     def mode(self, sysid: int) -> str | None:
         hb = self.get(sysid).heartbeat
-        return None if hb is None else codec.px4_mode_name(hb.custom_mode)
+        return None if hb is None else autopilots.mode_name(hb.autopilot, hb.custom_mode)
 
     def armed(self, sysid: int) -> bool:
         hb = self.get(sysid).heartbeat
@@ -197,3 +198,13 @@ class Peer:
         self._stop.set()
         self._thread.join(timeout=2)
         self.sock.close()
+
+
+def final_stats(proc: "Proc", tag: str) -> dict:
+    """The one-line JSON a process prints at exit ("companion stats {...}" / "sim-vehicle stats {...}")."""
+    import json
+
+    for line in proc.log().splitlines():
+        if line.startswith(tag + " stats "):
+            return json.loads(line[len(tag) + 7:])
+    raise AssertionError(f"{proc.name} printed no final stats:\n{proc.log()[-2000:]}")

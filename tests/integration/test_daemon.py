@@ -54,7 +54,7 @@ def test_encircles_then_sigterm_exits_0_and_leaves_the_vehicle_holding(procs, tm
         with pytest.raises(socket.timeout):
             stray.recvfrom(65536)  # and nothing was sent to the stray sender
         stray.close()
-        for phase in ("wait_vehicle -> wait_position", "prestream", "request_offboard -> arm", "arm -> climb"):
+        for phase in ("wait_vehicle -> wait_position", "prestream", "request_mode -> arm", "arm -> climb"):
             assert phase in d.log()
         assert "confirmed by heartbeat" in d.log()
 
@@ -245,7 +245,7 @@ def test_mode_acked_but_not_taken_bounded_retries_then_hands_off(procs, tmp_path
         v = procs.sim_vehicle(3, vport, "--ack-mode-not-taken", gcs_port=gcs_port)
         cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retries=3, command_retry_interval_s=0.5)
         d = procs.spawn("companion-3", "-m", "companion", "--sysid", "3", "--config", str(cfg))
-        wait_for(lambda: "phase request_offboard -> refused" in d.log(), 30, "the daemon to give up", watch=(v, d))
+        wait_for(lambda: "phase request_mode -> refused" in d.log(), 30, "the daemon to give up", watch=(v, d))
         log = d.log()
         assert log.count("request OFFBOARD (attempt") == 3
         assert "heartbeat does not show it yet (ACK: ACCEPTED)" in log

@@ -24,7 +24,7 @@ def read_csv(path: Path):
     return t, states
 
 
-def run_swarm(procs, tmp_path, name, speedup, duration_s=None):
+def run_swarm(procs, tmp_path, name, speedup, duration_s=None, extra=()):
     base = free_udp_ports(24)
     csv_path = tmp_path / "run.csv"
     args = ["-m", "companion", "swarm", str(SCENARIOS / f"{name}.yaml"), "--speedup", str(speedup),
@@ -32,7 +32,7 @@ def run_swarm(procs, tmp_path, name, speedup, duration_s=None):
             "--csv", str(csv_path), "--log-dir", str(tmp_path / "logs")]
     if duration_s is not None:
         args += ["--duration-s", str(duration_s)]
-    sw = procs.spawn("swarm", *args)
+    sw = procs.spawn("swarm", *args, *extra)
     duration = duration_s or load_scenario(SCENARIOS / f"{name}.yaml").duration_s
     rc = sw.popen.wait(timeout=duration / speedup + 120)
     # every vehicle and daemon names a file under the log dir (--world, --config)
@@ -74,3 +74,40 @@ def test_six_vehicles_spread_to_a_sixth_of_the_circle(procs, tmp_path):
 def test_case2_in_real_time(procs, tmp_path):
     t, states, _ = run_swarm(procs, tmp_path, "case2", speedup=1.0, duration_s=40)
     judge("case2", t, states)
+
+
+def swarm_stats(tmp_path):
+    import json
+
+    return json.loads((tmp_path / "logs" / "stats.json").read_text())
+
+
+@pytest.mark.timeout(400)
+def test_case2_with_ardupilot_vehicles_meets_the_px4_bounds(procs, tmp_path):
+    t, states, log = run_swarm(procs, tmp_path, "case2", speedup=4.0, duration_s=60, extra=("--autopilot", "ardupilot"))
+    judge("case2", t, states)
+    assert "(1 ardupilot, 2 ardupilot, 3 ardupilot)" in log
+    vehicles = [st for st in swarm_stats(tmp_path) if st["process"].startswith("sim-vehicle")]
+    assert len(vehicles) == 3
+    for st in vehicles:
+        assert st["autopilot"] == "ardupilot"
+        # GUIDED to fly, LOITER at shutdown: only ArduCopter numbers ever reached the vehicle
+        assert {m for _, _, m, _ in st["mode_requests"]} == {4, 5}, st["mode_requests"]
+        assert [m for _, m in st["mode_log"]][:2] == ["GUIDED", "ARMED"] and "RTL" not in [m for _, m in st["mode_log"]]
+
+
+@pytest.mark.timeout(400)
+def test_mixed_team_with_their_own_gps_origins_circles_one_lat_lon_target(procs, tmp_path):
+    """Three EKF origins tens of metres apart, the target as latitude/longitude, PX4 and ArduCopter together.
+
+    The swarm's CSV is in the common frame (each vehicle's local positions moved by its origin
+    offset); judged there, around the target's common-frame position.
+    """
+    t, states, log = run_swarm(procs, tmp_path, "case2-gps", speedup=4.0, duration_s=60, extra=("--autopilot", "mixed"))
+    judge("case2-gps", t, states)
+    assert "(1 px4, 2 ardupilot, 3 px4)" in log
+    sc = load_scenario(SCENARIOS / "case2-gps.yaml")
+    assert math.hypot(sc.mission.target.north_m, sc.mission.target.east_m) > 20  # the target is not at any origin
+    texts = [(tmp_path / "logs" / f"companion-{s}.log").read_text() for s in (1, 2, 3)]
+    placed = [next(line for line in tx.splitlines() if "target 47.3979000, 8.5459000 is" in line) for tx in texts]
+    assert len({line.split(" is ")[1].split(" of ")[0] for line in placed}) == 3  # three different local coordinates

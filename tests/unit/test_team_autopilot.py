@@ -90,7 +90,7 @@ def test_no_disarm_in_the_air_unless_forced_and_acked_not_taken():
 def test_arducopter_rules_guided_arm_takeoff_and_targets_that_never_time_out():
     from sim_vehicle.autopilot import COPTER_GUIDED, COPTER_LAND, COPTER_RTL, COPTER_STABILIZE, ArduCopterAutopilot, ArduCopterRules
 
-    ap = ArduCopterAutopilot(ArduCopterRules(ekf_settle_s=3.0, disarm_delay_s=10.0))
+    ap = ArduCopterAutopilot(ArduCopterRules(ekf_settle_s=3.0, arm_ready_s=3.0, disarm_delay_s=10.0))
     ground = Target3D(1.0, 1.0, 0.0)
     assert ap.autopilot_id == M.MAV_AUTOPILOT_ARDUPILOTMEGA and ap.custom_mode == COPTER_STABILIZE
     assert not ap.streams_by_default and not ap.has_position_estimate(2.9)
@@ -120,7 +120,7 @@ def test_arducopter_rules_guided_arm_takeoff_and_targets_that_never_time_out():
 def test_arducopter_disarms_when_left_armed_on_the_ground():
     from sim_vehicle.autopilot import COPTER_GUIDED, ArduCopterAutopilot, ArduCopterRules
 
-    ap = ArduCopterAutopilot(ArduCopterRules(ekf_settle_s=0.0, disarm_delay_s=10.0))
+    ap = ArduCopterAutopilot(ArduCopterRules(ekf_settle_s=0.0, arm_ready_s=0.0, disarm_delay_s=10.0))
     ground = Target3D(0.0, 0.0, 0.0)
     ap.request_mode(0.0, 1, COPTER_GUIDED, 0, ground)
     ap.arm(0.0, True, False, landed=True)

@@ -1,0 +1,146 @@
+"""The ArduPilot Copter profile, and what the daemon never sends: separate processes, real UDP, real MAVLink."""
+
+import os
+import socket
+import time
+
+import pytest
+
+from companion import autopilots
+from companion.link.codec import M, Codec, Command, PositionTarget
+from tests.integration.harness import Peer, final_stats, free_udp_ports, wait_for
+from tests.integration.test_daemon import daemon_config
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def setpoint_times(tlog):
+    """Wall times at which the daemon sent SET_POSITION_TARGET_LOCAL_NED (from its tlog)."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="common")
+    out = []
+    while (m := mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        out.append((m._timestamp, m.type_mask))
+    return out
+
+
+def test_guided_arm_retries_takeoff_encircle_then_loiter_override_stops_setpoints(procs, tmp_path):
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)
+    tlog = tmp_path / "ardu.tlog"
+    try:
+        v = procs.sim_vehicle(4, vport, "--autopilot", "ardupilot", "--start=2.0,0.0", gcs_port=gcs_port, speedup=2.0)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retry_interval_s=0.5)
+        d = procs.spawn("companion-4", "-m", "companion", "--sysid", "4", "--config", str(cfg), "--tlog", str(tlog))
+        wait_for(lambda: "phase climb -> encircle" in d.log(), 60, "the daemon to engage an ArduCopter", watch=(v, d))
+        log = d.log()
+        assert "autopilot profile ardupilot: control mode GUIDED" in log
+        assert "request GUIDED (attempt 1/" in log and "confirmed by heartbeat" in log
+        # the emulated EKF refuses arming for 8 s of its clock: the daemon retries, it does not give up
+        assert "arm (attempt 2/" in log and "vehicle says: PreArm: Need Position Estimate" in log
+        assert "take off to 2 m: confirmed by altitude" in log
+        assert gcs.mode(4) == "GUIDED" and gcs.armed(4)
+        wait_for(lambda: abs(gcs.get(4).position.down_m + 2.0) < 0.2, 20, "the vehicle at 2 m")
+
+        # The pilot switches to LOITER: the daemon stops its setpoints and stays out.
+        gcs.send(gcs.codec.command_long(4, 1, M.MAV_CMD_DO_SET_MODE, 1, autopilots.COPTER_LOITER))
+        wait_for(lambda: "phase encircle -> pilot" in d.log(), 10, "the daemon to yield", watch=(v, d))
+        t_yield = time.time()
+        n0 = len(gcs.get(4).positions)
+        wait_for(lambda: len(gcs.get(4).positions) >= n0 + 100, 10, "more telemetry")
+        assert gcs.mode(4) == "LOITER"
+        assert d.stop() == 0
+        assert v.stop() == 0
+    finally:
+        gcs.close()
+    sent = setpoint_times(tlog)
+    assert sent and all(mask == autopilots.ARDUCOPTER.type_mask for _, mask in sent)  # 0x0FF8
+    assert sent[-1][0] < t_yield + 0.1  # nothing sent after the pilot took over
+    vs = final_stats(v, "sim-vehicle")
+    # every mode the daemon asked for was an ArduCopter mode: GUIDED; never PX4's OFFBOARD (6 = RTL here)
+    assert {(b, m) for _, b, m, _ in vs["mode_requests"]} == {(1, autopilots.COPTER_GUIDED), (1, autopilots.COPTER_LOITER)}
+    assert [m for _, _, m, _ in vs["mode_requests"]].count(autopilots.COPTER_LOITER) == 1  # the pilot's, from the GCS
+    assert vs["autopilot_events"]["takeoffs"] == 1 and vs["autopilot_events"]["arm_refused_need_position_estimate"] >= 1
+    assert "RTL" not in [m for _, m in vs["mode_log"]]
+
+
+def test_guided_acked_but_not_taken_bounded_retries_never_arms(procs, tmp_path):
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)
+    try:
+        v = procs.sim_vehicle(5, vport, "--autopilot", "ardupilot", "--ack-mode-not-taken", gcs_port=gcs_port, speedup=2.0)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retries=3, command_retry_interval_s=0.5)
+        d = procs.spawn("companion-5", "-m", "companion", "--sysid", "5", "--config", str(cfg))
+        wait_for(lambda: "phase request_mode -> refused" in d.log(), 30, "the daemon to give up", watch=(v, d))
+        log = d.log()
+        assert log.count("request GUIDED (attempt") == 3
+        assert "heartbeat does not show it yet (ACK: ACCEPTED)" in log
+        assert "arm (attempt" not in log
+        assert gcs.mode(5) == "STABILIZE" and not gcs.armed(5)
+        assert d.stop() == 0
+        assert v.stop() == 0
+    finally:
+        gcs.close()
+    vs = final_stats(v, "sim-vehicle")
+    assert [(b, m, sub) for _, b, m, sub in vs["mode_requests"]] == [(1, autopilots.COPTER_GUIDED, 0)] * 3
+
+
+def test_configured_px4_but_vehicle_is_ardupilot_refuses_and_sends_no_command(procs, tmp_path):
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    v = procs.sim_vehicle(6, vport, "--autopilot", "ardupilot", gcs_port=None, speedup=2.0)
+    cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, autopilot="px4")
+    d = procs.spawn("companion-6", "-m", "companion", "--sysid", "6", "--config", str(cfg))
+    wait_for(lambda: "-> refused" in d.log(), 30, "the daemon to refuse", watch=(v, d))
+    assert "configured vehicle.autopilot: px4, but the HEARTBEAT says ardupilot; sending no commands" in d.log()
+    wait_for(lambda: d.log().count("status: phase refused") >= 2, 10, "two more status lines")
+    assert d.stop() == 0
+    assert v.stop() == 0
+    vs = final_stats(v, "sim-vehicle")
+    assert vs["mode_requests"] == [] and not [k for k in vs["stats"] if k.startswith("cmd_")]
+    assert vs["stats"]["heartbeats_in"] >= 1  # the daemon was heard: it just commanded nothing
+
+
+def test_unknown_autopilot_gets_no_command_at_all(procs, tmp_path):
+    """The test plays an autopilot the daemon has no profile for (MAV_AUTOPILOT_GENERIC) and records everything it gets."""
+    base = free_udp_ports(2)
+    vport, bus_port = base, base + 1
+    cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port)
+    d = procs.spawn("companion-7", "-m", "companion", "--sysid", "7", "--config", str(cfg))
+    fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fc.bind(("127.0.0.1", 0))
+    fc.settimeout(0.02)
+    me, rx = Codec(7, 1), Codec(255, 190)
+    got = []
+    try:
+        t0 = time.monotonic()
+        refused_at = None
+        k = 0
+        while time.monotonic() - t0 < 30:
+            if k % 20 == 0:  # 1 Hz heartbeat, 20 Hz positions: everything a daemon could want
+                fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
+            fc.sendto(me.local_position(k * 50, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), ("127.0.0.1", vport))
+            k += 1
+            try:
+                while True:
+                    got.extend(rx.decode(fc.recv(65536)))
+            except socket.timeout:
+                pass
+            if refused_at is None and "-> refused" in d.log():
+                refused_at = time.monotonic()
+            if refused_at is not None and time.monotonic() - refused_at > 3:
+                break
+        assert refused_at is not None, d.log()
+        assert "autopilot 0 has no profile" in d.log()
+    finally:
+        fc.close()
+    assert d.stop() == 0
+    commands = [m for m in got if isinstance(m, Command)]
+    # Only REQUEST_MESSAGE(HEARTBEAT) may have gone out, and only before the first heartbeat was read.
+    assert all(c.command == M.MAV_CMD_REQUEST_MESSAGE for c in commands), commands
+    assert not [m for m in got if isinstance(m, PositionTarget)]
+    assert final_stats(d, "companion")["phase"] in ("refused", "stopping")
