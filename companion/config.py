@@ -317,6 +317,7 @@ class VehicleLinkSettings:
     climb_tolerance_m: float = 0.15
     climb_timeout_s: float = 30.0  # vehicle time
     max_setpoint_offset_m: float = 5.0  # a setpoint farther than this from the vehicle is clipped and counted
+    max_setpoint_speed_m_s: float = 2.0  # the setpoint moves at most this fast (smooth hand-overs; counted)
 
 
 @dataclass(frozen=True)
@@ -360,6 +361,7 @@ RANGE_RULES.update(
         (VehicleLinkSettings, "climb_tolerance_m"): POSITIVE,
         (VehicleLinkSettings, "climb_timeout_s"): POSITIVE,
         (VehicleLinkSettings, "max_setpoint_offset_m"): POSITIVE,
+        (VehicleLinkSettings, "max_setpoint_speed_m_s"): POSITIVE,
         (VehicleLinkSettings, "reengage_delay_s"): NONNEG,
         (VehicleLinkSettings, "position_rate_hz"): (1.0, True, 500.0, True),
         (VehicleLinkSettings, "stream_timeout_s"): POSITIVE,

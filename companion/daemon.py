@@ -282,8 +282,26 @@ class Daemon:
                 self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
                 return
             self.last_output = out
-            self.setpoint = (*self._bounded(pos, out.setpoint_north_m, out.setpoint_east_m), -self.cfg.vehicle.altitude_m)
+            n, e = self._slewed(*self._bounded(pos, out.setpoint_north_m, out.setpoint_east_m))
+            self.setpoint = (n, e, -self.cfg.vehicle.altitude_m)
         self.tick_cpu_us_max = max(self.tick_cpu_us_max, (time.thread_time_ns() - cpu0) / 1000.0)
+
+    def _slewed(self, n: float, e: float) -> tuple[float, float]:
+        """Move the setpoint at most ``max_setpoint_speed_m_s`` per control period (a guard, counted).
+
+        In steady flight the setpoint moves at about the vehicle's speed and this never acts;
+        it smooths the hand-over from a hold setpoint to the controller (engaging, re-attaching
+        after a restart, re-engaging), where the first MPC setpoints would otherwise jump.
+        """
+        if self.setpoint is None:
+            return n, e
+        pn, pe, _ = self.setpoint
+        step = self.cfg.vehicle.max_setpoint_speed_m_s * self.dt_s
+        d = math.hypot(n - pn, e - pe)
+        if d > step:
+            self.stats["setpoint_slew_limited"] += 1
+            return pn + (n - pn) * step / d, pe + (e - pe) * step / d
+        return n, e
 
     def _bounded(self, pos: LocalPosition, n: float, e: float) -> tuple[float, float]:
         """Clip a setpoint to ``max_setpoint_offset_m`` from the vehicle (a guard, counted)."""

@@ -76,9 +76,9 @@ class TeamTable:
         out = [e.report for e in self._entries.values() if now_s - e.report.stamp_s <= self.stale_after_s]
         live = {r.sysid for r in out}
         for s in sorted(live - self._live):
-            log.info("teammate %d joined (team of %d)", s, len(live) + 1)
+            log.info("teammate %d joined at t %.2f s (team of %d)", s, now_s, len(live) + 1)
         for s in sorted(self._live - live):
-            log.warning("teammate %d lost: nothing for %.1f s (team of %d)", s, self.stale_after_s, len(live) + 1)
+            log.warning("teammate %d lost at t %.2f s: nothing for %.1f s (team of %d)", s, now_s, self.stale_after_s, len(live) + 1)
         self._live = live
         return out
 

@@ -12,6 +12,7 @@ vehicle:
   climb_tolerance_m: 0.15
   climb_timeout_s: 30
   max_setpoint_offset_m: 5.0
+  max_setpoint_speed_m_s: 2.0   # the setpoint moves at most this fast: smooth hand-over from hold to the controller
 team:
   name: encircle                      # everyone broadcasting this name is a teammate
   broadcast_address: 127.255.255.255  # on a real mesh: the subnet's broadcast address
