@@ -32,6 +32,7 @@ import yaml
 
 from companion.control.model import AxisModel, VehicleModel
 from companion.control.settings import ControllerSettings, Mission, MpcLimits, MpcSettings, MpcWeights, SolverSettings
+from companion.link.impair import Blackout, LinkFaults, TeamBusFaults
 
 
 class ConfigError(Exception):
@@ -68,7 +69,14 @@ RANGE_RULES: dict[tuple[type, str], _Rule] = {
     (ControllerSettings, "min_radius_m"): POSITIVE,
     (ControllerSettings, "max_extrapolation_s"): NONNEG,
     (Mission, "radius_m"): POSITIVE,
+    (Blackout, "start_s"): NONNEG,
+    (Blackout, "end_s"): NONNEG,
 }
+PERCENT: _Rule = (0.0, True, 100.0, True)
+for _name in ("loss_pct", "duplicate_pct", "reorder_pct"):
+    RANGE_RULES[(LinkFaults, _name)] = PERCENT
+for _name in ("latency_ms", "jitter_ms", "reorder_hold_ms"):
+    RANGE_RULES[(LinkFaults, _name)] = NONNEG
 for _name in MpcWeights.__dataclass_fields__:
     RANGE_RULES[(MpcWeights, _name)] = NONNEG
 
@@ -280,6 +288,42 @@ def parse_host_port(text: str, file: str | Path, key: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def parse_faults_flag(text: str, flag: str) -> LinkFaults:
+    """``--faults loss_pct=20,latency_ms=50,blackout=30:32`` -> LinkFaults (``none``: a clean link).
+
+    Keys are LinkFaults' fields; ``blackout=START_S:END_S`` may repeat.  Checked by the
+    same rules as a config file; a ConfigError names the flag and the key.
+    """
+    data: dict[str, Any] = {}
+    if text.strip().lower() in ("", "none"):
+        return LinkFaults()
+    for item in text.split(","):
+        key, eq, value = (s.strip() for s in item.partition("="))
+        if not eq or not key:
+            raise ConfigError(flag, "", f"expected KEY=VALUE[,KEY=VALUE...] or 'none', got {item.strip()!r}")
+        if key == "blackout":
+            start, colon, end = value.partition(":")
+            if not colon:
+                raise ConfigError(flag, "blackout", f"expected START_S:END_S, got {value!r}")
+            data.setdefault("blackouts", []).append({"start_s": _flag_number(start), "end_s": _flag_number(end)})
+        elif key == "blackouts":
+            raise ConfigError(flag, key, "give each window as blackout=START_S:END_S")
+        elif key in data:
+            raise ConfigError(flag, key, "given twice")
+        else:
+            data[key] = _flag_number(value)
+    return build(LinkFaults, data, flag)
+
+
+def _flag_number(text: str) -> Any:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text  # the builder rejects it, naming the key
+
+
 # ---------------------------------------------------------------------------
 # The daemon (companion --sysid N)
 # ---------------------------------------------------------------------------
@@ -309,6 +353,10 @@ class TeamBusSettings:
     port: int = 14660
     bind_address: str = "0.0.0.0"
     stale_after_s: float = 1.0  # a teammate unheard this long leaves N
+    # Test/bench knob: impair the bus (tx before the socket, rx before decoding).  Latency,
+    # jitter and hold in wall ms (the daemon does not know an emulator's speedup); blackouts
+    # on the vehicle clock (s since the vehicle booted).  See companion/link/impair.py.
+    faults: TeamBusFaults = field(default_factory=TeamBusFaults)
 
 
 @dataclass(frozen=True)
@@ -375,10 +423,12 @@ def companion_yaml(
     control: str | dict,
     mission: dict | None = None,
     status_interval_s: float = 5.0,
+    team_faults: dict | None = None,
     **vehicle: Any,
 ) -> str:
     """The text of a daemon config (the schema above), for tools that generate one per vehicle
-    (``companion swarm``, the benchmarks, the tests). ``model``/``control``: a path or a mapping."""
+    (``companion swarm``, the benchmarks, the tests). ``model``/``control``: a path or a mapping;
+    ``team_faults``: ``team.faults`` ({tx: {...}, rx: {...}}, wall time)."""
     data: dict[str, Any] = {
         "vehicle": {"url": url, **vehicle},
         "team": {"name": TeamBusSettings.name, "broadcast_address": TeamBusSettings.broadcast_address, "port": team_port},
@@ -388,4 +438,6 @@ def companion_yaml(
     }
     if mission is not None:
         data["mission"] = mission
+    if team_faults:
+        data["team"]["faults"] = team_faults
     return yaml.safe_dump(data, sort_keys=False)

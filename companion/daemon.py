@@ -488,6 +488,7 @@ class Daemon:
             "vehicle_rx_errors": dict(self.codec.rx_errors),
             "vehicle_other_sender": self.link.rx_other_peer if isinstance(self.link, UdpLink) else 0,
             "bus_rx_errors": dict(self.bus_codec.rx_errors),
+            "bus_faults": self.bus.fault_counts() if self.bus is not None else {},
             "controller_events": dict(self.controller.events) if self.controller is not None else {},
             "tick_cpu_us_max": round(self.tick_cpu_us_max, 1),
             "first_setpoint_s": None if self.first_setpoint_wall_s is None else round(self.first_setpoint_wall_s, 3),
@@ -500,7 +501,7 @@ class Daemon:
         await self.link.open()
         t = self.cfg.team
         if self.join_team:
-            self.bus = TeamBus(t.broadcast_address, t.port, self._on_bus_data, t.bind_address)
+            self.bus = TeamBus(t.broadcast_address, t.port, self._on_bus_data, t.bind_address, t.faults, lambda: self.vehicle_time_s)
             await self.bus.open()
             log.info("companion %d: vehicle link %s, team %r on %s:%d", self.sysid, self.url, t.name, t.broadcast_address, t.port)
         else:

@@ -18,6 +18,8 @@ team:
   port: 14660
   bind_address: 0.0.0.0
   stale_after_s: 1.0
+  # faults: {tx: {loss_pct: 20, latency_ms: 50}, rx: {}}   # test/bench knob only: impair the bus
+  #   (README "Fault injection"); latency/jitter in wall ms, blackouts on the vehicle clock
 mission:
   target: {north_m: 0.0, east_m: 0.0}
   radius_m: 2.0

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from companion.link.impair import Impairer, TeamBusFaults
+
 log = logging.getLogger(__name__)
 
 OnData = Callable[[bytes, bool], None]
@@ -315,7 +317,10 @@ class _BusProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.bus.rx_bytes += len(data)
-        self.bus.on_data(data, False)
+        if self.bus.rx_faults is not None:
+            self.bus.rx_faults.submit(data, False)
+        else:
+            self.bus.on_data(data, False)
 
     def error_received(self, exc: Exception) -> None:
         self.bus.tx_errors += 1
@@ -326,14 +331,23 @@ class TeamBus:
 
     On one host use 127.255.255.255; on a mesh, the subnet's broadcast address.
     Everyone (the sender included) receives every packet: filter by sysid.
+
+    ``faults`` (a test/bench knob) impairs what is sent before the socket and
+    what arrives before ``on_data`` (own echoes included); latency in wall
+    time, blackout windows on ``clock()`` (the daemon's vehicle clock).
     """
 
-    def __init__(self, broadcast_address: str, port: int, on_data: OnData, bind_address: str = "0.0.0.0") -> None:
+    def __init__(self, broadcast_address: str, port: int, on_data: OnData, bind_address: str = "0.0.0.0",
+                 faults: TeamBusFaults = TeamBusFaults(), clock: Callable[[], float | None] | None = None) -> None:
         self.broadcast_address, self.port, self.bind_address = broadcast_address, port, bind_address
         self.on_data = on_data
         self._transport: asyncio.DatagramTransport | None = None
         self.tx_errors = 0
         self.rx_bytes = 0
+        self.tx_faults = Impairer.maybe(faults.tx, self._sendto, clock=clock, stream="team-tx")
+        self.rx_faults = Impairer.maybe(faults.rx, lambda data, stream: self.on_data(data, stream), clock=clock, stream="team-rx")
+        if self.tx_faults or self.rx_faults:
+            log.warning("team bus faults injected: tx %s, rx %s", faults.tx.to_flag(), faults.rx.to_flag())
 
     async def open(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
@@ -346,6 +360,12 @@ class TeamBus:
         self._transport, _ = await asyncio.get_running_loop().create_datagram_endpoint(lambda: _BusProtocol(self), sock=sock)
 
     def send(self, data: bytes) -> None:
+        if self.tx_faults is not None:
+            self.tx_faults.submit(data)
+        else:
+            self._sendto(data)
+
+    def _sendto(self, data: bytes) -> None:
         if self._transport is None:
             return
         try:
@@ -353,7 +373,14 @@ class TeamBus:
         except OSError:
             self.tx_errors += 1
 
+    def fault_counts(self) -> dict[str, dict[str, int]]:
+        """What the injected faults did, per direction (empty on a clean bus)."""
+        return {name: dict(imp.counts) for name, imp in (("tx", self.tx_faults), ("rx", self.rx_faults)) if imp is not None}
+
     def close(self) -> None:
+        for imp in (self.tx_faults, self.rx_faults):
+            if imp is not None:
+                imp.close()
         if self._transport is not None:
             self._transport.close()
             self._transport = None
