@@ -21,3 +21,9 @@ sim_vehicle:
     min_stream_rate_hz: 2.0               # OFFBOARD only after setpoints at > 2 Hz ...
     min_stream_duration_s: 1.0            # ... for 1 s
     loss_timeout_s: 1.0                   # COM_OF_LOSS_T: then fail over to hold
+  faults:                                 # fault injection on the offboard link (the GCS link stays clean); a test knob
+    uplink: {}                            # companion -> vehicle, before the emulator reads it
+    downlink: {}                          # vehicle -> companion, before the socket
+    # keys (all default 0 = clean): loss_pct, latency_ms, jitter_ms, duplicate_pct, reorder_pct,
+    # reorder_hold_ms (100), blackouts: [{start_s, end_s}], seed; ms and s of emulator time.
+    # CLI: --faults K=V,... (both directions), --uplink-faults / --downlink-faults (one direction).

@@ -2,6 +2,7 @@
 
     sim-vehicle --sysid N [--config PATH] [--start NORTH_M,EAST_M] [--speedup K] [--seed S]
                 [--offboard HOST:PORT] [--gcs HOST:PORT|off] [--world FILE]
+                [--faults K=V,...] [--uplink-faults K=V,...] [--downlink-faults K=V,...]
     sim-vehicle --step-response [--config PATH] [--step-m 1] [--csv PATH]
 
 The first runs one emulated Qball as a PX4-like MAVLink vehicle until
@@ -71,8 +72,27 @@ async def _serve(server) -> None:
         print_final_stats(server)
 
 
+def _with_fault_flags(cfg, args, parse):
+    """The config's ``faults``, replaced per direction by --faults, then --uplink-/--downlink-faults."""
+    import dataclasses
+
+    f = cfg.settings.faults
+    uplink, downlink = f.uplink, f.downlink
+    if args.faults is not None:
+        uplink = downlink = parse(args.faults, "--faults")
+    if args.uplink_faults is not None:
+        uplink = parse(args.uplink_faults, "--uplink-faults")
+    if args.downlink_faults is not None:
+        downlink = parse(args.downlink_faults, "--downlink-faults")
+    faults = dataclasses.replace(f, uplink=uplink, downlink=downlink)
+    if faults.uplink.active or faults.downlink.active:
+        logging.getLogger("sim_vehicle").warning("offboard link faults injected: uplink %s, downlink %s",
+                                                 faults.uplink.to_flag(), faults.downlink.to_flag())
+    return dataclasses.replace(cfg, settings=dataclasses.replace(cfg.settings, faults=faults))
+
+
 def main(argv: list[str] | None = None) -> int:
-    from companion.config import ConfigError, expand_address, load_model, parse_host_port
+    from companion.config import ConfigError, expand_address, load_model, parse_faults_flag, parse_host_port
     from sim_vehicle.config import load_sim_vehicle
 
     p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4.")
@@ -84,6 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--offboard", default=None, help="offboard endpoint HOST:PORT (default from the config: 127.0.0.1:14540+N-1)")
     p.add_argument("--gcs", default=None, help="ground-station endpoint HOST:PORT, or 'off'")
     p.add_argument("--world", default=None, help="shared world-clock file: emulators of one swarm keep one clock (see server.WorldClock)")
+    faults_help = ("loss_pct, latency_ms, jitter_ms, duplicate_pct, reorder_pct, reorder_hold_ms, seed, blackout=START_S:END_S "
+                   "(repeatable); times in emulator time; 'none' for a clean link")
+    p.add_argument("--faults", default=None, metavar="K=V,...",
+                   help=f"fault injection on both directions of the offboard link, replacing the config's: {faults_help}")
+    p.add_argument("--uplink-faults", default=None, metavar="K=V,...", help="companion -> vehicle only (replaces --faults for it)")
+    p.add_argument("--downlink-faults", default=None, metavar="K=V,...", help="vehicle -> companion only (replaces --faults for it)")
     p.add_argument("--ack-mode-not-taken", action="store_true",
                    help="fault: ACK mode changes as accepted but do not take them (seen on real autopilots)")
     p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
@@ -113,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         offboard = parse_host_port(args.offboard or expand_address(cfg.offboard_remote, args.sysid, cfg.source, "sim_vehicle.offboard_remote"), "--offboard", "")
         gcs_text = args.gcs if args.gcs is not None else cfg.gcs_remote
         gcs = None if gcs_text in (None, "off") else parse_host_port(gcs_text, "--gcs", "")
+        cfg = _with_fault_flags(cfg, args, parse_faults_flag)
     except ConfigError as exc:
         print(f"sim-vehicle: config error: {exc}", file=sys.stderr)
         return 2

@@ -21,6 +21,7 @@ from companion.config import (
     section_or_file,
 )
 from companion.control.model import VehicleModel
+from companion.link.impair import VehicleLinkFaults
 from sim_vehicle.autopilot import OffboardRules
 from sim_vehicle.dynamics import AltitudeModel, Disturbance
 from sim_vehicle.server import SimVehicleSettings
@@ -37,6 +38,7 @@ class _SimVehicleFile:
     altitude: AltitudeModel = field(default_factory=AltitudeModel)
     disturbance: Disturbance = field(default_factory=Disturbance)
     offboard: OffboardRules = field(default_factory=OffboardRules)
+    faults: VehicleLinkFaults = field(default_factory=VehicleLinkFaults)
 
 
 @dataclass(frozen=True)
@@ -73,5 +75,6 @@ def load_sim_vehicle(path: str | Path) -> SimVehicleConfig:
         altitude=raw.altitude,
         disturbance=raw.disturbance,
         offboard=raw.offboard,
+        faults=raw.faults,
     )
     return SimVehicleConfig(model, settings, raw.offboard_remote, raw.gcs_remote, str(path))

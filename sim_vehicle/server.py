@@ -29,6 +29,7 @@ import numpy as np
 from companion.control.model import HorizontalState, VehicleModel
 from companion.link import codec
 from companion.link.codec import M, Codec, Command, Heartbeat, Other, PositionTarget
+from companion.link.impair import Impairer, VehicleLinkFaults
 from sim_vehicle.autopilot import OffboardRules, Px4Autopilot, Target3D
 from sim_vehicle.dynamics import AltitudeModel, Disturbance, EmulatedVehicle
 
@@ -45,6 +46,7 @@ class SimVehicleSettings:
     altitude: AltitudeModel = field(default_factory=AltitudeModel)
     disturbance: Disturbance = field(default_factory=Disturbance)
     offboard: OffboardRules = field(default_factory=OffboardRules)
+    faults: VehicleLinkFaults = field(default_factory=VehicleLinkFaults)  # offboard link only, emulator time
 
 
 class WorldClock:
@@ -143,6 +145,12 @@ class SimVehicleServer:
         self.world_waits = 0
         self.clock_slip_s = 0.0
         self.clock_slip_armed_s = 0.0
+        # Fault injection on the offboard link (the GCS link stays clean); times in emulator time.
+        f = settings.faults
+        self.uplink = Impairer.maybe(f.uplink, lambda data, addr: self._process("offboard", data, addr),
+                                     time_scale=speedup, clock=lambda: self.t_s, stream=f"uplink/{sysid}")
+        self.downlink = Impairer.maybe(f.downlink, lambda data, addr: self._sendto("offboard", data, addr),
+                                       time_scale=speedup, clock=lambda: self.t_s, stream=f"downlink/{sysid}")
 
     # -- clock --------------------------------------------------------------
 
@@ -168,6 +176,12 @@ class SimVehicleServer:
         return self._transports[name].get_extra_info("sockname")[1]
 
     def _send(self, name: str, data: bytes, addr=None) -> None:
+        if name == "offboard" and self.downlink is not None:
+            self.downlink.submit(data, addr)
+        else:
+            self._sendto(name, data, addr)
+
+    def _sendto(self, name: str, data: bytes, addr=None) -> None:
         tr = self._transports.get(name)
         if tr is None:
             return
@@ -181,6 +195,12 @@ class SimVehicleServer:
             self._send(name, make(self.codecs[name]))
 
     def _datagram(self, name: str, data: bytes, addr) -> None:
+        if name == "offboard" and self.uplink is not None:
+            self.uplink.submit(data, addr)
+        else:
+            self._process(name, data, addr)
+
+    def _process(self, name: str, data: bytes, addr) -> None:
         for msg in self.codecs[name].decode(data):
             if isinstance(msg, PositionTarget):
                 self._on_setpoint(msg)
@@ -329,6 +349,9 @@ class SimVehicleServer:
                 pass
 
     def close(self) -> None:
+        for imp in (self.uplink, self.downlink):
+            if imp is not None:
+                imp.close()
         for tr in self._transports.values():
             tr.close()
         if self.world is not None:
@@ -346,6 +369,7 @@ class SimVehicleServer:
             "clock_slip_armed_s": round(self.clock_slip_armed_s, 4),
             "world_waits": self.world_waits,
             "rx_errors": {k: dict(c.rx_errors) for k, c in self.codecs.items()},
+            "faults": {k: dict(imp.counts) for k, imp in (("uplink", self.uplink), ("downlink", self.downlink)) if imp is not None},
         }
 
 
