@@ -24,6 +24,7 @@ from companion.config import (
 )
 from companion.control.model import VehicleModel
 from companion.control.settings import ControllerSettings, Mission, Target
+from companion.link.impair import LinkFaults, VehicleLinkFaults
 from sim_vehicle.dynamics import Disturbance
 
 RANGE_RULES.update(
@@ -78,6 +79,23 @@ class TeamSettings:
 
 
 @dataclass(frozen=True)
+class ScenarioFaults:
+    """Fault injection for ``companion swarm`` (``simulate`` ignores it), times in vehicle time.
+
+    ``vehicle_link`` goes to every emulator (its offboard link), ``team_bus`` to
+    every daemon's receive side: on a broadcast medium each receiver loses and
+    delays on its own.  The swarm gives each vehicle its own seed.
+    """
+
+    vehicle_link: VehicleLinkFaults = field(default_factory=VehicleLinkFaults)
+    team_bus: LinkFaults = field(default_factory=LinkFaults)
+
+    @property
+    def active(self) -> bool:
+        return self.vehicle_link.uplink.active or self.vehicle_link.downlink.active or self.team_bus.active
+
+
+@dataclass(frozen=True)
 class Requirements:
     """What a run must achieve for t >= after_s (checked by simulate and swarm)."""
 
@@ -113,6 +131,7 @@ class _ScenarioFile:
     mission: Mission = field(default_factory=Mission)
     team: TeamSettings = field(default_factory=TeamSettings)
     disturbance: Disturbance = field(default_factory=Disturbance)
+    faults: ScenarioFaults = field(default_factory=ScenarioFaults)
     seed: int = 0
     requirements: Requirements = field(default_factory=Requirements)
     swarm_requirements: Requirements = field(default_factory=lambda: NETWORKED_REQUIREMENTS)
@@ -130,6 +149,7 @@ class Scenario:
     vehicles: tuple[VehicleSpec, ...]
     team: TeamSettings
     disturbance: Disturbance
+    faults: ScenarioFaults  # companion swarm only
     seed: int
     requirements: Requirements  # in-process (companion simulate)
     swarm_requirements: Requirements  # over MAVLink/UDP between processes (companion swarm)
@@ -180,6 +200,7 @@ def load_scenario(path: str | Path) -> Scenario:
         vehicles=raw.vehicles,
         team=raw.team,
         disturbance=raw.disturbance,
+        faults=raw.faults,
         seed=raw.seed,
         requirements=raw.requirements,
         swarm_requirements=raw.swarm_requirements,

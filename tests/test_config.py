@@ -58,6 +58,14 @@ CASES = [
     ("missing model file", set_in("model", "nowhere.yaml"), "model", "file not found"),
     ("after_s past the end", set_in("requirements.after_s", 500.0), "requirements.after_s", "before duration_s"),
     ("vehicles not a list", set_in("vehicles", {"a": 1}), "vehicles", "expected a list"),
+    ("faults typo", set_in("faults.vehicle_link.uplnk", {}), "faults.vehicle_link.uplnk", "unknown key"),
+    ("faults key typo", set_in("faults.team_bus.loss", 5), "faults.team_bus.loss", "unknown key (expected one of: blackouts, duplicate_pct"),
+    ("loss over 100", set_in("faults.team_bus.loss_pct", 120), "faults.team_bus.loss_pct", "expected a number >= 0 and <= 100"),
+    ("negative latency", set_in("faults.vehicle_link.downlink.latency_ms", -5), "faults.vehicle_link.downlink.latency_ms", "expected a number >= 0"),
+    ("jitter not a number", set_in("faults.vehicle_link.uplink.jitter_ms", "10ms"), "faults.vehicle_link.uplink.jitter_ms", "expected a finite number >= 0"),
+    ("negative duplicate", set_in("faults.team_bus.duplicate_pct", -1), "faults.team_bus.duplicate_pct", ">= 0 and <= 100"),
+    ("blackout backwards", set_in("faults.team_bus.blackouts", [{"start_s": 5, "end_s": 1}]), "faults.team_bus.blackouts[0]", "end_s must be after start_s"),
+    ("blackout as a pair", set_in("faults.team_bus.blackouts", [[1, 2]]), "faults.team_bus.blackouts[0]", "expected a mapping"),
 ]
 
 
@@ -111,3 +119,102 @@ def test_missing_required_key(tmp_path):
     with pytest.raises(ConfigError) as info:
         load_scenario(p)
     assert info.value.key == "vehicles" and "missing required key" in info.value.message
+
+
+def test_scenario_faults_load_in_vehicle_time():
+    sc = load_scenario(SCENARIOS / "case2-lossy.yaml")
+    for f in (sc.faults.vehicle_link.uplink, sc.faults.vehicle_link.downlink, sc.faults.team_bus):
+        assert (f.loss_pct, f.latency_ms, f.jitter_ms) == (20.0, 50.0, 10.0)
+    assert not load_scenario(SCENARIOS / "case2.yaml").faults.active
+    # what the lossy run must achieve: twice Case 2's networked bounds
+    base, lossy = load_scenario(SCENARIOS / "case2.yaml").swarm_requirements, sc.swarm_requirements
+    assert lossy == base.scaled(2.0)
+
+
+def test_swarm_hands_each_vehicle_its_faults(tmp_path):
+    from companion.config import load_companion
+    from companion.swarm import Swarm, SwarmOptions, write_configs
+
+    sc = load_scenario(SCENARIOS / "case2-lossy.yaml")
+    opts = SwarmOptions(speedup=4.0, log_dir=tmp_path)
+    cpaths, _ = write_configs(sc, opts, 14550)
+    seeds = set()
+    for sysid, path in cpaths.items():
+        bus = load_companion(path).team.faults
+        assert not bus.tx.active  # each receiver loses on its own: rx only
+        # vehicle time -> wall time: the daemon does not know the speedup
+        assert (bus.rx.loss_pct, bus.rx.latency_ms, bus.rx.jitter_ms) == (20.0, 12.5, 2.5)
+        seeds.add(bus.rx.seed)
+        flags = Swarm(sc, opts)._fault_flags(sysid)
+        assert flags[0::2] == ["--uplink-faults", "--downlink-faults"]
+        assert all("latency_ms=50.0" in f and "loss_pct=20.0" in f for f in flags[1::2])
+    assert len(seeds) == len(cpaths)  # independent draws per vehicle
+    assert Swarm(load_scenario(SCENARIOS / "case2.yaml"), opts)._fault_flags(1) == []
+
+
+def test_companion_config_team_faults(tmp_path):
+    from companion.config import load_companion
+
+    p = tmp_path / "companion.yaml"
+    good = yaml.safe_load((CONFIGS / "companion.yaml").read_text())
+    good["model"], good["control"] = str(CONFIGS / "qball.yaml"), str(CONFIGS / "control.yaml")
+    good["team"]["faults"] = {"tx": {"loss_pct": 10}, "rx": {"latency_ms": 25, "blackouts": [{"start_s": 30, "end_s": 31}]}}
+    p.write_text(yaml.safe_dump(good))
+    f = load_companion(p).team.faults
+    assert f.tx.loss_pct == 10 and f.rx.latency_ms == 25 and f.rx.blackouts[0].end_s == 31
+    good["team"]["faults"] = {"rx": {"reorder_pct": 101}}
+    p.write_text(yaml.safe_dump(good))
+    with pytest.raises(ConfigError) as info:
+        load_companion(p)
+    assert info.value.key == "team.faults.rx.reorder_pct" and "<= 100" in info.value.message
+
+
+def test_sim_vehicle_config_faults(tmp_path):
+    from sim_vehicle.config import load_sim_vehicle
+
+    data = yaml.safe_load((CONFIGS / "sim_vehicle.yaml").read_text())
+    data["sim_vehicle"]["model"] = str(CONFIGS / "qball.yaml")
+    data["sim_vehicle"]["faults"] = {"downlink": {"loss_pct": 20, "latency_ms": 50}}
+    p = tmp_path / "sim.yaml"
+    p.write_text(yaml.safe_dump(data))
+    f = load_sim_vehicle(p).settings.faults
+    assert f.downlink.latency_ms == 50 and not f.uplink.active
+    data["sim_vehicle"]["faults"] = {"sideways": {}}
+    p.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as info:
+        load_sim_vehicle(p)
+    assert info.value.key == "sim_vehicle.faults.sideways" and "expected one of: downlink, uplink" in info.value.message
+
+
+FLAG_CASES = [
+    (["--faults", "loss_pct=200"], "--faults: loss_pct: expected a number >= 0 and <= 100, got 200"),
+    (["--faults", "loss=20"], "--faults: loss: unknown key"),
+    (["--uplink-faults", "latency_ms=fast"], "--uplink-faults: latency_ms: expected a finite number >= 0, got 'fast'"),
+    (["--downlink-faults", "20"], "--downlink-faults: expected KEY=VALUE"),
+    (["--faults", "blackout=5"], "--faults: blackout: expected START_S:END_S"),
+    (["--faults", "blackout=5:3"], "--faults: blackouts[0]: end_s must be after start_s"),
+    (["--faults", "loss_pct=1,loss_pct=2"], "--faults: loss_pct: given twice"),
+]
+
+
+@pytest.mark.parametrize("flags,expect", FLAG_CASES, ids=[" ".join(c[0]) for c in FLAG_CASES])
+def test_sim_vehicle_fault_flag_errors_name_the_flag(flags, expect):
+    r = subprocess.run([sys.executable, "-m", "sim_vehicle", "--sysid", "1", "--gcs", "off", *flags],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip().startswith("sim-vehicle: config error: " + expect), r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_fault_flags_replace_per_direction():
+    import argparse
+
+    from companion.config import parse_faults_flag
+    from sim_vehicle.cli import _with_fault_flags
+    from sim_vehicle.config import load_sim_vehicle
+
+    cfg = load_sim_vehicle(CONFIGS / "sim_vehicle.yaml")
+    args = argparse.Namespace(faults="loss_pct=20,latency_ms=50", uplink_faults="none", downlink_faults=None)
+    f = _with_fault_flags(cfg, args, parse_faults_flag).settings.faults
+    assert not f.uplink.active
+    assert (f.downlink.loss_pct, f.downlink.latency_ms) == (20.0, 50.0)
