@@ -135,6 +135,7 @@ class _Seen:
     heartbeat: Heartbeat | None = None
     position: LocalPosition | None = None
     positions: list[LocalPosition] = field(default_factory=list)
+    arrivals_s: list[float] = field(default_factory=list)  # time.monotonic() of each of positions
     acks: list[CommandAck] = field(default_factory=list)
 
 
@@ -165,6 +166,7 @@ class Peer:
                 continue
             except OSError:
                 return
+            now = time.monotonic()
             with self._lock:
                 self.peer = addr
                 for m in self.codec.decode(data):
@@ -174,6 +176,7 @@ class Peer:
                         s = self.seen.setdefault(m.sysid, _Seen())
                         s.position = m
                         s.positions.append(m)
+                        s.arrivals_s.append(now)
                     elif isinstance(m, CommandAck):
                         self.seen.setdefault(m.sysid, _Seen()).acks.append(m)
 

@@ -1,6 +1,7 @@
 """`companion swarm`: N sim-vehicle + N companion processes over real UDP, judged from its CSV."""
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -43,14 +44,14 @@ def run_swarm(procs, tmp_path, name, speedup, duration_s=None):
     return t, states, sw.log()
 
 
-def judge(name, t, states):
+def judge(name, t, states, scale=1.0):
     sc = load_scenario(SCENARIOS / f"{name}.yaml")
     series = report.team_series(t, states, sc.mission)
     late = t >= t[-1] / 2
     n = len(states)
-    assert np.max(np.abs(series.radius_m[:, late] - 2.0)) <= RADIUS_TOL_M
-    assert np.max(np.abs(series.rate_rad_s[:, late] - 0.15)) <= RATE_TOL_RAD_S
-    assert np.max(np.abs(series.gap_ahead_rad[:, late] - 2 * math.pi / n)) <= GAP_TOL_RAD
+    assert np.max(np.abs(series.radius_m[:, late] - 2.0)) <= scale * RADIUS_TOL_M
+    assert np.max(np.abs(series.rate_rad_s[:, late] - 0.15)) <= scale * RATE_TOL_RAD_S
+    assert np.max(np.abs(series.gap_ahead_rad[:, late] - 2 * math.pi / n)) <= scale * GAP_TOL_RAD
     return series
 
 
@@ -60,6 +61,23 @@ def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
     t, states, log = run_swarm(procs, tmp_path, name, speedup=4.0)
     judge(name, t, states)
     assert "requirements MET" in log
+
+
+@pytest.mark.timeout(400)
+def test_case2_converges_through_lossy_links(procs, tmp_path):
+    """The issue: 20 % loss and 50 ms added latency on every link, within twice the clean bounds."""
+    t, states, log = run_swarm(procs, tmp_path, "case2-lossy", speedup=4.0)
+    judge("case2-lossy", t, states, scale=2.0)
+    assert "requirements MET" in log
+    # the faults were really there, on every link: each vehicle link both ways, each daemon's bus
+    links = []
+    for st in json.loads((tmp_path / "logs" / "stats.json").read_text()):
+        links += [(st["process"], k, c) for k, c in (st.get("faults", {}) | st.get("bus_faults", {})).items()]
+    assert sorted((p.split("-")[0], k) for p, k, _ in links) == sorted(
+        [("companion", "rx")] * 3 + [("sim", "downlink")] * 3 + [("sim", "uplink")] * 3)
+    for process, link, c in links:
+        assert 0.15 < c["dropped_loss"] / c["submitted"] < 0.25, (process, link, c)
+        assert c["delayed"] == c["submitted"] - c["dropped_loss"], (process, link, c)
 
 
 @pytest.mark.timeout(400)
