@@ -81,6 +81,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     )
     duration = float(res.t_s[-1])
     print(f"scenario {sc.name}: {len(sc.vehicles)} vehicles, {duration:g} s simulated, control period {sc.control.mpc.dt_s:g} s")
+    if sc.faults.active:
+        print("faults: not simulated in-process (they apply to companion swarm)")
     print(report.format_table(rep, sc.mission))
     events = {s: e for s, e in res.events.items() if e}
     if events:

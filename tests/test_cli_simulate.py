@@ -57,3 +57,9 @@ def test_sim_vehicle_step_response_prints_the_documented_numbers():
     assert r.returncode == 0, r.stderr
     assert "north: wn 1.109 rad/s, zeta 0.555" in r.stdout
     assert "overshoot 12.3 %" in r.stdout
+
+
+def test_simulate_says_it_ignores_network_faults():
+    r = run("simulate", str(SCENARIOS / "case2-lossy.yaml"), "--duration-s", "2")
+    assert r.returncode in (0, 1), r.stderr
+    assert "faults: not simulated in-process (they apply to companion swarm)" in r.stdout
