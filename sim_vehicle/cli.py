@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import gc
 import logging
 import os
@@ -74,8 +75,6 @@ async def _serve(server) -> None:
 
 def _with_fault_flags(cfg, args, parse):
     """The config's ``faults``, replaced per direction by --faults, then --uplink-/--downlink-faults."""
-    import dataclasses
-
     f = cfg.settings.faults
     uplink, downlink = f.uplink, f.downlink
     if args.faults is not None:
