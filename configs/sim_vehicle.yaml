@@ -28,3 +28,9 @@ sim_vehicle:
     disarm_delay_s: 10.0                  # DISARM_DELAY: armed on the ground this long -> disarmed
     takeoff_tolerance_m: 0.1
   origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}   # EKF origin of the local frame (--origin)
+  faults:                                 # fault injection on the offboard link (the GCS link stays clean); a test knob
+    uplink: {}                            # companion -> vehicle, before the emulator reads it
+    downlink: {}                          # vehicle -> companion, before the socket
+    # keys (all default 0 = clean): loss_pct, latency_ms, jitter_ms, duplicate_pct, reorder_pct,
+    # reorder_hold_ms (100), blackouts: [{start_s, end_s}], seed; ms and s of emulator time.
+    # CLI: --faults K=V,... (both directions), --uplink-faults / --downlink-faults (one direction).

@@ -21,6 +21,7 @@ from companion.config import (
     section_or_file,
 )
 from companion.control.model import VehicleModel
+from companion.link.impair import VehicleLinkFaults
 from sim_vehicle.autopilot import ArduCopterRules, OffboardRules
 from sim_vehicle.dynamics import AltitudeModel, Disturbance
 from companion.geo import GeoPoint
@@ -41,6 +42,7 @@ class _SimVehicleFile:
     autopilot: Literal["px4", "ardupilot"] = "px4"
     ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
     origin: GeoPoint = field(default_factory=GeoPoint)
+    faults: VehicleLinkFaults = field(default_factory=VehicleLinkFaults)
 
 
 @dataclass(frozen=True)
@@ -84,5 +86,6 @@ def load_sim_vehicle(path: str | Path) -> SimVehicleConfig:
         autopilot=raw.autopilot,
         ardupilot=raw.ardupilot,
         origin=raw.origin,
+        faults=raw.faults,
     )
     return SimVehicleConfig(model, settings, raw.offboard_remote, raw.gcs_remote, str(path))
