@@ -5,6 +5,7 @@
     companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
     companion steptest --sysid N --axis north --step-m 1 --tlog PATH [--config PATH]
     companion identify DATA.csv|STEP.tlog [MORE ...] [--base MODEL.yaml] [--output MODEL.yaml]
+    companion keygen PATH [--force]                          a MAVLink 2 signing key (mode 0600)
 
 Exit codes: 0 success, 1 the run did not meet its scenario's requirements,
 2 bad configuration, data or usage (one clear message, no traceback).
@@ -180,6 +181,17 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from companion.link.signing import fingerprint, write_key
+
+    try:
+        key = write_key(args.path, force=args.force)
+    except FileExistsError:
+        raise _Usage(f"{args.path}: exists; not replacing a key (pass --force to replace it)") from None
+    print(f"wrote {args.path}: 32-byte MAVLink 2 signing key, mode 0600, fingerprint {fingerprint(key)}")
+    return EXIT_OK
+
+
 class _Usage(Exception):
     pass
 
@@ -227,6 +239,11 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--base", type=Path, default=None, help="model YAML supplying any axis the data lacks")
     i.add_argument("-o", "--output", type=Path, default=None, help="model YAML to write (default: stdout)")
     i.set_defaults(func=_cmd_identify)
+
+    k = sub.add_parser("keygen", help="write a fresh 32-byte MAVLink 2 signing key (mode 0600)")
+    k.add_argument("path", type=Path, help="key file to create, e.g. /etc/companion/team.key")
+    k.add_argument("--force", action="store_true", help="replace an existing file")
+    k.set_defaults(func=_cmd_keygen)
     return p
 
 

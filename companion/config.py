@@ -300,6 +300,9 @@ class VehicleLinkSettings:
     climb_tolerance_m: float = 0.15
     climb_timeout_s: float = 30.0  # vehicle time
     max_setpoint_offset_m: float = 5.0  # a setpoint farther than this from the vehicle is clipped and counted
+    # MAVLink 2 signing on the vehicle link: a 32-byte key file (mode 0600), the same key
+    # as the flight controller's; null: the link is not signed.  Relative to this file.
+    signing_key_file: str | None = None
 
 
 @dataclass(frozen=True)
@@ -309,6 +312,9 @@ class TeamBusSettings:
     port: int = 14660
     bind_address: str = "0.0.0.0"
     stale_after_s: float = 1.0  # a teammate unheard this long leaves N
+    # MAVLink 2 signing on the team bus: a 32-byte key file (mode 0600) every teammate
+    # shares (`companion keygen PATH`); null: the bus is not signed.  Relative to this file.
+    signing_key_file: str | None = None
 
 
 @dataclass(frozen=True)
@@ -330,6 +336,8 @@ class CompanionConfig:
     control: ControllerSettings
     status_interval_s: float
     source: str
+    team_key: bytes | None = field(default=None, repr=False)  # from team.signing_key_file
+    vehicle_key: bytes | None = field(default=None, repr=False)  # from vehicle.signing_key_file
 
 
 RANGE_RULES.update(
@@ -364,7 +372,16 @@ def load_companion(path: str | Path) -> CompanionConfig:
         raise ConfigError(path, "vehicle.url", str(exc)) from None
     model = section_or_file(raw.model if raw.model is not None else "qball.yaml", path, path, "model", VehicleModel, "model")
     control = section_or_file(raw.control if raw.control is not None else "control.yaml", path, path, "control", ControllerSettings, "control")
-    return CompanionConfig(raw.vehicle, raw.team, raw.mission, model, control, raw.status_interval_s, str(path))
+    from companion.link.signing import load_key
+
+    keys = {}
+    for key, value in (("team.signing_key_file", raw.team.signing_key_file), ("vehicle.signing_key_file", raw.vehicle.signing_key_file)):
+        if value is not None:
+            if not value:
+                raise ConfigError(path, key, "expected a path to a key file, or null for no signing")
+            keys[key] = load_key(path.parent / value, path, key)  # an absolute value stays as it is
+    return CompanionConfig(raw.vehicle, raw.team, raw.mission, model, control, raw.status_interval_s, str(path),
+                           team_key=keys.get("team.signing_key_file"), vehicle_key=keys.get("vehicle.signing_key_file"))
 
 
 def companion_yaml(
@@ -375,13 +392,17 @@ def companion_yaml(
     control: str | dict,
     mission: dict | None = None,
     status_interval_s: float = 5.0,
+    team_signing_key_file: str | None = None,
     **vehicle: Any,
 ) -> str:
     """The text of a daemon config (the schema above), for tools that generate one per vehicle
     (``companion swarm``, the benchmarks, the tests). ``model``/``control``: a path or a mapping."""
+    team: dict[str, Any] = {"name": TeamBusSettings.name, "broadcast_address": TeamBusSettings.broadcast_address, "port": team_port}
+    if team_signing_key_file is not None:
+        team["signing_key_file"] = team_signing_key_file
     data: dict[str, Any] = {
         "vehicle": {"url": url, **vehicle},
-        "team": {"name": TeamBusSettings.name, "broadcast_address": TeamBusSettings.broadcast_address, "port": team_port},
+        "team": team,
         "model": model,
         "control": control,
         "status_interval_s": status_interval_s,

@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 PX4_OFFBOARD = codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD)
 _RESULT_NAMES = {v: k.removeprefix("MAV_RESULT_") for k, v in vars(M).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
 PX4_LOITER = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
+LINK_ID_VEHICLE, LINK_ID_TEAM = 0, 1  # MAVLink 2 signing link ids of the daemon's two links
 
 
 class Phase(enum.Enum):
@@ -84,8 +85,9 @@ class Daemon:
         self.sysid = sysid
         self.cfg = cfg
         self.url = expand_address(cfg.vehicle.url, sysid, cfg.source, "vehicle.url")
-        self.codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER)
-        self.bus_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER)
+        # MAVLink 2 signing per link (a key from the config, or none); each link its own link id.
+        self.codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.vehicle_key, LINK_ID_VEHICLE)
+        self.bus_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.team_key, LINK_ID_TEAM)
         self.team = TeamTable(sysid, cfg.team.name, cfg.team.stale_after_s)
         # The control core (numpy, scipy.sparse, osqp: ~0.5 s of imports) is loaded in a
         # thread once the vehicle is engaged and climbing; see _load_controller.
@@ -502,9 +504,10 @@ class Daemon:
         if self.join_team:
             self.bus = TeamBus(t.broadcast_address, t.port, self._on_bus_data, t.bind_address)
             await self.bus.open()
-            log.info("companion %d: vehicle link %s, team %r on %s:%d", self.sysid, self.url, t.name, t.broadcast_address, t.port)
+            log.info("companion %d: vehicle link %s (%s), team %r on %s:%d (%s)", self.sysid, self.url, _signing(self.codec),
+                     t.name, t.broadcast_address, t.port, _signing(self.bus_codec))
         else:
-            log.info("companion %d: vehicle link %s (not joining the team)", self.sysid, self.url)
+            log.info("companion %d: vehicle link %s (%s; not joining the team)", self.sysid, self.url, _signing(self.codec))
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._heartbeat_loop(stop), name="heartbeat")
@@ -522,6 +525,14 @@ class Daemon:
             if self.tlog is not None:
                 self.tlog.close()
             print("companion stats " + json.dumps(self.final_stats()), file=sys.stderr, flush=True)
+
+
+def _signing(cd: Codec) -> str:
+    if cd.signing_key is None:
+        return "unsigned"
+    from companion.link.signing import fingerprint
+
+    return f"signed, key {fingerprint(cd.signing_key)}"
 
 
 class StepTest(Daemon):  # flies no encirclement: never loads the control core

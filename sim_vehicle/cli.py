@@ -1,7 +1,7 @@
 """The ``sim-vehicle`` command.
 
     sim-vehicle --sysid N [--config PATH] [--start NORTH_M,EAST_M] [--speedup K] [--seed S]
-                [--offboard HOST:PORT] [--gcs HOST:PORT|off] [--world FILE]
+                [--offboard HOST:PORT] [--gcs HOST:PORT|off] [--world FILE] [--signing-key PATH]
     sim-vehicle --step-response [--config PATH] [--step-m 1] [--csv PATH]
 
 The first runs one emulated Qball as a PX4-like MAVLink vehicle until
@@ -73,6 +73,7 @@ async def _serve(server) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     from companion.config import ConfigError, expand_address, load_model, parse_host_port
+    from companion.link.signing import load_key
     from sim_vehicle.config import load_sim_vehicle
 
     p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4.")
@@ -84,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--offboard", default=None, help="offboard endpoint HOST:PORT (default from the config: 127.0.0.1:14540+N-1)")
     p.add_argument("--gcs", default=None, help="ground-station endpoint HOST:PORT, or 'off'")
     p.add_argument("--world", default=None, help="shared world-clock file: emulators of one swarm keep one clock (see server.WorldClock)")
+    p.add_argument("--signing-key", type=Path, default=None,
+                   help="MAVLink 2 signing on the offboard link: a 32-byte key file, mode 0600 (companion keygen PATH)")
     p.add_argument("--ack-mode-not-taken", action="store_true",
                    help="fault: ACK mode changes as accepted but do not take them (seen on real autopilots)")
     p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
@@ -113,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         offboard = parse_host_port(args.offboard or expand_address(cfg.offboard_remote, args.sysid, cfg.source, "sim_vehicle.offboard_remote"), "--offboard", "")
         gcs_text = args.gcs if args.gcs is not None else cfg.gcs_remote
         gcs = None if gcs_text in (None, "off") else parse_host_port(gcs_text, "--gcs", "")
+        key = None if args.signing_key is None else load_key(args.signing_key, "--signing-key", "")
     except ConfigError as exc:
         print(f"sim-vehicle: config error: {exc}", file=sys.stderr)
         return 2
@@ -120,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     from sim_vehicle.server import Endpoints, SimVehicleServer
 
     server = SimVehicleServer(args.sysid, cfg.model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
-                              cfg.settings, args.speedup, args.seed, world=args.world)
+                              cfg.settings, args.speedup, args.seed, world=args.world, signing_key=key)
     server.autopilot.ignore_mode_changes = args.ack_mode_not_taken
     asyncio.run(_serve(server))
     return 0

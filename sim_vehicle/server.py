@@ -119,6 +119,7 @@ class SimVehicleServer:
         speedup: float = 1.0,
         seed: int = 0,
         world: str | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.sysid = sysid
         self.settings = settings
@@ -126,7 +127,10 @@ class SimVehicleServer:
         self.speedup = speedup
         self.vehicle = EmulatedVehicle(model, start, settings.altitude, settings.disturbance, seed)
         self.autopilot = Px4Autopilot(settings.offboard)
-        self.codecs = {"offboard": Codec(sysid, codec.MAV_COMP_ID_AUTOPILOT1), "gcs": Codec(sysid, codec.MAV_COMP_ID_AUTOPILOT1)}
+        # signing_key: MAVLink 2 signing on the offboard link (as an autopilot with a key set:
+        # it signs what it sends there and accepts only frames signed with that key).
+        self.codecs = {"offboard": Codec(sysid, codec.MAV_COMP_ID_AUTOPILOT1, signing_key),
+                       "gcs": Codec(sysid, codec.MAV_COMP_ID_AUTOPILOT1)}
         self._transports: dict[str, asyncio.DatagramTransport] = {}
         self._remotes: dict[str, tuple[str, int]] = {"offboard": endpoints.offboard}
         if endpoints.gcs is not None:

@@ -8,6 +8,25 @@ Parsing is per datagram: a frame cut short at the end of a datagram is
 counted (``truncated``) and dropped, never glued to the next datagram.
 Every rejection is counted by reason in ``Codec.rx_errors``.
 
+Signing (MAVLink 2 message signing)
+-----------------------------------
+A codec given a 32-byte key signs every frame it sends (link id
+``link_id``, timestamp from the wall clock in 10 us units since
+2015-01-01, strictly increasing) and accepts only frames signed with the
+same key.  Rejections, counted by reason:
+
+* ``unsigned``: no signature (MAVLink 1 frames included);
+* ``bad_signature``: signed, but not with our key (or altered);
+* ``replay``: a valid signature whose timestamp is not newer than the last
+  one accepted on that (sysid, compid, link id) stream, or a stream we have
+  not heard yet whose first timestamp is more than ``NEW_STREAM_MAX_AGE_S``
+  older than our clock (frames recorded earlier and sent again).
+
+The signature is checked before the timestamp is believed, so a forged
+frame with a far-future timestamp cannot lock a genuine sender out (as
+pymavlink's own check would let it: it records the timestamp first).  The
+wall clock (injectable as ``clock``) is the only clock the codec reads.
+
 Team bus message
 ----------------
 One DEBUG_VECT per control cycle, from (sysid, component 191):
@@ -21,8 +40,11 @@ share one network.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 import os
+import time
 from collections import Counter
 from dataclasses import dataclass
 from typing import Callable
@@ -175,6 +197,19 @@ class Other:
     msg: object
 
 
+# MAVLink 2 signing: timestamps count 10 us units since 2015-01-01T00:00:00Z.
+SIGNING_EPOCH_UNIX_S = 1420070400
+SIGNING_TICKS_PER_S = 100_000
+NEW_STREAM_MAX_AGE_S = 60.0  # the MAVLink guide's "one minute" for a stream we have not heard yet
+SIGNING_KEY_BYTES = 32
+_SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # link id (1) + timestamp (6) + signature (6)
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """The MAVLink 2 signing timestamp for a wall-clock time."""
+    return int((unix_s - SIGNING_EPOCH_UNIX_S) * SIGNING_TICKS_PER_S)
+
+
 def _finite(*vals: float) -> bool:
     return all(math.isfinite(v) for v in vals)
 
@@ -182,10 +217,26 @@ def _finite(*vals: float) -> bool:
 class Codec:
     """One link's MAVLink 2 encoder/decoder (sequence numbers and parser state are per link)."""
 
-    def __init__(self, sysid: int, compid: int) -> None:
+    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0,
+                 clock: Callable[[], float] = time.time) -> None:
         self.sysid, self.compid = sysid, compid
+        # One pymavlink object parses (never given the key: we check signatures ourselves),
+        # another packs (sequence numbers, outgoing signatures).
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self._tx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        if signing_key is not None and len(signing_key) != SIGNING_KEY_BYTES:
+            raise ValueError(f"a MAVLink 2 signing key has {SIGNING_KEY_BYTES} bytes, got {len(signing_key)}")
+        if not 0 <= link_id <= 255:
+            raise ValueError(f"link_id must be 0-255, got {link_id}")
+        self.signing_key = signing_key
+        self.link_id = link_id
+        self._clock = clock
+        self._streams: dict[tuple[int, int, int], int] = {}  # (sysid, compid, link id) -> last accepted timestamp
+        if signing_key is not None:
+            sg = self._tx.signing
+            sg.secret_key, sg.link_id, sg.sign_outgoing = signing_key, link_id, True
+            sg.timestamp = signing_timestamp(clock())
         self.rx_errors: Counter[str] = Counter()
         self.rx_messages = 0
         # Called with the raw bytes of every well-formed frame received (tlog).
@@ -241,6 +292,11 @@ class Codec:
             reason = str(getattr(m, "reason", "bad_data"))
             self.rx_errors["bad_crc" if "CRC" in reason else "bad_signature" if "signature" in reason.lower() else "bad_data"] += 1
             return None
+        if self.signing_key is not None:
+            reason = self._signature_problem(m.get_msgbuf())
+            if reason is not None:
+                self.rx_errors[reason] += 1
+                return None
         if name == "UNKNOWN" or name.startswith("UNKNOWN"):
             self.rx_errors["unknown_message"] += 1
             return None
@@ -279,10 +335,37 @@ class Codec:
             return None
         return Other(src, comp, name, m)
 
+    def _signature_problem(self, frame: bytearray) -> str | None:
+        """None if ``frame`` (CRC already good) is signed with our key and is new; else the reason."""
+        assert self.signing_key is not None
+        if (len(frame) < mavlink.HEADER_LEN_V2 + 2 + _SIGNATURE_LEN or frame[0] != mavlink.PROTOCOL_MARKER_V2
+                or not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED):
+            return "unsigned"
+        expected = hashlib.sha256(self.signing_key + bytes(frame[:-6])).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(frame[-6:])):
+            return "bad_signature"
+        timestamp = int.from_bytes(frame[-12:-6], "little")
+        stream = (frame[5], frame[6], frame[-13])  # sysid, compid, link id
+        last = self._streams.get(stream)
+        if last is None:
+            if timestamp < signing_timestamp(self._clock() - NEW_STREAM_MAX_AGE_S):
+                return "replay"
+        elif timestamp <= last:
+            return "replay"
+        self._streams[stream] = timestamp
+        return None
+
     # -- encoding ----------------------------------------------------------
 
     def _pack(self, msg) -> bytes:
-        return msg.pack(self.mav)
+        tx = self._tx
+        if self.signing_key is not None:
+            # Follow the wall clock (so a restarted sender starts past everything it sent
+            # before), and never repeat a timestamp (pymavlink adds 1 per signed frame).
+            tx.signing.timestamp = max(tx.signing.timestamp, signing_timestamp(self._clock()))
+        frame = msg.pack(tx)
+        tx.seq = (tx.seq + 1) & 0xFF
+        return frame
 
     def heartbeat(self, mav_type: int, autopilot: int, base_mode: int = 0, custom_mode: int = 0, system_status: int = M.MAV_STATE_ACTIVE) -> bytes:
         return self._pack(self.mav.heartbeat_encode(mav_type, autopilot, base_mode, custom_mode, system_status))
