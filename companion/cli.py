@@ -1,7 +1,7 @@
 """The ``companion`` command.
 
     companion --sysid N [--config PATH] [--tlog PATH]        the per-vehicle daemon
-    companion swarm SCENARIO.yaml [--speedup K] [--csv PATH] [--plot PATH]
+    companion swarm SCENARIO.yaml [--speedup K] [--csv PATH] [--plot PATH] [--team-signing]
     companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
     companion steptest --sysid N --axis north --step-m 1 --tlog PATH [--config PATH]
     companion identify DATA.csv|STEP.tlog [MORE ...] [--base MODEL.yaml] [--output MODEL.yaml]
@@ -110,6 +110,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         bus_port=args.bus_port,
         log_dir=args.log_dir or Path("out") / f"swarm-{sc.name}",
         tolerance_scale=args.tolerance_scale,
+        team_signing=args.team_signing,
     )
     return swarm.run(sc, opts, csv_path=args.csv, plot_path=args.plot)
 
@@ -222,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--bus-port", type=int, default=14660, help="team broadcast port")
     w.add_argument("--log-dir", type=Path, default=None, help="process logs and generated configs (default out/swarm-NAME)")
     w.add_argument("--tolerance-scale", type=float, default=1.0, help="judge with the scenario's bounds times this")
+    w.add_argument("--team-signing", action="store_true", help="sign the team bus (MAVLink 2) with a fresh key in the log dir")
     w.set_defaults(func=_cmd_swarm)
 
     st = sub.add_parser("steptest", help="fly a position step on one axis and record it to a tlog")

@@ -24,20 +24,20 @@ def read_csv(path: Path):
     return t, states
 
 
-def run_swarm(procs, tmp_path, name, speedup, duration_s=None):
-    base = free_udp_ports(24)
+def run_swarm(procs, tmp_path, name, speedup, duration_s=None, extra=(), base=None, expect_rc=0):
+    base = free_udp_ports(24) if base is None else base
     csv_path = tmp_path / "run.csv"
     args = ["-m", "companion", "swarm", str(SCENARIOS / f"{name}.yaml"), "--speedup", str(speedup),
             "--base-port", str(base), "--gcs-port", str(base + 20), "--bus-port", str(base + 21),
             "--csv", str(csv_path), "--log-dir", str(tmp_path / "logs")]
     if duration_s is not None:
         args += ["--duration-s", str(duration_s)]
-    sw = procs.spawn("swarm", *args)
+    sw = procs.spawn("swarm", *args, *extra)
     duration = duration_s or load_scenario(SCENARIOS / f"{name}.yaml").duration_s
     rc = sw.popen.wait(timeout=duration / speedup + 120)
     # every vehicle and daemon names a file under the log dir (--world, --config)
     assert not processes_mentioning(str(tmp_path / "logs")), "swarm left vehicle/daemon processes behind"
-    assert rc == 0, sw.log()[-4000:]
+    assert rc == expect_rc, sw.log()[-4000:]
     t, states = read_csv(csv_path)
     assert t[-1] == pytest.approx(duration, abs=0.2)
     return t, states, sw.log()
