@@ -41,6 +41,7 @@ from companion.control.polar import SingularPolarState, to_polar
 from companion.link import codec
 from companion.link.codec import M, Codec, CommandAck, Heartbeat, LocalPosition, TeamShare
 from companion.link.transport import Link, TeamBus, TlogWriter, UdpLink, make_link
+from companion.sdnotify import ControlHealth, Notifier
 from companion.team import TeamTable
 
 log = logging.getLogger(__name__)
@@ -120,6 +121,9 @@ class Daemon:
         self.first_setpoint_wall_s: float | None = None
         self._heartbeat_requested_wall = -math.inf
         self.acks: dict[int, int] = {}  # last COMMAND_ACK result per command (logged, never trusted)
+        # systemd (Type=notify, WatchdogSec=): a no-op when not started by systemd.
+        self.notifier = Notifier()
+        self.control_health = ControlHealth(bound_ms=max(10 * self.dt_ms, 1000))  # vehicle ms without a tick
 
     # -- sending -------------------------------------------------------------
 
@@ -457,6 +461,47 @@ class Daemon:
                 except Exception:  # a reporting bug must never take the control loop down with it
                     log.exception("status line failed")
 
+    async def _notify_loop(self, stop: asyncio.Event) -> None:
+        """STATUS= on phase changes; WATCHDOG=1 every WatchdogSec/2 while the control path is alive.
+
+        It runs on the event loop that runs the control ticks, so a blocked loop
+        stops the pings by itself; ``control_health`` stops them when telemetry
+        arrives but control ticks do not follow.
+        """
+        n = self.notifier
+        ping_every_s = None if n.watchdog_interval_s is None else n.watchdog_interval_s / 2
+        loop = asyncio.get_running_loop()
+        next_ping = loop.time()
+        status = None
+        withheld = False
+        while not stop.is_set():
+            t = self.vehicle_time_s
+            text = f"phase {self.phase.value}, team {self.team.size(t) if t is not None else 1}"
+            if text != status:
+                n.notify(f"STATUS={text}")
+                status = text
+            now = loop.time()
+            if ping_every_s is not None and now >= next_ping:
+                next_ping = max(next_ping + ping_every_s, now)
+                if self.control_health.check(self.vehicle_time_ms, self.stats["control_ticks"]):
+                    n.notify("WATCHDOG=1")
+                    self.stats["watchdog_pings"] += 1
+                    if withheld:
+                        log.warning("control ticks running again: watchdog pings resumed")
+                    withheld = False
+                else:
+                    self.stats["watchdog_withheld"] += 1
+                    if not withheld:
+                        log.error("telemetry arrives but no control tick for %d ms of vehicle time: "
+                                  "withholding the watchdog ping (systemd will restart the service)", self.control_health.bound_ms)
+                    withheld = True
+            wait_s = 0.5 if ping_every_s is None else max(0.0, min(0.5, next_ping - loop.time()))
+            try:
+                async with asyncio.timeout(wait_s):
+                    await stop.wait()
+            except TimeoutError:
+                pass
+
     def status_line(self) -> str:
         out, t = self.last_output, self.vehicle_time_s
         n = self.team.size(t) if t is not None else 1
@@ -508,17 +553,25 @@ class Daemon:
                      t.name, t.broadcast_address, t.port, _signing(self.bus_codec))
         else:
             log.info("companion %d: vehicle link %s (%s; not joining the team)", self.sysid, self.url, _signing(self.codec))
+        if self.notifier.enabled:
+            self.notifier.notify("READY=1", f"STATUS=phase {self.phase.value}")
+            wd = self.notifier.watchdog_interval_s
+            log.info("systemd notified: ready%s", f"; watchdog {wd:g} s, pinged every {wd / 2:g} s" if wd else "")
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._heartbeat_loop(stop), name="heartbeat")
                 tg.create_task(self._status_loop(stop), name="status")
+                if self.notifier.enabled:
+                    tg.create_task(self._notify_loop(stop), name="sd_notify")
                 try:
                     await self._engage(stop)
                 except _Stop:
                     pass
+                self.notifier.notify("STOPPING=1", "STATUS=stopping: handing the vehicle to hold")
                 await self._shutdown()
                 stop.set()
         finally:
+            self.notifier.close()
             self.link.close()
             if self.bus is not None:
                 self.bus.close()

@@ -82,9 +82,9 @@ class Procs:
         self.tmp = tmp
         self.all: list[Proc] = []
 
-    def spawn(self, name: str, *args: str) -> Proc:
+    def spawn(self, name: str, *args: str, env: dict[str, str] | None = None) -> Proc:
         log_path = self.tmp / f"{name}.log"
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1", **(env or {}))
         p = subprocess.Popen([sys.executable, *args], cwd=REPO, stdin=subprocess.DEVNULL,
                              stdout=log_path.open("wb"), stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
         proc = Proc(name, p, log_path)
