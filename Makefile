@@ -11,7 +11,7 @@ OUT ?= out
 export OPENBLAS_NUM_THREADS := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo simulate test bench setup clean
+.PHONY: demo simulate test bench units setup clean
 
 setup: $(VENV)/.installed
 
@@ -30,6 +30,10 @@ simulate: setup
 
 test: setup
 	$(BIN)/python -m pytest
+
+# systemd-analyze verify on both units; the exposure figure of companion@.service (target <= 2.5)
+units: setup
+	$(BIN)/python -m tests.systemd_units
 
 bench: setup
 	$(BIN)/python benchmarks/control_step.py
