@@ -12,12 +12,14 @@ vehicle:
   climb_tolerance_m: 0.15
   climb_timeout_s: 30
   max_setpoint_offset_m: 5.0
+  signing_key_file: null  # MAVLink 2 signing with the flight controller: its 32-byte key, mode 0600 (null: unsigned)
 team:
   name: encircle                      # everyone broadcasting this name is a teammate
   broadcast_address: 127.255.255.255  # on a real mesh: the subnet's broadcast address
   port: 14660
   bind_address: 0.0.0.0
   stale_after_s: 1.0
+  signing_key_file: null              # the team's 32-byte key (`companion keygen team.key`), mode 0600; null: unsigned bus
 mission:
   target: {north_m: 0.0, east_m: 0.0}
   radius_m: 2.0
