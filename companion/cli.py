@@ -1,10 +1,11 @@
 """The ``companion`` command.
 
     companion --sysid N [--config PATH] [--tlog PATH]        the per-vehicle daemon
-    companion swarm SCENARIO.yaml [--speedup K] [--autopilot px4|ardupilot|mixed] [--csv PATH] [--plot PATH]
+    companion swarm SCENARIO.yaml [--speedup K] [--autopilot px4|ardupilot|mixed] [--team-signing] [--csv PATH] [--plot PATH]
     companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
     companion steptest --sysid N --axis north --step-m 1 --tlog PATH [--config PATH]
     companion identify DATA.csv|STEP.tlog [MORE ...] [--base MODEL.yaml] [--output MODEL.yaml]
+    companion keygen PATH [--force]                          a MAVLink 2 signing key (mode 0600)
 
 Exit codes: 0 success, 1 the run did not meet its scenario's requirements,
 2 bad configuration, data or usage (one clear message, no traceback).
@@ -112,6 +113,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         log_dir=args.log_dir or Path("out") / f"swarm-{sc.name}",
         tolerance_scale=args.tolerance_scale,
         autopilot=args.autopilot,
+        team_signing=args.team_signing,
     )
     return swarm.run(sc, opts, csv_path=args.csv, plot_path=args.plot)
 
@@ -183,6 +185,17 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from companion.link.signing import fingerprint, write_key
+
+    try:
+        key = write_key(args.path, force=args.force)
+    except FileExistsError:
+        raise _Usage(f"{args.path}: exists; not replacing a key (pass --force to replace it)") from None
+    print(f"wrote {args.path}: 32-byte MAVLink 2 signing key, mode 0600, fingerprint {fingerprint(key)}")
+    return EXIT_OK
+
+
 class _Usage(Exception):
     pass
 
@@ -215,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--tolerance-scale", type=float, default=1.0, help="judge with the scenario's bounds times this")
     w.add_argument("--autopilot", choices=("px4", "ardupilot", "mixed"), default=None,
                    help="what the emulated vehicles speak (mixed: alternating PX4 and ArduCopter; default: the scenario's autopilot key)")
+    w.add_argument("--team-signing", action="store_true", help="sign the team bus (MAVLink 2) with a fresh key in the log dir")
     w.set_defaults(func=_cmd_swarm)
 
     st = sub.add_parser("steptest", help="fly a position step on one axis and record it to a tlog")
@@ -232,6 +246,11 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--base", type=Path, default=None, help="model YAML supplying any axis the data lacks")
     i.add_argument("-o", "--output", type=Path, default=None, help="model YAML to write (default: stdout)")
     i.set_defaults(func=_cmd_identify)
+
+    k = sub.add_parser("keygen", help="write a fresh 32-byte MAVLink 2 signing key (mode 0600)")
+    k.add_argument("path", type=Path, help="key file to create, e.g. /etc/companion/team.key")
+    k.add_argument("--force", action="store_true", help="replace an existing file")
+    k.set_defaults(func=_cmd_keygen)
     return p
 
 

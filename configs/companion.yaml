@@ -13,6 +13,7 @@ vehicle:
   climb_timeout_s: 30
   max_setpoint_offset_m: 5.0
   max_setpoint_speed_m_s: 2.0   # the setpoint moves at most this fast: smooth hand-over from hold to the controller
+  signing_key_file: null  # MAVLink 2 signing with the flight controller: its 32-byte key, mode 0600 (null: unsigned)
 team:
   name: encircle                      # everyone broadcasting this name is a teammate
   broadcast_address: 127.255.255.255  # on a real mesh: the subnet's broadcast address
@@ -21,6 +22,7 @@ team:
   stale_after_s: 1.0
   # faults: {tx: {loss_pct: 20, latency_ms: 50}, rx: {}}   # test/bench knob only: impair the bus
   #   (README "Fault injection"); latency/jitter in wall ms, blackouts on the vehicle clock
+  signing_key_file: null              # the team's 32-byte key (`companion keygen team.key`), mode 0600; null: unsigned bus
 mission:
   target: {north_m: 0.0, east_m: 0.0}
   radius_m: 2.0

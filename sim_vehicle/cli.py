@@ -1,7 +1,7 @@
 """The ``sim-vehicle`` command.
 
     sim-vehicle --sysid N [--config PATH] [--start NORTH_M,EAST_M] [--speedup K] [--seed S]
-                [--offboard HOST:PORT] [--gcs HOST:PORT|off] [--world FILE]
+                [--offboard HOST:PORT] [--gcs HOST:PORT|off] [--world FILE] [--signing-key PATH]
                 [--faults K=V,...] [--uplink-faults K=V,...] [--downlink-faults K=V,...]
     sim-vehicle --step-response [--config PATH] [--step-m 1] [--csv PATH]
 
@@ -92,8 +92,9 @@ def _with_fault_flags(cfg, args, parse):
 
 def main(argv: list[str] | None = None) -> int:
     from companion.config import ConfigError, expand_address, load_model, parse_faults_flag, parse_host_port
-    from sim_vehicle.config import load_sim_vehicle
     from companion.geo import GeoPoint
+    from companion.link.signing import load_key
+    from sim_vehicle.config import load_sim_vehicle
 
     p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4 or ArduCopter.")
     p.add_argument("--sysid", type=int, help="MAVLink system id (1-255)")
@@ -113,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"fault injection on both directions of the offboard link, replacing the config's: {faults_help}")
     p.add_argument("--uplink-faults", default=None, metavar="K=V,...", help="companion -> vehicle only (replaces --faults for it)")
     p.add_argument("--downlink-faults", default=None, metavar="K=V,...", help="vehicle -> companion only (replaces --faults for it)")
+    p.add_argument("--signing-key", type=Path, default=None,
+                   help="MAVLink 2 signing on the offboard link: a 32-byte key file, mode 0600 (companion keygen PATH)")
     p.add_argument("--ack-mode-not-taken", action="store_true",
                    help="fault: ACK mode changes as accepted but do not take them (seen on real autopilots)")
     p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
@@ -154,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
                 settings = dataclasses.replace(settings, origin=GeoPoint(*vals))
             except ValueError as exc:
                 p.error(f"--origin: expected LAT_DEG,LON_DEG[,ALT_M], got {args.origin!r} ({exc})")
+        key = None if args.signing_key is None else load_key(args.signing_key, "--signing-key", "")
     except ConfigError as exc:
         print(f"sim-vehicle: config error: {exc}", file=sys.stderr)
         return 2
@@ -161,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     from sim_vehicle.server import Endpoints, SimVehicleServer
 
     server = SimVehicleServer(args.sysid, cfg.model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
-                              settings, args.speedup, args.seed, world=args.world)
+                              settings, args.speedup, args.seed, world=args.world, signing_key=key)
     server.autopilot.ignore_mode_changes = args.ack_mode_not_taken
     asyncio.run(_serve(server))
     return 0
