@@ -222,3 +222,65 @@ def test_pilot_override_is_respected_then_the_configured_way_back(procs, tmp_pat
     vs = final_stats(v, "sim-vehicle")
     modes = [m for _, m in vs["mode_log"]]
     assert modes[modes.index("POSCTL") + 1] == "OFFBOARD"
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_telemetry_lost_stops_commanding_and_resumes_cleanly(procs, tmp_path, autopilot):
+    """The vehicle's downlink goes dark for 6 s of its clock (uplink and GCS link fine).
+
+    The daemon stops commanding (no setpoint on stale data) and says so.  PX4 fails over to
+    AUTO.LOITER by itself; ArduCopter holds its last target in GUIDED.  When telemetry returns the
+    daemon re-engages (PX4: our silence caused the failover) or flies on (ArduCopter)."""
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)
+    tlog = tmp_path / "d.tlog"
+    blackout = (30.0, 36.0)  # vehicle seconds since boot: well after engagement
+    try:
+        v = procs.sim_vehicle(1, vport, "--start=2.0,0.0", "--autopilot", autopilot,
+                              f"--downlink-faults=blackout={blackout[0]:g}:{blackout[1]:g}", gcs_port=gcs_port, speedup=2.0)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, telemetry_timeout_s=0.5)
+        d = procs.spawn("companion-1", "-m", "companion", "--sysid", "1", "--config", str(cfg), "--tlog", str(tlog))
+        wait_for(lambda: "phase climb -> encircle" in d.log(), 40, "the daemon to engage", watch=(v, d))
+        assert gcs.get(1).position.time_boot_ms < blackout[0] * 1000, "engaged too late for the blackout window"
+        wait_for(lambda: "-> telemetry_lost" in d.log(), 60, "the daemon to notice", watch=(v, d))
+        wait_for(lambda: "telemetry back after" in d.log(), 30, "telemetry to return", watch=(v, d))
+        wait_for(lambda: d.log().count("-> encircle") == 2, 30, "the daemon to fly again", watch=(v, d))
+        control = "OFFBOARD" if autopilot == "px4" else "GUIDED"
+        log = d.log()
+        if autopilot == "px4":
+            assert "failed over to AUTO.LOITER while we could not see it (our setpoints stopped): re-engaging" in log
+        else:
+            assert "the vehicle holds its last target" in log and "request GUIDED (attempt 1/" not in log.split("telemetry back")[1]
+        t_back = gcs.get(1).position.time_boot_ms
+        wait_for(lambda: gcs.get(1).position.time_boot_ms > t_back + 4000, 10, "4 s more flight")
+        assert gcs.mode(1) == control and gcs.armed(1)
+        assert d.stop() == 0
+        assert v.stop() == 0
+    finally:
+        gcs.close()
+    st = final_stats(d, "companion")
+    assert st["stats"]["telemetry_lost"] == 1 and st["stats"].get("overrides", 0) == 0
+    vs = final_stats(v, "sim-vehicle")
+    modes = [m for _, m in vs["mode_log"]]
+    if autopilot == "px4":
+        assert modes.count("OFFBOARD") == 2 and "AUTO.LOITER" in modes[modes.index("OFFBOARD"):]
+    else:
+        assert modes.count("GUIDED") == 1  # never left it
+    # Nothing was sent on stale data: no setpoint between the last position before the blackout
+    # and the first one after it.
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="common")
+    last_pos_wall, gap = None, None
+    while (m := mlog.recv_match(type=["LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"])) is not None:
+        if m.get_type() == "LOCAL_POSITION_NED":
+            if last_pos_wall is not None and m._timestamp - last_pos_wall > 1.0:
+                gap = (last_pos_wall, m._timestamp)
+            last_pos_wall = m._timestamp
+    assert gap is not None, "no telemetry gap in the tlog"
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="common")
+    inside = [m._timestamp for m in iter(lambda: mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED"), None)
+              if gap[0] + 0.06 < m._timestamp < gap[1]]
+    assert not inside, f"{len(inside)} setpoints sent while blind"
