@@ -69,6 +69,7 @@ log = logging.getLogger(__name__)
 
 _RESULT_NAMES = {v: k.removeprefix("MAV_RESULT_") for k, v in vars(M).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
 AIRBORNE_M = 0.3  # armed and this high above the local origin: flying (no arming or takeoff needed)
+_CONFIRMED_BY_HEARTBEAT = (M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_COMPONENT_ARM_DISARM)
 _TICK_S = 0.1  # wall-clock conditions (telemetry staleness) are checked at least this often
 LINK_ID_VEHICLE, LINK_ID_TEAM = 0, 1  # MAVLink 2 signing link ids of the daemon's two links
 
@@ -186,6 +187,10 @@ class Daemon:
                 if msg.target_system in (0, self.sysid) and msg.sysid == self.sysid:
                     self.acks[msg.command] = msg.result
                     self._changed.set()
+                    if msg.command in _CONFIRMED_BY_HEARTBEAT and msg.result == M.MAV_RESULT_ACCEPTED and self.profile is not None:
+                        # The ACK proves nothing; the HEARTBEAT does, and comes at 1 Hz: ask for
+                        # one now instead of waiting up to a second for the next.
+                        self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT)
             elif isinstance(msg, GpsOrigin):
                 self._on_origin(msg)
             elif isinstance(msg, StatusText):

@@ -158,3 +158,33 @@ def read_tlog(path: str | Path, sysid: int | None = None) -> dict[str, AxisRecor
     if not out:
         raise DataError(f"{path}: no axis was stepped (the setpoint never changes)")
     return out
+
+
+def setpoint_steps(path: str | Path, count: int | None = None) -> dict[str, float]:
+    """How smoothly a daemon's setpoints moved, from its tlog (its first ``count`` setpoints).
+
+    ``first_offset_m``: the first setpoint's horizontal distance from the last position
+    received before it (a daemon taking over a flying vehicle must start where it is);
+    ``max_step_m``: the largest horizontal change from one setpoint to the next.
+    """
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(path), dialect="common")
+    pos, first, prev, max_step, n = None, math.nan, None, 0.0, 0
+    while (m := mlog.recv_match(type=["LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"])) is not None:
+        if m.get_type() == "LOCAL_POSITION_NED":
+            pos = (m.x, m.y)
+            continue
+        sp = (m.x, m.y)
+        if prev is None and pos is not None:
+            first = math.dist(sp, pos)
+        if prev is not None:
+            max_step = max(max_step, math.dist(sp, prev))
+        prev = sp
+        n += 1
+        if count is not None and n >= count:
+            break
+    return {"first_offset_m": first, "max_step_m": max_step, "setpoints": n}

@@ -387,17 +387,29 @@ class TeamBus:
 
 
 class TlogWriter:
-    """Standard .tlog: per MAVLink frame, an 8-byte big-endian UNIX time in microseconds, then the frame."""
+    """Standard .tlog: per MAVLink frame, an 8-byte big-endian UNIX time in microseconds, then the frame.
+
+    Buffered, but handed to the OS at least every ``FLUSH_S``: a flight recorder must keep
+    what led up to a crash (SIGKILL, an OOM kill), not lose its last 64 KiB.
+    """
+
+    FLUSH_S = 0.5
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = self.path.open("ab", buffering=64 * 1024)
         self.frames = 0
+        self._flushed = time.monotonic()
 
     def write(self, frame: bytes) -> None:
-        self._fh.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
+        now = time.time()
+        self._fh.write(struct.pack(">Q", int(now * 1e6)) + frame)
         self.frames += 1
+        mono = time.monotonic()
+        if mono - self._flushed >= self.FLUSH_S:
+            self._fh.flush()
+            self._flushed = mono
 
     def close(self) -> None:
         self._fh.flush()

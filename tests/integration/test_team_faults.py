@@ -13,6 +13,7 @@ import signal
 import pytest
 
 from companion.control.formation import Member, ring_gaps
+from companion.stepdata import setpoint_steps
 from companion.link.codec import M
 from tests.integration.harness import Peer, final_stats, free_udp_ports, wait_for
 from tests.integration.test_daemon import daemon_config
@@ -159,33 +160,9 @@ def test_team_survives_a_killed_daemon_its_restart_a_killed_vehicle_and_a_newcom
     assert st3["stats"]["telemetry_lost"] == 1 and st3["phase"] in ("telemetry_lost", "stopping")
     # The restarted daemon's first 10 s of setpoints (hold, then the controller): no jump from where
     # the vehicle was, and at most max_setpoint_speed_m_s x 0.1 s (0.2 m) from one to the next.
-    jumps = setpoint_jumps(tmp_path / "companion-2-restarted.tlog", count=200)
+    jumps = setpoint_steps(tmp_path / "companion-2-restarted.tlog", count=200)
     assert jumps["first_offset_m"] <= 0.05 and jumps["max_step_m"] <= 0.2 + 1e-3, jumps
     assert final_stats(team.daemons[2], "companion")["stats"]["setpoint_slew_limited"] > 0  # the guard did act
-
-
-def setpoint_jumps(tlog, count: int) -> dict:
-    """From a daemon's tlog: its first setpoint's distance from the vehicle, and the largest change
-    between its first ``count`` setpoints."""
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
-
-    mlog = mavutil.mavlink_connection(str(tlog), dialect="common")
-    pos, first, prev, max_step = None, None, None, 0.0
-    while (m := mlog.recv_match(type=["LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"])) is not None:
-        if m.get_type() == "LOCAL_POSITION_NED":
-            pos = (m.x, m.y)
-            continue
-        sp = (m.x, m.y)
-        if first is None:
-            first = math.dist(sp, pos)
-        if prev is not None:
-            max_step = max(max_step, math.dist(sp, prev))
-        prev = sp
-        count -= 1
-        if count == 0:
-            break
-    return {"first_offset_m": first, "max_step_m": max_step}
 
 
 @pytest.mark.parametrize("policy", ["reengage", "wait_pilot"])
