@@ -36,6 +36,18 @@ step k is relaxed to ``|rdot_0| - k*dt*u1_max`` -- "come back at full
 deceleration" -- so that the hard constraint stays satisfiable instead of
 turning the problem infeasible.
 
+Input disturbance (offset-free tracking)
+---------------------------------------
+With an estimated constant input disturbance ``d = [d1, d2]``
+(``companion.control.disturbance``) the vehicle accelerates by ``u + d``.
+The prediction then uses ``u + d``, the input cost penalizes ``u + d``
+(the net acceleration: cancelling ``d`` is free, so no steady offset is
+left), and the limits bound the applied ``u``.  In the net input
+``v = u + d`` this is the very same QP with the input box shifted to
+``d - u_max <= v <= d + u_max``; only ``l`` and ``u`` change, and the applied
+input is ``v_0 - d``.  The relaxed radial-speed bound decelerates at the net
+``u1_max - |d1|``.  ``d = 0`` is the problem without the estimate.
+
 The states are eliminated (condensed form), so the QP has ``2*Nc``
 variables and ``2*Nc + Np`` constraint rows.  ``P`` and ``A`` are fixed;
 each step only ``q``, ``l`` and ``u`` change.  ``FastMpc`` builds the OSQP
@@ -149,62 +161,96 @@ class MpcProblem:
         y_radius = np.tile([1.0, 0.0, 0.0, 0.0], np_)  # y_ref per unit radius reference
         y_rate = np.tile([0.0, 0.0, 1.0, 0.0], np_)  # y_ref per unit rate reference
         # Everything that changes per step is affine in the parameter vector
-        # p = [x0 (5), w, R_ref, w_ref]; one matvec gives q and rdot's free response:
+        # p = [x0 (5), w, R_ref, w_ref, d1, d2].  Each constraint row is
+        # ``|a_i z - c_i| <= half_i``; one matvec gives q and every centre c:
         #   q       = h @ (f x0 + l w - y_radius R_ref - y_rate w_ref)
-        #   rd_free = phi[:, RDOT] x0 + lam[:, RDOT] w        (rdot at steps 1..Np, z = 0)
+        #   c_input = d, per move                               (net input v = u + d)
+        #   c_rd    = -(phi[:, RDOT] x0 + lam[:, RDOT] w)       (minus rdot's free response)
+        # and half is u_max on the input rows, the radial-speed bound on the others.
         self.param_x = slice(0, N_STATES)
         self.param_w, self.param_radius, self.param_rate = N_STATES, N_STATES + 1, N_STATES + 2
+        self.param_d = slice(N_STATES + 3, N_STATES + 3 + N_INPUTS)
+        n_rows = self.n_z + np_
         self._rows_q = slice(0, self.n_z)
-        self._rows_rd = slice(self.n_z, self.n_z + np_)
-        m = np.zeros((self.n_z + np_, N_STATES + 3))
+        self._rows_centre = slice(self.n_z, self.n_z + n_rows)
+        m = np.zeros((self.n_z + n_rows, N_STATES + 3 + N_INPUTS))
         m[self._rows_q, self.param_x] = h @ f
         m[self._rows_q, self.param_w] = h @ l
         m[self._rows_q, self.param_radius] = -h @ y_radius
         m[self._rows_q, self.param_rate] = -h @ y_rate
-        m[self._rows_rd, self.param_x] = phi[:, RDOT, :]
-        m[self._rows_rd, self.param_w] = lam[:, RDOT]
+        centre = m[self._rows_centre]
+        centre[self.rows_input, self.param_d] = np.tile(np.eye(N_INPUTS), (nc, 1))
+        centre[self.rows_radial_speed, self.param_x] = -phi[:, RDOT, :]
+        centre[self.rows_radial_speed, self.param_w] = -lam[:, RDOT]
         self._affine = m
-        self._param = np.zeros(N_STATES + 3)
+        self._param = np.zeros(N_STATES + 3 + N_INPUTS)
 
         self.a = np.vstack([np.eye(self.n_z), gam[:, RDOT, :]])
         lim = s.limits
-        self._u_max = np.tile([lim.u_radial_m_s2, lim.u_angular_rad_s2], nc)
-        self._decel_m_s = np.arange(1, np_ + 1) * s.dt_s * lim.u_radial_m_s2
-        self._lower = np.empty(self.n_z + np_)
-        self._upper = np.empty(self.n_z + np_)
-        self._lower[self.rows_input] = -self._u_max
-        self._upper[self.rows_input] = self._u_max
+        self._decel_s = np.arange(1, np_ + 1) * s.dt_s  # times u1_max - |d1|: the relaxed bound's decrease
+        self._half = np.empty(n_rows)
+        self._half[self.rows_input] = np.tile([lim.u_radial_m_s2, lim.u_angular_rad_s2], nc)
+        self._half[self.rows_radial_speed] = lim.radial_speed_m_s
+        self._relaxed = False  # whether _half holds a relaxed radial-speed bound
+        self._lower = np.empty(n_rows)
+        self._upper = np.empty(n_rows)
 
     def move(self, j: int) -> slice:
         return slice(N_INPUTS * j, N_INPUTS * (j + 1))
 
-    def radial_speed_bound(self, rdot0_m_s: float) -> np.ndarray:
-        """|rdot_k| bound per predicted step (relaxed only when already exceeded)."""
-        return np.maximum(self.settings.limits.radial_speed_m_s, abs(rdot0_m_s) - self._decel_m_s)
+    def radial_speed_bound(self, rdot0_m_s: float, d_radial_m_s2: float = 0.0) -> np.ndarray:
+        """|rdot_k| bound per predicted step (relaxed only when already exceeded).
 
-    def vectors(self, x0: np.ndarray, ref: MpcReference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, l, u) of the QP for this state and reference (l, u are reused buffers).
+        The relaxed bound falls at the net deceleration the limits leave with
+        the radial disturbance ``d_radial_m_s2`` against it.
+        """
+        lim = self.settings.limits
+        decel_m_s2 = max(lim.u_radial_m_s2 - abs(d_radial_m_s2), 0.0)
+        return np.maximum(lim.radial_speed_m_s, abs(rdot0_m_s) - decel_m_s2 * self._decel_s)
 
-        Non-finite inputs give non-finite vectors; the caller checks.
+    def vectors(
+        self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(q, l, u) of the QP for this state, reference and input disturbance [d1, d2].
+
+        The QP's variable is the net input ``v = u + d``; l and u are reused
+        buffers.  None when any input is NaN or infinite (the matrices are
+        fixed and finite, so otherwise q, l and u are finite).
         """
         p = self._param
         p[self.param_x] = x0
         p[self.param_w] = ref.neighbour_rate_rad_s
         p[self.param_radius] = ref.radius_m
         p[self.param_rate] = ref.rate_rad_s
+        p[self.param_d] = disturbance
+        if not math.isfinite(float(p.sum())):  # one reduction catches NaN and inf anywhere
+            return None
         both = self._affine @ p
-        q, rd_free = both[self._rows_q], both[self._rows_rd]
-        bound = self.radial_speed_bound(float(x0[RDOT]))
-        np.subtract(-bound, rd_free, out=self._lower[self.rows_radial_speed])
-        np.subtract(bound, rd_free, out=self._upper[self.rows_radial_speed])
+        q, centre = both[self._rows_q], both[self._rows_centre]
+        rdot0 = float(x0[RDOT])
+        if abs(rdot0) > self.settings.limits.radial_speed_m_s:  # relaxed (else the bound is the limit)
+            self._half[self.rows_radial_speed] = self.radial_speed_bound(rdot0, float(disturbance[U_RADIAL]))
+            self._relaxed = True
+        elif self._relaxed:
+            self._half[self.rows_radial_speed] = self.settings.limits.radial_speed_m_s
+            self._relaxed = False
+        np.subtract(centre, self._half, out=self._lower)
+        np.add(centre, self._half, out=self._upper)
         return q, self._lower, self._upper
 
-    def safe_output(self, x0: np.ndarray, status: str) -> MpcSolution:
-        """Defined output when no valid solution exists: brake radially, keep the rate."""
+    def safe_output(self, x0: np.ndarray, status: str, disturbance: np.ndarray | None = None) -> MpcSolution:
+        """Defined output when no valid solution exists: brake radially, keep the rate.
+
+        Net of the input disturbance when it is given and finite, always within the limits.
+        """
         lim = self.settings.limits
-        u1 = -float(x0[RDOT]) / 1.0  # remove the radial speed over ~1 s
+        d1, d2 = (0.0, 0.0) if disturbance is None else (float(disturbance[U_RADIAL]), float(disturbance[U_ANGULAR]))
+        if not (math.isfinite(d1) and math.isfinite(d2)):
+            d1 = d2 = 0.0
+        u1 = -float(x0[RDOT]) / 1.0 - d1  # remove the radial speed over ~1 s
         u1 = min(max(u1, -lim.u_radial_m_s2), lim.u_radial_m_s2) if math.isfinite(u1) else 0.0
-        return MpcSolution(u1, 0.0, ok=False, status=status)
+        u2 = min(max(-d2, -lim.u_angular_rad_s2), lim.u_angular_rad_s2)
+        return MpcSolution(u1, u2, ok=False, status=status)
 
 
 class _OsqpHandle:
@@ -251,7 +297,10 @@ class FastMpc:
         self.problem = MpcProblem(settings)
         pr = self.problem
         sol = settings.solver
-        q0, l0, u0 = pr.vectors(np.zeros(N_STATES), MpcReference(0.0, 0.0, 0.0))
+        self._no_disturbance = np.zeros(N_INPUTS)
+        vecs = pr.vectors(np.zeros(N_STATES), MpcReference(0.0, 0.0, 0.0), self._no_disturbance)
+        assert vecs is not None
+        q0, l0, u0 = vecs
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.triu(sp.csc_matrix(pr.p), format="csc"),
@@ -272,28 +321,30 @@ class FastMpc:
         self.solves = 0
         self.last_plan: np.ndarray | None = None  # z of the last successful solve
 
-    def solve(self, x0: np.ndarray, ref: MpcReference) -> MpcSolution:
+    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None) -> MpcSolution:
+        """The applied input for state ``x0``; ``disturbance`` is [d1, d2] in the input units (default 0)."""
         self.solves += 1
-        q, lower, upper = self.problem.vectors(x0, ref)
-        # q, l, u are finite exactly when the state and reference are (fixed
-        # finite matrices); one reduction catches NaN and inf anywhere.
-        if not math.isfinite(float(x0.sum()) + ref.radius_m + ref.rate_rad_s + ref.neighbour_rate_rad_s):
-            return self._fail(x0, "non_finite_input")
+        d = self._no_disturbance if disturbance is None else disturbance
+        vecs = self.problem.vectors(x0, ref, d)
+        if vecs is None:
+            return self._fail(x0, "non_finite_input", d)
+        q, lower, upper = vecs
         self._handle.update(q, lower, upper)
         status_val, status, x = self._handle.solve()
         if status_val != self._solved:
-            return self._fail(x0, str(status).lower().replace(" ", "_"))
+            return self._fail(x0, str(status).lower().replace(" ", "_"), d)
         if not math.isfinite(float(x.sum())):
-            return self._fail(x0, "non_finite_solution")
-        self.last_plan = x.copy()
+            return self._fail(x0, "non_finite_solution", d)
+        self.last_plan = x.copy()  # in net inputs v = u + d
         lim = self.problem.settings.limits
-        u = x[self.problem.move(0)]
-        # The solver meets the box to its tolerance; the sent value meets it exactly.
-        u1 = min(max(float(u[U_RADIAL]), -lim.u_radial_m_s2), lim.u_radial_m_s2)
-        u2 = min(max(float(u[U_ANGULAR]), -lim.u_angular_rad_s2), lim.u_angular_rad_s2)
+        v = x[self.problem.move(0)]
+        # Applied = net - disturbance.  The solver meets the box to its
+        # tolerance; the sent value meets it exactly.
+        u1 = min(max(float(v[U_RADIAL] - d[U_RADIAL]), -lim.u_radial_m_s2), lim.u_radial_m_s2)
+        u2 = min(max(float(v[U_ANGULAR] - d[U_ANGULAR]), -lim.u_angular_rad_s2), lim.u_angular_rad_s2)
         return MpcSolution(u1, u2, ok=True, status="solved")
 
-    def _fail(self, x0: np.ndarray, status: str) -> MpcSolution:
+    def _fail(self, x0: np.ndarray, status: str, disturbance: np.ndarray) -> MpcSolution:
         self.failures[status] += 1
         self._handle.warm_start(np.zeros(self.problem.n_z))
-        return self.problem.safe_output(x0, status)
+        return self.problem.safe_output(x0, status, disturbance)

@@ -2,7 +2,10 @@
 
 Same model, horizon, move blocking, cost, limits and radial-speed bound as
 ``MpcProblem``; here the predicted states are explicit variables tied by the
-dynamics as equality constraints.  cvxpy Parameters keep the problem
+dynamics as equality constraints, and the input disturbance ``d`` is written
+where it acts: the variable is the applied input ``u``, the dynamics and the
+input cost see ``u + d``, the limits bound ``u``.  (``MpcProblem`` solves
+for ``v = u + d`` instead; the two are the same problem.)  cvxpy Parameters keep the problem
 DPP-compiled once.  This is the reference the fast path is tested against
 and the baseline of ``benchmarks/control_step.py``; it is not used in flight
 (cvxpy costs ~1 s to import and ~1 ms per solve).
@@ -49,6 +52,7 @@ class ReferenceMpc:
         self.rate_ref = cp.Parameter()
         self.neighbour_rate = cp.Parameter()
         self.rd_bound = cp.Parameter(np_, nonneg=True)
+        self.disturbance = cp.Parameter(N_INPUTS)
 
         x = cp.Variable((np_ + 1, N_STATES))
         u = cp.Variable((nc, N_INPUTS))
@@ -57,7 +61,7 @@ class ReferenceMpc:
         cost = 0
         for k in range(np_):
             uk = u[min(k, nc - 1)]
-            cons.append(x[k + 1] == ad @ x[k] + bd @ uk + ed * self.neighbour_rate)
+            cons.append(x[k + 1] == ad @ x[k] + bd @ (uk + self.disturbance) + ed * self.neighbour_rate)
             cons += [x[k + 1, RDOT] <= self.rd_bound[k], x[k + 1, RDOT] >= -self.rd_bound[k]]
             cost += (
                 w.radius * cp.square(x[k + 1, R] - self.radius_ref)
@@ -66,22 +70,25 @@ class ReferenceMpc:
                 + w.separation * cp.square(x[k + 1, SEP])
             )
         for j in range(nc):
-            cost += w.u_radial * cp.square(u[j, U_RADIAL]) + w.u_angular * cp.square(u[j, U_ANGULAR])
+            net = u[j] + self.disturbance
+            cost += w.u_radial * cp.square(net[U_RADIAL]) + w.u_angular * cp.square(net[U_ANGULAR])
         cons += [cp.abs(u[:, U_RADIAL]) <= lim.u_radial_m_s2, cp.abs(u[:, U_ANGULAR]) <= lim.u_angular_rad_s2]
         self._cp = cp.Problem(cp.Minimize(cost), cons)
         assert self._cp.is_dpp()
 
-    def solve(self, x0: np.ndarray, ref: MpcReference) -> MpcSolution:
+    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None) -> MpcSolution:
+        d = np.zeros(N_INPUTS) if disturbance is None else np.asarray(disturbance, dtype=float)
         self.x0.value = np.asarray(x0, dtype=float)
         self.radius_ref.value = ref.radius_m
         self.rate_ref.value = ref.rate_rad_s
         self.neighbour_rate.value = ref.neighbour_rate_rad_s
-        self.rd_bound.value = self.problem.radial_speed_bound(float(x0[RDOT]))
+        self.disturbance.value = d
+        self.rd_bound.value = self.problem.radial_speed_bound(float(x0[RDOT]), float(d[U_RADIAL]))
         try:
             self._cp.solve(solver=self.solver, **self.solver_options)
         except cp.SolverError as exc:
-            return self.problem.safe_output(x0, f"solver_error: {exc}")
+            return self.problem.safe_output(x0, f"solver_error: {exc}", d)
         if self._cp.status != cp.OPTIMAL:
-            return self.problem.safe_output(x0, str(self._cp.status))
+            return self.problem.safe_output(x0, str(self._cp.status), d)
         u0 = self._u.value[0]
         return MpcSolution(float(u0[U_RADIAL]), float(u0[U_ANGULAR]), ok=True, status="solved")

@@ -29,6 +29,13 @@ def random_case(rng):
     return x0, ref
 
 
+def random_disturbance(rng, limits):
+    """[d1, d2] up to 60 % of the input limits, or none for a third of the cases."""
+    if rng.uniform() < 1 / 3:
+        return np.zeros(2)
+    return rng.uniform(-0.6, 0.6, size=2) * [limits.u_radial_m_s2, limits.u_angular_rad_s2]
+
+
 @pytest.mark.parametrize(
     "settings",
     [
@@ -47,7 +54,8 @@ def test_fast_path_matches_cvxpy_reference(settings):
     n = 300
     for _ in range(n):
         x0, ref = random_case(rng)
-        a, b = fast.solve(x0, ref), ref_mpc.solve(x0, ref)
+        d = random_disturbance(rng, lim)
+        a, b = fast.solve(x0, ref, d), ref_mpc.solve(x0, ref, d)
         assert a.ok and b.ok, (a, b)
         worst = max(worst, abs(a.u_radial_m_s2 - b.u_radial_m_s2), abs(a.u_angular_rad_s2 - b.u_angular_rad_s2))
         if abs(a.u_radial_m_s2) >= lim.u_radial_m_s2 - 1e-6 or abs(a.u_angular_rad_s2) >= lim.u_angular_rad_s2 - 1e-6:
@@ -114,6 +122,70 @@ def test_equilibrium_needs_no_input():
     sol = fast.solve(np.array([2.0, 1.0, 0.0, 0.15, 0.0]), MpcReference(2.0, 0.15, 0.15))
     assert sol.ok
     assert abs(sol.u_radial_m_s2) < 1e-6 and abs(sol.u_angular_rad_s2) < 1e-6
+
+
+@pytest.mark.parametrize("d", [(0.3, -0.2), (-0.6, 0.1)])
+def test_on_the_orbit_the_applied_input_cancels_the_disturbance(d):
+    fast = FastMpc(MpcSettings())
+    sol = fast.solve(np.array([2.0, 1.0, 0.0, 0.15, 0.0]), MpcReference(2.0, 0.15, 0.15), np.array(d))
+    assert sol.ok
+    assert (sol.u_radial_m_s2, sol.u_angular_rad_s2) == pytest.approx((-d[0], -d[1]), abs=1e-6)
+
+
+def test_the_limits_bound_the_applied_input_not_the_net_one():
+    s = MpcSettings()
+    lim = s.limits
+    fast, ref_mpc = FastMpc(s), ReferenceMpc(s)
+    x0 = np.array([3.0, 0.0, 0.0, 0.15, 0.0])  # 1 m outside: wants to accelerate inwards hard
+    d = np.array([-0.4, 0.0])  # already pulled inwards
+    free = fast.solve(x0, MpcReference(2.0, 0.15, 0.15))
+    assert free.u_radial_m_s2 == pytest.approx(-lim.u_radial_m_s2)
+    a, b = fast.solve(x0, MpcReference(2.0, 0.15, 0.15), d), ref_mpc.solve(x0, MpcReference(2.0, 0.15, 0.15), d)
+    assert a.u_radial_m_s2 == pytest.approx(b.u_radial_m_s2, abs=1e-5)
+    # the plan's net input stays within [d - u_max, d + u_max], the applied one within the limit
+    v = fast.last_plan
+    assert np.all(v[0::2] >= d[0] - lim.u_radial_m_s2 - 1e-6)
+    assert -lim.u_radial_m_s2 <= a.u_radial_m_s2 <= lim.u_radial_m_s2
+    # with the disturbance helping, less applied input is needed than without
+    assert a.u_radial_m_s2 > free.u_radial_m_s2
+
+
+def test_relaxed_radial_speed_bound_decelerates_at_the_net_limit():
+    pr = MpcProblem(MpcSettings())
+    plain, against = pr.radial_speed_bound(0.9), pr.radial_speed_bound(0.9, -0.5)
+    assert plain[0] == pytest.approx(0.9 - 0.1 * 1.0)
+    assert against[0] == pytest.approx(0.9 - 0.1 * 0.5)  # only 0.5 m/s^2 of net deceleration left
+    assert pr.radial_speed_bound(0.9, 2.0)[-1] == pytest.approx(0.9)  # none left: hold the measured speed
+    fast = FastMpc(MpcSettings())
+    sol = fast.solve(np.array([2.0, 0.0, 0.9, 0.15, 0.0]), MpcReference(2.0, 0.15, 0.15), np.array([0.5, 0.0]))
+    assert sol.ok and sol.u_radial_m_s2 == pytest.approx(-1.0)
+
+
+def test_a_relaxed_radial_speed_bound_does_not_stick():
+    used, fresh = MpcProblem(MpcSettings()), MpcProblem(MpcSettings())
+    ref, d = MpcReference(2.0, 0.15, 0.15), np.array([0.1, -0.05])
+    used.vectors(np.array([2.0, 0.0, 0.9, 0.15, 0.0]), ref, d)  # beyond the limit: relaxed
+    x0 = np.array([2.0, 0.0, 0.1, 0.15, 0.0])
+    after = [v.copy() for v in used.vectors(x0, ref, d)]
+    for got, want in zip(after, fresh.vectors(x0, ref, d)):
+        assert np.array_equal(got, want)
+
+
+def test_failed_solve_with_a_disturbance_brakes_net_within_the_limits():
+    s = MpcSettings(solver=SolverSettings(max_iter=1))
+    pr = FastMpc(s).problem
+    sol = pr.safe_output(np.array([3.0, 0.0, 0.4, 0.0, 1.0]), "x", np.array([0.3, 0.2]))
+    assert sol.u_radial_m_s2 == pytest.approx(-0.7)  # brake the 0.4 m/s and cancel 0.3 m/s^2
+    assert sol.u_angular_rad_s2 == pytest.approx(-0.2)  # keep the rate: cancel d2
+    sol = pr.safe_output(np.array([3.0, 0.0, 0.9, 0.0, 1.0]), "x", np.array([0.5, 2.0]))
+    assert (sol.u_radial_m_s2, sol.u_angular_rad_s2) == (-s.limits.u_radial_m_s2, -s.limits.u_angular_rad_s2)
+    sol = pr.safe_output(np.array([3.0, 0.0, 0.4, 0.0, 1.0]), "x", np.array([np.nan, 0.2]))
+    assert (sol.u_radial_m_s2, sol.u_angular_rad_s2) == (pytest.approx(-0.4), 0.0)  # garbage estimate ignored
+    # non-finite disturbance into the fast path: counted failure, defined output
+    fast = FastMpc(MpcSettings())
+    sol = fast.solve(np.array([2.0, 0.0, 0.0, 0.15, 0.0]), MpcReference(2.0, 0.15, 0.15), np.array([np.inf, 0.0]))
+    assert not sol.ok and fast.failures["non_finite_input"] == 1
+    assert np.isfinite(sol.u_radial_m_s2) and np.isfinite(sol.u_angular_rad_s2)
 
 
 def test_control_horizon_longer_than_horizon_is_rejected():
