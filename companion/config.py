@@ -31,7 +31,15 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import yaml
 
 from companion.control.model import AxisModel, VehicleModel
-from companion.control.settings import ControllerSettings, Mission, MpcLimits, MpcSettings, MpcWeights, SolverSettings
+from companion.control.settings import (
+    ControllerSettings,
+    DisturbanceObserverSettings,
+    Mission,
+    MpcLimits,
+    MpcSettings,
+    MpcWeights,
+    SolverSettings,
+)
 
 
 class ConfigError(Exception):
@@ -67,6 +75,9 @@ RANGE_RULES: dict[tuple[type, str], _Rule] = {
     (ControllerSettings, "formation_gain"): NONNEG,
     (ControllerSettings, "min_radius_m"): POSITIVE,
     (ControllerSettings, "max_extrapolation_s"): NONNEG,
+    (DisturbanceObserverSettings, "time_constant_s"): POSITIVE,
+    (DisturbanceObserverSettings, "max_m_s2"): NONNEG,
+    (DisturbanceObserverSettings, "max_gap_s"): POSITIVE,
     (Mission, "radius_m"): POSITIVE,
 }
 for _name in MpcWeights.__dataclass_fields__:

@@ -464,6 +464,8 @@ class Daemon:
             parts.append(f"r {p.radius_m:.3f} m rate {p.rate_rad_s:.4f} rad/s")
             if nb is not None and nb.n_vehicles > 1:
                 parts.append(f"gaps ahead {nb.gap_ahead_rad:.3f} behind {nb.gap_behind_rad:.3f} rad")
+            if self.cfg.control.disturbance_observer.enabled:
+                parts.append(f"disturbance radial {out.disturbance_radial_m_s2:+.3f} tangential {out.disturbance_tangential_m_s2:+.3f} m/s^2")
         drops = dict(self.team.dropped)
         drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}
         drops |= {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}

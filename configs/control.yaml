@@ -11,6 +11,15 @@ control:
   sampled_fl: true
   # Teammate angles are moved forward by their shared rate for at most this long.
   max_extrapolation_s: 1.0
+  # Offset-free tracking (companion/control/disturbance.py): estimate the
+  # constant acceleration that wind or a wrong model adds, per polar channel
+  # (radial, tangential), from the measured velocity change against the input
+  # applied; the MPC cancels it within its input limits.
+  disturbance_observer:
+    enabled: true
+    time_constant_s: 0.5   # low-pass of the estimate [s]
+    max_m_s2: 0.5          # clamp of each channel's estimate [m/s^2]
+    max_gap_s: 0.5         # more time than this between two steps restarts it from zero [s]
   mpc:
     dt_s: 0.1            # control period = prediction step [s]
     horizon: 8           # prediction horizon Np (paper: 8)

@@ -4,6 +4,11 @@
 step, pure: it sees exactly what a vehicle sees in flight -- its own
 horizontal state and the angles/rates its teammates last shared (with their
 timestamps) -- and returns the position setpoint to send.
+
+With ``disturbance_observer.enabled`` each step first updates the input
+disturbance estimate (``companion.control.disturbance``) from the time since
+the previous step (``now_s`` differences: the real elapsed time, whether or
+not the caller skipped ticks) and hands it to the MPC, which cancels it.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from companion.control import formation
+from companion.control.disturbance import DisturbanceObserver
 from companion.control.feedback_lin import fl_setpoint
 from companion.control.model import HorizontalState, VehicleModel
 from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference, MpcSolution
@@ -34,10 +40,13 @@ class ControlOutput:
     rate_ref_rad_s: float
     mode: str  # "mpc", "fallback" (solver failed, safe inputs), "singular" (too close to the target)
     status: str
+    # The input disturbance estimate this step cancelled (0 with the observer off).
+    disturbance_radial_m_s2: float = 0.0
+    disturbance_tangential_m_s2: float = 0.0
 
 
 class Mpc(Protocol):
-    def solve(self, x0: np.ndarray, ref: MpcReference) -> MpcSolution: ...
+    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None) -> MpcSolution: ...
 
 
 class EncirclementController:
@@ -56,6 +65,9 @@ class EncirclementController:
         self.mpc: Mpc = mpc if mpc is not None else FastMpc(settings.mpc)
         self.events: Counter[str] = Counter()
         self._x0 = np.zeros(N_STATES)
+        self.observer = DisturbanceObserver(settings.disturbance_observer) if settings.disturbance_observer.enabled else None
+        self._disturbance = np.zeros(2)  # [d1, d2] handed to the MPC
+        self._last_step_s: float | None = None
 
     @property
     def dt_s(self) -> float:
@@ -65,13 +77,23 @@ class EncirclementController:
         if not own.is_finite():
             raise ValueError(f"non-finite vehicle state {own!r}")
         m, s = self.mission, self.settings
+        elapsed_s = math.nan if self._last_step_s is None else now_s - self._last_step_s
+        self._last_step_s = now_s
         try:
             polar = to_polar(
                 own.north_m, own.east_m, own.vn_m_s, own.ve_m_s,
                 m.target.north_m, m.target.east_m, min_radius_m=s.min_radius_m,
             )
         except SingularPolarState:
+            if self.observer is not None:
+                self.observer.reset()  # no FL input applied: nothing to compare with next time
             return self._escape(own)
+        obs, d = self.observer, self._disturbance
+        if obs is not None:
+            reset = obs.observe(polar, elapsed_s)
+            if reset is not None:
+                self.events[f"observer_reset_{reset}"] += 1
+            d[0], d[1] = obs.input_disturbance(polar.radius_m)
 
         members = [self._member_at(t, now_s) for t in teammates if t.sysid != self.sysid]
         nb = formation.neighbours(formation.Member(self.sysid, polar.angle_rad, polar.rate_rad_s), members)
@@ -85,9 +107,11 @@ class EncirclementController:
         x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = (
             polar.radius_m, polar.angle_rad, polar.radial_speed_m_s, polar.rate_rad_s, sep,
         )
-        sol = self.mpc.solve(x0, MpcReference(m.radius_m, rate_ref, w))
+        sol = self.mpc.solve(x0, MpcReference(m.radius_m, rate_ref, w), d)
         if not sol.ok:
             self.events[f"mpc_{sol.status}"] += 1
+        if obs is not None:
+            obs.applied(polar, sol.u_radial_m_s2, sol.u_angular_rad_s2)
         sp_n, sp_e = fl_setpoint(
             self.model, own.north_m, own.east_m, own.vn_m_s, own.ve_m_s,
             polar, sol.u_radial_m_s2, sol.u_angular_rad_s2,
@@ -96,6 +120,8 @@ class EncirclementController:
         return ControlOutput(
             sp_n, sp_e, sol.u_radial_m_s2, sol.u_angular_rad_s2, polar, nb, rate_ref,
             mode="mpc" if sol.ok else "fallback", status=sol.status,
+            disturbance_radial_m_s2=obs.radial_m_s2 if obs is not None else 0.0,
+            disturbance_tangential_m_s2=obs.tangential_m_s2 if obs is not None else 0.0,
         )
 
     def _member_at(self, t: TeammateReport, now_s: float) -> formation.Member:

@@ -77,8 +77,26 @@ class Mission:
 
 
 @dataclass(frozen=True)
+class DisturbanceObserverSettings:
+    """The constant input-disturbance estimate of ``companion.control.disturbance``."""
+
+    enabled: bool = True
+    # First-order low-pass of the per-step estimate [s]: shorter follows a
+    # changing (e.g. rotating) disturbance closer, longer passes less noise.
+    time_constant_s: float = 0.5
+    # Clamp of the radial and of the tangential estimate [m/s^2]: garbage
+    # cannot wind it up, and the input limits keep room to control.
+    max_m_s2: float = 0.5
+    # A longer gap between two control steps restarts the estimate from zero.
+    max_gap_s: float = 0.5
+
+
+@dataclass(frozen=True)
 class ControllerSettings:
     mpc: MpcSettings = field(default_factory=MpcSettings)
+    # Offset-free tracking: estimate and cancel a constant acceleration
+    # disturbance (wind, model mismatch) per polar channel.
+    disturbance_observer: DisturbanceObserverSettings = field(default_factory=DisturbanceObserverSettings)
     formation_gain: float = 0.5  # gamma of the generalized eq. (20), 1/s
     # Below this radius the polar angle is too ill-conditioned to control;
     # the controller then steers radially out to the circle instead.

@@ -1,0 +1,184 @@
+"""The input-disturbance estimate (companion.control.disturbance) and its use by the controller."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from companion.control.controller import ControllerSettings, EncirclementController, Mission
+from companion.control.disturbance import DisturbanceObserver
+from companion.control.model import AxisModel, HorizontalState, VehicleModel
+from companion.control.mpc import MpcSolution
+from companion.control.polar import PolarState
+from companion.control.settings import DisturbanceObserverSettings
+
+SETTINGS = DisturbanceObserverSettings(enabled=True, time_constant_s=0.5, max_m_s2=0.5, max_gap_s=0.5)
+MODEL = VehicleModel(AxisModel(1.23, 1.23, 1.23), AxisModel(1.3, 1.2, 1.2))
+
+
+class PolarChannels:
+    """rdot' = u1 + d_r, thdot' = u2 + d_t / r: the MPC's input channels with a constant disturbance.
+
+    The radius is held at 2 m (the channels are what is tested, not the
+    geometry), so the tangential disturbance is a constant thddot.
+    """
+
+    def __init__(self, d_radial_m_s2: float, d_tangential_m_s2: float) -> None:
+        self.d_r, self.d_t = d_radial_m_s2, d_tangential_m_s2
+        self.r, self.th, self.rdot, self.thdot = 2.0, 0.0, 0.0, 0.15
+
+    @property
+    def polar(self) -> PolarState:
+        return PolarState(self.r, self.th, self.rdot, self.thdot)
+
+    def step(self, u1: float, u2: float, dt_s: float) -> None:
+        a_th = u2 + self.d_t / self.r
+        self.th += self.thdot * dt_s + 0.5 * a_th * dt_s**2
+        self.rdot += (u1 + self.d_r) * dt_s
+        self.thdot += a_th * dt_s
+
+
+def fly(obs: DisturbanceObserver, plant: PolarChannels, dts, u=(0.1, -0.05)):
+    """Observe/apply per step over the intervals ``dts``; the inputs vary so they must be accounted for."""
+    history = []
+    for k, dt in enumerate(dts):
+        u1, u2 = u[0] * math.cos(0.3 * k), u[1] * math.sin(0.2 * k)
+        obs.applied(plant.polar, u1, u2)
+        plant.step(u1, u2, dt)
+        assert obs.observe(plant.polar, dt) is None
+        history.append((obs.radial_m_s2, obs.tangential_m_s2))
+    return np.array(history)
+
+
+@pytest.mark.parametrize("d", [(0.15, -0.1), (-0.3, 0.2), (0.0, 0.0)])
+def test_estimate_converges_to_a_constant_disturbance(d):
+    obs, plant = DisturbanceObserver(SETTINGS), PolarChannels(*d)
+    hist = fly(obs, plant, [0.1] * 100)  # 10 s = 20 time constants
+    assert hist[-1] == pytest.approx(d, abs=1e-9)
+    d1, d2 = obs.input_disturbance(plant.r)
+    assert (d1, d2 * plant.r) == pytest.approx(d, abs=1e-9)
+
+
+def test_the_estimate_is_a_first_order_lag_in_real_time_whatever_the_step():
+    """After t seconds the estimate is d * (1 - exp(-t / tau)), for any (irregular) step lengths."""
+    d = (0.2, 0.1)
+    rng = np.random.default_rng(3)
+    dts = rng.uniform(0.02, 0.3, size=40)  # a daemon skipping ticks, or running fast
+    hist = fly(DisturbanceObserver(SETTINGS), PolarChannels(*d), dts)
+    expect = 1.0 - np.exp(-np.cumsum(dts) / SETTINGS.time_constant_s)
+    assert hist[:, 0] == pytest.approx(d[0] * expect, abs=1e-9)
+    assert hist[:, 1] == pytest.approx(d[1] * expect, abs=1e-9)
+
+
+def test_the_estimate_is_clamped():
+    obs = DisturbanceObserver(SETTINGS)
+    hist = fly(obs, PolarChannels(5.0, -50.0), [0.1] * 100)
+    assert np.all(np.abs(hist) <= SETTINGS.max_m_s2)
+    assert hist[-1] == pytest.approx((0.5, -0.5))
+    # an infinite or absurd measurement moves it at most to the clamp
+    obs = DisturbanceObserver(SETTINGS)
+    obs.applied(PolarState(2.0, 0.0, 0.0, 0.15), 0.0, 0.0)
+    obs.observe(PolarState(2.0, 0.0, math.inf, 0.15), 0.1)
+    assert obs.radial_m_s2 <= SETTINGS.max_m_s2 and obs.tangential_m_s2 == 0.0
+
+
+def test_nan_measurement_restarts_instead_of_poisoning():
+    obs = DisturbanceObserver(SETTINGS)
+    fly(obs, PolarChannels(0.2, 0.1), [0.1] * 20)
+    obs.applied(PolarState(2.0, 0.0, 0.0, 0.15), 0.0, 0.0)
+    assert obs.observe(PolarState(2.0, 0.0, math.nan, 0.15), 0.1) == "non_finite"
+    assert (obs.radial_m_s2, obs.tangential_m_s2) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("dt", [0.51, 5.0, 0.0, -0.1, math.nan])
+def test_a_long_gap_or_a_clock_going_back_restarts_from_zero(dt):
+    obs, plant = DisturbanceObserver(SETTINGS), PolarChannels(0.2, 0.1)
+    fly(obs, plant, [0.1] * 20)
+    assert obs.radial_m_s2 > 0.1
+    obs.applied(plant.polar, 0.0, 0.0)
+    assert obs.observe(plant.polar, dt) == "gap"
+    assert (obs.radial_m_s2, obs.tangential_m_s2) == (0.0, 0.0)
+    # the step after a restart has nothing to compare with: no update, no reset
+    assert obs.observe(plant.polar, 0.1) is None
+    assert obs.radial_m_s2 == 0.0
+    # and it converges again from there
+    fly(obs, plant, [0.1] * 100)
+    assert obs.radial_m_s2 == pytest.approx(0.2, abs=1e-9)
+
+
+def test_reset_forgets_the_estimate_and_the_pending_input():
+    obs, plant = DisturbanceObserver(SETTINGS), PolarChannels(0.2, 0.1)
+    fly(obs, plant, [0.1] * 20)
+    obs.applied(plant.polar, 0.0, 0.0)
+    obs.reset()
+    assert (obs.radial_m_s2, obs.tangential_m_s2) == (0.0, 0.0)
+    assert obs.observe(PolarState(2.0, 0.0, 100.0, 0.15), 0.1) is None  # nothing pending: ignored
+    assert obs.radial_m_s2 == 0.0
+
+
+# -- in the controller ------------------------------------------------------------------
+
+
+def on_orbit(t_s: float) -> HorizontalState:
+    th = 0.15 * t_s
+    return HorizontalState(2.0 * math.cos(th), 2.0 * math.sin(th), -0.3 * math.sin(th), 0.3 * math.cos(th))
+
+
+def test_controller_without_the_observer_reports_zero_and_has_none():
+    off = ControllerSettings(disturbance_observer=DisturbanceObserverSettings(enabled=False))
+    c = EncirclementController(1, Mission(), MODEL, off)
+    assert c.observer is None
+    for k in range(3):
+        out = c.step(on_orbit(0.1 * k), [], 0.1 * k)
+        assert (out.disturbance_radial_m_s2, out.disturbance_tangential_m_s2) == (0.0, 0.0)
+
+
+def test_controller_uses_the_real_time_between_steps_and_restarts_after_a_gap():
+    c = EncirclementController(1, Mission(), MODEL)
+    c.step(on_orbit(0.0), [], 0.0)
+    c.step(on_orbit(0.1), [], 0.1)
+    assert c.events["observer_reset_gap"] == 0
+    c.step(on_orbit(2.0), [], 2.0)  # 1.9 s without a step: telemetry stopped
+    assert c.events["observer_reset_gap"] == 1
+    assert (c.observer.radial_m_s2, c.observer.tangential_m_s2) == (0.0, 0.0)
+
+
+def test_controller_restarts_the_estimate_after_the_singular_escape():
+    c = EncirclementController(1, Mission(), MODEL)
+    c.observer.radial_m_s2 = 0.3  # as if estimated
+    c.step(on_orbit(0.0), [], 0.0)
+    assert c.step(HorizontalState(0.0, 0.0, 0.0, 0.0), [], 0.1).mode == "singular"
+    assert (c.observer.radial_m_s2, c.observer.tangential_m_s2) == (0.0, 0.0)
+    out = c.step(on_orbit(0.2), [], 0.2)  # first step after the escape: nothing to compare with
+    assert out.mode == "mpc" and out.disturbance_radial_m_s2 == 0.0
+
+
+class ConstantMpc:
+    """Always applies the same input; records the disturbance it was handed."""
+
+    def __init__(self, u1: float, u2: float) -> None:
+        self.u, self.seen = (u1, u2), []
+
+    def solve(self, x0, ref, disturbance=None):
+        self.seen.append(None if disturbance is None else tuple(disturbance))
+        return MpcSolution(*self.u, ok=True, status="solved")
+
+
+def test_controller_hands_the_estimate_of_what_its_applied_input_did_not_explain_to_the_mpc():
+    """On the orbit (no velocity change) while applying u = (-0.2, 0.05): the disturbance is -u."""
+    mpc = ConstantMpc(-0.2, 0.05)
+    c = EncirclementController(1, Mission(), MODEL, ControllerSettings(), mpc)
+    for k in range(60):
+        out = c.step(on_orbit(0.1 * k), [], 0.1 * k)
+    assert mpc.seen[0] == (0.0, 0.0)
+    assert mpc.seen[-1] == pytest.approx((0.2, -0.1 / 2.0), abs=1e-4)  # thddot units at r = 2 m
+    assert (out.disturbance_radial_m_s2, out.disturbance_tangential_m_s2) == pytest.approx((0.2, -0.1), abs=1e-4)
+    assert (out.u_radial_m_s2, out.u_angular_rad_s2) == (-0.2, 0.05)
+
+
+def test_settings_are_in_the_controller_settings_and_frozen():
+    s = ControllerSettings()
+    assert s.disturbance_observer.enabled
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.disturbance_observer.enabled = False  # type: ignore[misc]
