@@ -101,3 +101,53 @@ def test_cvxpy_reference_flies_the_same_trajectory():
     ref = simulate.run(sc, duration_s=10.0, mpc_factory=ReferenceMpc)
     for s in fast.states:
         assert np.max(np.abs(fast.states[s] - ref.states[s])) < 1e-4
+
+
+# -- offset-free tracking: a wrong model and a steady wind ----------------------------
+
+
+def mismatch_scenario(plant: str, observer: bool):
+    """case2-mismatch.yaml, optionally with another 20 % plant error, with the observer on or off."""
+    sc = load_scenario(SCENARIOS / "case2-mismatch.yaml")
+    if plant == "all+20%":
+        sc = dataclasses.replace(sc, plant_model=sc.model.scaled(1.2))
+    elif plant == "all-20%":
+        sc = dataclasses.replace(sc, plant_model=sc.model.scaled(0.8))
+    obs = dataclasses.replace(sc.control.disturbance_observer, enabled=observer)
+    return dataclasses.replace(sc, control=dataclasses.replace(sc.control, disturbance_observer=obs))
+
+
+def test_the_mismatch_scenario_is_case2_with_a_20_percent_wrong_model_and_wind():
+    sc, clean = load_scenario(SCENARIOS / "case2-mismatch.yaml"), load_scenario(SCENARIOS / "case2.yaml")
+    assert (sc.requirements, sc.swarm_requirements) == (clean.requirements, clean.swarm_requirements)
+    assert (sc.vehicles, sc.mission, sc.model, sc.control) == (clean.vehicles, clean.mission, clean.model, clean.control)
+    for axis, factor in (("north", 1.2), ("east", 0.8)):
+        want, got = sc.model.axis(axis), sc.plant_model.axis(axis)
+        assert (got.a1_per_s, got.a0_per_s2, got.b_per_s2) == pytest.approx(
+            (want.a1_per_s * factor, want.a0_per_s2 * factor, want.b_per_s2 * factor))
+    d = sc.disturbance
+    assert 0.1 <= np.hypot(d.constant_north_m_s2, d.constant_east_m_s2) <= 0.2
+    assert sc.control.disturbance_observer.enabled  # the default
+
+
+@pytest.mark.parametrize("plant", ["north+20%,east-20%", "all+20%", "all-20%"])
+def test_with_the_observer_mismatch_and_wind_meet_the_clean_bounds(plant):
+    sc = mismatch_scenario(plant, observer=True)
+    res = simulate.run(sc)
+    _, rep = judge(sc, res, sc.requirements)
+    assert_bounds(rep, sc.requirements)
+    for s in res.modes:
+        assert res.modes[s] == {"mpc": len(res.t_s) - 1}
+        assert not res.events[s]  # no restarts, no failed solves
+
+
+@pytest.mark.parametrize("plant", ["north+20%,east-20%", "all+20%", "all-20%"])
+def test_without_the_observer_the_same_run_keeps_an_offset(plant):
+    """The control for the test above: the offset is real, and it is the observer that removes it."""
+    sc = mismatch_scenario(plant, observer=False)
+    res = simulate.run(sc)
+    series, rep = judge(sc, res, sc.requirements)
+    assert not rep.passed
+    last_orbit = series.t_s >= sc.duration_s - 2 * np.pi / sc.mission.rate_rad_s  # the last 42 s
+    for row in np.abs(series.radius_m[:, last_orbit] - sc.mission.radius_m):
+        assert row.max() > 3 * sc.requirements.radius_tol_m  # still there at the end: not a transient
