@@ -3,7 +3,8 @@
 The inputs are the states and shares of a real closed-loop run (Case 2 and
 the 6-vehicle scenario), replayed in order per vehicle so warm starting is
 exercised as in flight.  Both controllers see identical inputs; the applied
-inputs (u1, u2) are compared.
+inputs (u1, u2) are compared.  The controllers run with the shipped
+settings, so the disturbance observer is on and both MPCs get its estimate.
 
     python benchmarks/control_step.py [--steps N]
 

@@ -55,7 +55,7 @@ def judge(name, t, states):
 
 
 @pytest.mark.timeout(400)
-@pytest.mark.parametrize("name", ["case1", "case2"])
+@pytest.mark.parametrize("name", ["case1", "case2", "case2-mismatch"])
 def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
     t, states, log = run_swarm(procs, tmp_path, name, speedup=4.0)
     judge(name, t, states)
