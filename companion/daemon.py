@@ -626,9 +626,7 @@ class Daemon:
             # Everything loaded so far lives for the whole flight: keep it out of the
             # cyclic GC, whose full passes over it took ~10 ms in the loop thread.
             gc.freeze()
-        reset = getattr(self.controller, "reset", None)
-        if reset is not None:
-            reset()  # no estimate carried over from before a gap
+        self.controller.reset()  # no estimate carried over from before a gap
         self._set_phase(Phase.ENCIRCLE)
         await self._until(lambda: not self._in_control_mode() or self._telemetry_stale(), stop)
         return "left_mode" if not self._in_control_mode() else "telemetry_lost"
@@ -729,6 +727,8 @@ class Daemon:
             parts.append(f"r {p.radius_m:.3f} m rate {p.rate_rad_s:.4f} rad/s")
             if nb is not None and nb.n_vehicles > 1:
                 parts.append(f"gaps ahead {nb.gap_ahead_rad:.3f} behind {nb.gap_behind_rad:.3f} rad")
+            if self.cfg.control.disturbance_observer.enabled:
+                parts.append(f"disturbance radial {out.disturbance_radial_m_s2:+.3f} tangential {out.disturbance_tangential_m_s2:+.3f} m/s^2")
         drops = dict(self.team.dropped)
         drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}
         drops |= {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
