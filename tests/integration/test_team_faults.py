@@ -186,7 +186,7 @@ def test_pilot_override_is_respected_then_the_configured_way_back(procs, tmp_pat
             assert gcs.mode(1) == "POSCTL" and "request OFFBOARD (attempt 1" not in d.log().split("-> pilot")[1]
             gcs.send(gcs.codec.command_long(1, 1, M.MAV_CMD_DO_SET_MODE, 1, 6))  # the pilot selects OFFBOARD again
         wait_for(lambda: d.log().count("-> encircle") == 2, 30, "the daemon to fly again", watch=(v, d))
-        assert gcs.mode(1) == "OFFBOARD"
+        wait_for(lambda: gcs.mode(1) == "OFFBOARD", 5, "the GCS to see OFFBOARD (HEARTBEAT at 1 Hz)")
         after = d.log().split("-> pilot")[1]
         if policy == "reengage":
             assert "re-engaging in 3 s" in d.log() and "request OFFBOARD (attempt 1" in after
