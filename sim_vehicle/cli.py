@@ -18,6 +18,7 @@ import asyncio
 import dataclasses
 import gc
 import logging
+import math
 import os
 import signal
 import sys
@@ -116,6 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--downlink-faults", default=None, metavar="K=V,...", help="vehicle -> companion only (replaces --faults for it)")
     p.add_argument("--signing-key", type=Path, default=None,
                    help="MAVLink 2 signing on the offboard link: a 32-byte key file, mode 0600 (companion keygen PATH)")
+    p.add_argument("--model", type=Path, default=None,
+                   help="the airframe's model file (a1, a0, b per axis), replacing the config's: e.g. a model the daemon does not know (mismatch)")
+    p.add_argument("--wind", default=None, metavar="N,E[,GUST_STD]",
+                   help="constant wind as accelerations NORTH_M_S2,EAST_M_S2, optionally Gauss-Markov gusts of GUST_STD_M_S2, replacing the config's")
     p.add_argument("--ack-mode-not-taken", action="store_true",
                    help="fault: ACK mode changes as accepted but do not take them (seen on real autopilots)")
     p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
@@ -147,6 +152,17 @@ def main(argv: list[str] | None = None) -> int:
         gcs = None if gcs_text in (None, "off") else parse_host_port(gcs_text, "--gcs", "")
         cfg = _with_fault_flags(cfg, args, parse_faults_flag)
         settings = cfg.settings
+        model = cfg.model if args.model is None else load_model(args.model)
+        if args.wind is not None:
+            try:
+                w = [float(v) for v in args.wind.split(",")]
+                if len(w) not in (2, 3) or not all(math.isfinite(v) for v in w) or (len(w) == 3 and w[2] < 0):
+                    raise ValueError
+            except ValueError:
+                p.error(f"--wind: expected NORTH_M_S2,EAST_M_S2[,GUST_STD_M_S2] (finite, gust std >= 0), got {args.wind!r}")
+            settings = dataclasses.replace(settings, disturbance=dataclasses.replace(
+                settings.disturbance, constant_north_m_s2=w[0], constant_east_m_s2=w[1],
+                gust_std_m_s2=w[2] if len(w) == 3 else settings.disturbance.gust_std_m_s2))
         if args.autopilot is not None:
             settings = dataclasses.replace(settings, autopilot=args.autopilot)
         if args.origin is not None:
@@ -164,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     from companion.control.model import HorizontalState
     from sim_vehicle.server import Endpoints, SimVehicleServer
 
-    server = SimVehicleServer(args.sysid, cfg.model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
+    server = SimVehicleServer(args.sysid, model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
                               settings, args.speedup, args.seed, world=args.world, signing_key=key)
     server.autopilot.ignore_mode_changes = args.ack_mode_not_taken
     asyncio.run(_serve(server))

@@ -19,6 +19,7 @@ accepts; the ArduPilot one streams nothing but HEARTBEAT until asked.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
 import math
@@ -391,6 +392,8 @@ class SimVehicleServer:
             "sysid": self.sysid,
             "t_s": round(self.t_s, 3),
             "autopilot": self.settings.autopilot,
+            "model": dataclasses.asdict(self.vehicle.model) if dataclasses.is_dataclass(getattr(self.vehicle, "model", None)) else None,
+            "disturbance": dataclasses.asdict(self.settings.disturbance),
             "mode_log": [(round(t, 2), m) for t, m in self.autopilot.mode_log],
             "mode_requests": [(round(t, 2), b, m, sub) for t, b, m, sub in self.autopilot.mode_requests],
             "autopilot_events": dict(self.autopilot.events),

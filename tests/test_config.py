@@ -222,3 +222,52 @@ def test_fault_flags_replace_per_direction():
     f = _with_fault_flags(cfg, args, parse_faults_flag).settings.faults
     assert not f.uplink.active
     assert (f.downlink.loss_pct, f.downlink.latency_ms) == (20.0, 50.0)
+
+
+SIM_FLAG_CASES = [
+    (["--wind", "0.1"], "sim-vehicle: error: --wind: expected NORTH_M_S2,EAST_M_S2[,GUST_STD_M_S2]"),
+    (["--wind", "0.1,nan"], "sim-vehicle: error: --wind: expected NORTH_M_S2,EAST_M_S2[,GUST_STD_M_S2]"),
+    (["--wind", "0.1,0.2,-1"], "sim-vehicle: error: --wind: expected NORTH_M_S2,EAST_M_S2[,GUST_STD_M_S2]"),
+    (["--origin", "91,8"], "sim-vehicle: error: --origin: expected LAT_DEG,LON_DEG[,ALT_M]"),
+    (["--origin", "47"], "sim-vehicle: error: --origin: expected LAT_DEG,LON_DEG[,ALT_M]"),
+    (["--autopilot", "inav"], "sim-vehicle: error: argument --autopilot: invalid choice: 'inav'"),
+    (["--model", "/nonexistent/model.yaml"], "sim-vehicle: config error: /nonexistent/model.yaml: file not found"),
+]
+
+
+@pytest.mark.parametrize("flags,expect", SIM_FLAG_CASES, ids=[" ".join(c[0]) for c in SIM_FLAG_CASES])
+def test_sim_vehicle_flag_errors_are_one_clear_line(flags, expect):
+    r = subprocess.run([sys.executable, "-m", "sim_vehicle", "--sysid", "1", "--gcs", "off", *flags],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert expect in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_sim_vehicle_wind_and_model_flags_reach_the_emulator(tmp_path):
+    import json
+    import signal
+
+    model = tmp_path / "heavy.yaml"
+    model.write_text("model:\n  north: {a1_per_s: 1.5, a0_per_s2: 1.0, b_per_s2: 1.0}\n  east: {a1_per_s: 1.1, a0_per_s2: 1.4, b_per_s2: 1.4}\n")
+    import socket
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(30)
+    p = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--sysid", "1", "--gcs", "off",
+                          "--offboard", f"127.0.0.1:{sock.getsockname()[1]}",
+                          "--wind", "0.1,-0.2,0.05", "--model", str(model), "--autopilot", "ardupilot", "--origin=-33.9,151.2,40"],
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        sock.recvfrom(65536)  # its first HEARTBEAT: it is up and handles SIGTERM
+    finally:
+        sock.close()
+        p.send_signal(signal.SIGTERM)
+        err = p.communicate(timeout=30)[1]
+    assert p.returncode == 0, err
+    st = json.loads(next(line for line in err.splitlines() if line.startswith("sim-vehicle stats "))[len("sim-vehicle stats "):])
+    assert st["autopilot"] == "ardupilot"
+    assert st["disturbance"]["constant_north_m_s2"] == 0.1 and st["disturbance"]["constant_east_m_s2"] == -0.2
+    assert st["disturbance"]["gust_std_m_s2"] == 0.05
+    assert st["model"]["north"]["a1_per_s"] == 1.5 and st["model"]["east"]["b_per_s2"] == 1.4

@@ -144,3 +144,39 @@ def test_unknown_autopilot_gets_no_command_at_all(procs, tmp_path):
     assert all(c.command == M.MAV_CMD_REQUEST_MESSAGE for c in commands), commands
     assert not [m for m in got if isinstance(m, PositionTarget)]
     assert final_stats(d, "companion")["phase"] in ("refused", "stopping")
+
+
+def test_missing_position_stream_is_noticed_and_asked_for_again(procs, tmp_path):
+    """The test plays a flight controller that sends HEARTBEAT but no LOCAL_POSITION_NED (no EKF
+    origin yet): the daemon asks at its rate with SET_MESSAGE_INTERVAL, warns, asks again, a bounded
+    number of times, and engages nothing."""
+    base = free_udp_ports(2)
+    vport, bus_port = base, base + 1
+    cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, stream_timeout_s=0.5, command_retries=3,
+                        position_rate_hz=40)
+    d = procs.spawn("companion-8", "-m", "companion", "--sysid", "8", "--config", str(cfg))
+    fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fc.bind(("127.0.0.1", 0))
+    fc.settimeout(0.05)
+    me, rx = Codec(8, 1), Codec(255, 190)
+    got = []
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30 and "LOCAL_POSITION_NED never came" not in d.log():
+            fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
+            try:
+                while True:
+                    got.extend(rx.decode(fc.recv(65536)))
+            except socket.timeout:
+                pass
+        log = d.log()
+        assert "LOCAL_POSITION_NED never came; waiting for it, nothing engaged" in log, log[-2000:]
+        assert log.count("no LOCAL_POSITION_NED 0.5 s after asking") == 3
+    finally:
+        fc.close()
+    assert d.stop() == 0
+    commands = [m for m in got if isinstance(m, Command)]
+    asks = [c for c in commands if c.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert len(asks) == 3 and all(c.params[:2] == (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 25_000) for c in asks)  # 40 Hz
+    assert all(c.command == M.MAV_CMD_SET_MESSAGE_INTERVAL for c in commands)  # no mode, no arming
+    assert final_stats(d, "companion")["stats"]["position_stream_missing"] == 3
