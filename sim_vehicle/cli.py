@@ -2,10 +2,11 @@
 
     sim-vehicle --sysid N [--config PATH] [--start NORTH_M,EAST_M] [--speedup K] [--seed S]
                 [--offboard HOST:PORT] [--gcs HOST:PORT|off] [--world FILE] [--signing-key PATH]
+                [--autopilot px4|ardupilot] [--origin LAT,LON[,ALT]] [--model MODEL.yaml] [--wind N,E[,GUST_STD]]
                 [--faults K=V,...] [--uplink-faults K=V,...] [--downlink-faults K=V,...]
     sim-vehicle --step-response [--config PATH] [--step-m 1] [--csv PATH]
 
-The first runs one emulated Qball as a PX4-like MAVLink vehicle until
+The first runs one emulated Qball as a PX4- or ArduCopter-like MAVLink vehicle until
 SIGINT/SIGTERM (exit 0; a final stats line goes to stderr).  The second
 prints the configured model's step response per axis (the numbers
 documented in ``configs/qball.yaml``) and can write it as a step-test CSV.
