@@ -117,6 +117,17 @@ class EmulatedAutopilot:
         return self.set_mode(t_s, base_mode, custom_main, custom_sub, position)
 
     def set_mode(self, t_s: float, base_mode: float, custom_main: float, custom_sub: float, position: Target3D) -> int:
+        mode, refusal = self._mode_for(t_s, int(custom_main), int(custom_sub))
+        if mode is None:
+            return refusal
+        if self.ignore_mode_changes:
+            self.events["mode_change_acked_not_taken"] += 1
+            return M.MAV_RESULT_ACCEPTED
+        self._enter(t_s, mode, position)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _mode_for(self, t_s: float, custom_main: int, custom_sub: int) -> tuple[int | None, int]:
+        """The custom mode a DO_SET_MODE asks for, or (None, the MAV_RESULT refusing it)."""
         raise NotImplementedError
 
     def takeoff(self, t_s: float, altitude_m: float, position: Target3D, landed: bool) -> int:
@@ -197,26 +208,19 @@ class Px4Autopilot(EmulatedAutopilot):
             and self._last_setpoint_s - self._stream_start_s >= self.rules.min_stream_duration_s
         )
 
-    def set_mode(self, t_s: float, base_mode: float, custom_main: float, custom_sub: float, position: Target3D) -> int:
-        main, sub = int(custom_main), int(custom_sub)
+    def _mode_for(self, t_s: float, main: int, sub: int) -> tuple[int | None, int]:
         if main == codec.PX4_MAIN_OFFBOARD:
             if not self.stream_ok(t_s):
                 self.events["offboard_denied_no_stream"] += 1
-                return M.MAV_RESULT_DENIED
-            mode = OFFBOARD
-        elif main == codec.PX4_MAIN_AUTO and sub in (codec.PX4_AUTO_LOITER, 0):
-            mode = LOITER
-        elif main == codec.PX4_MAIN_AUTO and sub == codec.PX4_AUTO_LAND:
-            mode = LAND
-        elif main == codec.PX4_MAIN_POSCTL:
-            mode = POSCTL
-        else:
-            return M.MAV_RESULT_UNSUPPORTED
-        if self.ignore_mode_changes:
-            self.events["mode_change_acked_not_taken"] += 1
-            return M.MAV_RESULT_ACCEPTED
-        self._enter(t_s, mode, position)
-        return M.MAV_RESULT_ACCEPTED
+                return None, M.MAV_RESULT_DENIED
+            return OFFBOARD, M.MAV_RESULT_ACCEPTED
+        if main == codec.PX4_MAIN_AUTO and sub in (codec.PX4_AUTO_LOITER, 0):
+            return LOITER, M.MAV_RESULT_ACCEPTED
+        if main == codec.PX4_MAIN_AUTO and sub == codec.PX4_AUTO_LAND:
+            return LAND, M.MAV_RESULT_ACCEPTED
+        if main == codec.PX4_MAIN_POSCTL:
+            return POSCTL, M.MAV_RESULT_ACCEPTED
+        return None, M.MAV_RESULT_UNSUPPORTED
 
     def _enter(self, t_s: float, mode: int, position: Target3D) -> None:
         super()._enter(t_s, mode, position)
@@ -298,16 +302,11 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         self.events["setpoints"] += 1
         return True
 
-    def set_mode(self, t_s: float, base_mode: float, custom_main: float, custom_sub: float, position: Target3D) -> int:
-        mode = int(custom_main)
-        if mode not in COPTER_NAMES:
+    def _mode_for(self, t_s: float, main: int, sub: int) -> tuple[int | None, int]:
+        if main not in COPTER_NAMES:
             self.events["mode_unsupported"] += 1
-            return M.MAV_RESULT_FAILED
-        if self.ignore_mode_changes:
-            self.events["mode_change_acked_not_taken"] += 1
-            return M.MAV_RESULT_ACCEPTED
-        self._enter(t_s, mode, position)
-        return M.MAV_RESULT_ACCEPTED
+            return None, M.MAV_RESULT_FAILED
+        return main, M.MAV_RESULT_ACCEPTED
 
     def _enter(self, t_s: float, mode: int, position: Target3D) -> None:
         if mode == self.custom_mode:
