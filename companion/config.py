@@ -396,13 +396,15 @@ def companion_yaml(
     control: str | dict,
     mission: dict | None = None,
     status_interval_s: float = 5.0,
+    broadcast_address: str = TeamBusSettings.broadcast_address,
     **vehicle: Any,
 ) -> str:
     """The text of a daemon config (the schema above), for tools that generate one per vehicle
-    (``companion swarm``, the benchmarks, the tests). ``model``/``control``: a path or a mapping."""
+    (``companion swarm``, the benchmarks, the tests). ``model``/``control``: a path or a mapping;
+    ``broadcast_address``: the team bus's (one host's by default, a subnet's across machines)."""
     data: dict[str, Any] = {
         "vehicle": {"url": url, **vehicle},
-        "team": {"name": TeamBusSettings.name, "broadcast_address": TeamBusSettings.broadcast_address, "port": team_port},
+        "team": {"name": TeamBusSettings.name, "broadcast_address": broadcast_address, "port": team_port},
         "model": model,
         "control": control,
         "status_interval_s": status_interval_s,

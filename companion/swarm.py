@@ -39,7 +39,7 @@ import numpy as np
 import yaml
 
 from companion import autopilots, report
-from companion.config import companion_yaml, offboard_port
+from companion.config import TeamBusSettings, companion_yaml, offboard_port
 from companion.geo import GeoPoint
 from companion.scenario import Scenario
 from companion.link import codec
@@ -60,6 +60,7 @@ class SwarmOptions:
     base_port: int = 14540
     gcs_port: int | None = None  # default 14550, or past the offboard range for > 10 vehicles
     bus_port: int = 14660
+    bus_address: str = TeamBusSettings.broadcast_address  # the team bus: one host's; a subnet's across machines
     altitude_m: float = 2.0
     log_dir: Path = Path("out/swarm")
     progress_interval_s: float = 10.0  # emulator seconds
@@ -168,7 +169,7 @@ def write_configs(sc: Scenario, opts: SwarmOptions, gcs_port: int) -> tuple[dict
         mission["target"] = {"lat_deg": sc.mission.target.lat_deg, "lon_deg": sc.mission.target.lon_deg}
     for v in sc.vehicles:
         text = companion_yaml(
-            f"udpin:127.0.0.1:{offboard_port(v.sysid, opts.base_port)}", opts.bus_port,
+            f"udpin:127.0.0.1:{offboard_port(v.sysid, opts.base_port)}", opts.bus_port, broadcast_address=opts.bus_address,
             model=_plain(sc.model), control=_plain(sc.control), mission=mission,
             engage="auto", altitude_m=opts.altitude_m, autopilot=kinds[v.sysid],
         )
@@ -204,27 +205,39 @@ class Swarm:
         p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
         self.procs.append((name, p))
 
-    def start(self, cpaths: dict[int, Path], spath: Path) -> None:
+    def commands(self, cpaths: dict[int, Path], spath: Path, world: Path | None, gcs_host: str = "127.0.0.1") -> list[tuple[int, str, list[str]]]:
+        """(sysid, process name, argv) of every emulator, then every daemon.
+
+        ``world``: the emulators' shared world clock file, or None for independent clocks
+        (vehicles on different machines); ``gcs_host``: where the emulators stream telemetry.
+        """
         sc, o = self.sc, self.opts
-        world = o.log_dir / "world.clock"
-        world.unlink(missing_ok=True)
         kinds = autopilots_of(sc, o)
         offsets = frame_offsets(sc)
+        out = []
         for idx, v in enumerate(sc.vehicles):
             n, e = v.start.position(sc.mission.target)  # common frame
             dn, de = offsets[v.sysid]
             org = origin_of(sc, v)
             port = offboard_port(v.sysid, o.base_port)
-            self._spawn(f"sim-vehicle-{v.sysid}", [
+            out.append((v.sysid, f"sim-vehicle-{v.sysid}", [
                 sys.executable, "-m", "sim_vehicle", "--sysid", str(v.sysid), "--config", str(spath),
                 f"--start={n - dn!r},{e - de!r}", "--speedup", repr(o.speedup), "--seed", str(sc.seed * 1000 + idx),
-                "--offboard", f"127.0.0.1:{port}", "--gcs", f"127.0.0.1:{self.gcs_port}", "--world", str(world),
+                "--offboard", f"127.0.0.1:{port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
+                *(("--world", str(world)) if world is not None else ()),
                 "--autopilot", kinds[v.sysid], f"--origin={org.lat_deg!r},{org.lon_deg!r},{org.alt_m!r}",
-            ])
+            ]))
         for v in sc.vehicles:
-            self._spawn(f"companion-{v.sysid}", [
+            out.append((v.sysid, f"companion-{v.sysid}", [
                 sys.executable, "-m", "companion", "--sysid", str(v.sysid), "--config", str(cpaths[v.sysid]),
-            ])
+            ]))
+        return out
+
+    def start(self, cpaths: dict[int, Path], spath: Path) -> None:
+        world = self.opts.log_dir / "world.clock"
+        world.unlink(missing_ok=True)
+        for _, name, argv in self.commands(cpaths, spath, world):
+            self._spawn(name, argv)
 
     def stop(self) -> None:
         """SIGTERM the daemons first (they hand the vehicles to hold), then the vehicles."""

@@ -83,10 +83,12 @@ class Procs:
         self.tmp = tmp
         self.all: list[Proc] = []
 
-    def spawn(self, name: str, *args: str) -> Proc:
+    def spawn(self, name: str, *args: str, wrap: tuple[str, ...] = ()) -> Proc:
+        """``python args...``; ``wrap`` goes in front of it (e.g. ``ip netns exec NS``, which
+        execs the interpreter: the pid stays the Python process's)."""
         log_path = self.tmp / f"{name}.log"
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        p = subprocess.Popen([sys.executable, *args], cwd=REPO, stdin=subprocess.DEVNULL,
+        p = subprocess.Popen([*wrap, sys.executable, *args], cwd=REPO, stdin=subprocess.DEVNULL,
                              stdout=log_path.open("wb"), stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
         proc = Proc(name, p, log_path)
         self.all.append(proc)
