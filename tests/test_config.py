@@ -111,3 +111,29 @@ def test_missing_required_key(tmp_path):
     with pytest.raises(ConfigError) as info:
         load_scenario(p)
     assert info.value.key == "vehicles" and "missing required key" in info.value.message
+
+
+def test_swarm_writes_loadable_daemon_configs_with_its_bus_address(tmp_path):
+    """One host by default; across machines the subnet's broadcast, and telemetry to a GCS elsewhere."""
+    from companion.config import load_companion
+    from companion.swarm import Swarm, SwarmOptions, write_configs
+
+    sc = load_scenario(SCENARIOS / "case2.yaml")
+    for address in (None, "10.77.3.255"):
+        extra = {} if address is None else {"bus_address": address}
+        opts = SwarmOptions(log_dir=tmp_path / str(address), bus_port=15000, **extra)
+        cpaths, spath = write_configs(sc, opts, 14550)
+        for sysid, path in cpaths.items():
+            team = load_companion(path).team
+            assert (team.broadcast_address, team.port, team.bind_address) == (address or "127.255.255.255", 15000, "0.0.0.0")
+        sw = Swarm(sc, opts)
+        default = sw.commands(cpaths, spath, world=tmp_path / "w.clock")
+        apart = sw.commands(cpaths, spath, world=None, gcs_host="10.77.3.254")
+        assert [(s, n) for s, n, _ in default] == [(s, n) for s, n, _ in apart] == \
+            [(1, "sim-vehicle-1"), (2, "sim-vehicle-2"), (3, "sim-vehicle-3"), (1, "companion-1"), (2, "companion-2"), (3, "companion-3")]
+        for (_, name, a), (_, _, b) in zip(default, apart):
+            if name.startswith("sim-vehicle"):
+                assert "--world" in a and "--world" not in b
+                assert a[a.index("--gcs") + 1] == f"127.0.0.1:{sw.gcs_port}" and b[b.index("--gcs") + 1] == f"10.77.3.254:{sw.gcs_port}"
+            else:
+                assert a == b

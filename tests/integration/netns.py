@@ -23,8 +23,9 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-import secrets
+import re
 import shutil
+import signal
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -90,15 +91,16 @@ class Lan:
     n: int
     loss_pct: float = 10.0
     delay_ms: float = 3.0
-    tag: str = field(default_factory=lambda: f"e{os.getpid()}{secrets.token_hex(1)}")
+    tag: str = field(default_factory=lambda: f"enc{os.getpid()}")
     machines: list[Machine] = field(default_factory=list)
     octet: int | None = None
     loss: LinkLoss | None = None
 
-    # Interface names are <= 15 characters: "e" + pid (<= 7 digits) + 2 hex + suffix.
+    # Names: "enc<pid>-br", "enc<pid>-v<i>" (interface names are <= 15 characters: a pid has
+    # <= 7 digits), namespaces "enc<pid>-m<i>". The pid tells a run's leftovers from a live run's.
     @property
     def bridge(self) -> str:
-        return f"{self.tag}br"
+        return f"{self.tag}-br"
 
     @property
     def host_address(self) -> str:
@@ -124,6 +126,7 @@ class Lan:
             raise
 
     def _build(self) -> None:
+        sweep_stale()
         probe = f"{self.tag}-probe"
         r = ip("netns", "add", probe, check=False)
         if r.returncode != 0:
@@ -137,7 +140,7 @@ class Lan:
         except NetnsError as exc:
             raise Unavailable(f"cannot create a bridge: {exc}") from None
         for i in range(1, self.n + 1):
-            m = Machine(i, f"{self.tag}-m{i}", f"{SUBNET}.{self.octet}.{i}", f"{self.tag}v{i}")
+            m = Machine(i, f"{self.tag}-m{i}", f"{SUBNET}.{self.octet}.{i}", f"{self.tag}-v{i}")
             ip("netns", "add", m.ns)
             self.machines.append(m)
             try:
@@ -238,9 +241,7 @@ class Lan:
         return out
 
     def down(self) -> None:
-        """Kill what still runs inside, delete links, namespaces and the bridge; check nothing is left."""
-        import signal
-
+        """Kill what still runs inside, delete links, namespaces and the bridge; wait until they are gone."""
         for pid in self.pids():  # only ours: these namespaces were made by this run
             try:
                 os.kill(pid, signal.SIGKILL)
@@ -258,10 +259,23 @@ class Lan:
             time.sleep(0.02)
 
     def leftovers(self) -> list[str]:
-        """Namespaces and links of this lan that still exist."""
-        names = ip("netns", "list", check=False).stdout.split()
-        links = ip("-o", "link", "show", check=False).stdout
-        left = [n for n in names if n.startswith(self.tag + "-")]
-        left += [line.split(":")[1].strip().split("@")[0] for line in links.splitlines()
-                 if line.split(":")[1].strip().startswith(self.tag)]
-        return left
+        """Namespaces and links of this testbed that still exist."""
+        return [name for _, name in _names() if name.startswith(self.tag + "-")]
+
+
+_NAME = re.compile(r"^enc(\d+)-")
+
+
+def _names() -> list[tuple[str, str]]:
+    """("link" | "netns", name) of everything named like a testbed's."""
+    links = [line.split(":")[1].strip().split("@")[0] for line in ip("-o", "link", "show", check=False).stdout.splitlines()]
+    ns = [line.split()[0] for line in ip("netns", "list", check=False).stdout.splitlines() if line.strip()]
+    return [(kind, n) for kind, names in (("link", links), ("netns", ns)) for n in names if _NAME.match(n)]
+
+
+def sweep_stale() -> None:
+    """Delete what runs that no longer exist left behind (a test process killed with SIGKILL)."""
+    for kind, name in _names():
+        pid = int(_NAME.match(name).group(1))
+        if pid == os.getpid() or not os.path.exists(f"/proc/{pid}"):
+            ip(kind, "del", name, check=False)

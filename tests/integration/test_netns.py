@@ -32,6 +32,7 @@ import warnings
 import numpy as np
 import pytest
 
+from companion import report
 from companion.scenario import load_scenario
 from companion.swarm import Swarm, SwarmOptions, _Gcs, _resample, _watch, write_configs
 from tests.conftest import SCENARIOS
@@ -88,7 +89,7 @@ def test_case2_team_across_three_machines_on_lossy_links(lan, procs, tmp_path):
         assert argv[0] == sys.executable
         by_name[name] = procs.spawn(name, *argv[1:], wrap=machine[sysid].exec_prefix())
     running = tuple(by_name.values())
-    # the swarm watches and stops the processes that the fixture spawned (and kills at the end)
+    # the swarm's own watch and stop run on the processes the fixture spawned (and kills at the end)
     sw.procs = [(p.name, p.popen) for p in running]
     # `ip netns exec` enters the namespace, then execs: the pid we hold (and kill) becomes the
     # Python process itself, inside its machine
@@ -117,37 +118,38 @@ def test_case2_team_across_three_machines_on_lossy_links(lan, procs, tmp_path):
 
     counts = lan.loss_counts()
     t_s, states = _resample(gcs, sysids, t0, t1, sc.control.mpc.dt_s)
-    series = judge("case2", t_s, states)
+    report.write_csv(tmp_path / "run.csv", t_s, states)  # for a look after a failure
+    series = report.team_series(t_s, states, sc.mission)
     late = t_s >= t_s[-1] / 2
-    bounds = {
-        "radius_err_max_m": float(np.max(np.abs(series.radius_m[:, late] - sc.mission.radius_m))),
-        "rate_err_max_rad_s": float(np.max(np.abs(series.rate_rad_s[:, late] - sc.mission.rate_rad_s))),
-        "gap_err_max_rad": float(np.max(np.abs(series.gap_ahead_rad[:, late] - 2 * math.pi / len(sysids)))),
-    }
-
     stats = {s: final_stats(by_name[f"companion-{s}"], "companion") for s in sysids}
-    for s in sysids:
-        log = by_name[f"companion-{s}"].log()
-        assert f"on {lan.broadcast_address}:{opts.bus_port}" in log  # the daemon's own account of its bus
-        for mate in sysids:
-            if mate != s:
-                assert f"teammate {mate} joined" in log, f"companion {s} never heard {mate}:\n{log[-3000:]}"
-        # two teammates, ~10 shares/s each over well more than the judged minute, ~19 % lost
-        assert stats[s]["team_accepted"] >= 2 * 10 * DURATION_S * 0.6, stats[s]
-        assert stats[s]["stats"].get("control_errors", 0) == 0
-
     shares_sent = sum(st["stats"]["control_ticks"] for st in stats.values())
     accepted = sum(st["team_accepted"] for st in stats.values())
-    figures = {
+    delivered = accepted / (2 * shares_sent)  # every share is meant for two teammates
+    figures = {  # printed before any verdict, so a failed run reports them too
         "loss": vars(lan.loss),
-        "bounds": bounds,
-        "team_shares": {"sent": shares_sent, "accepted": accepted, "delivered_ratio": round(accepted / (2 * shares_sent), 4),
+        "bounds": {
+            "radius_err_max_m": float(np.max(np.abs(series.radius_m[:, late] - sc.mission.radius_m))),
+            "rate_err_max_rad_s": float(np.max(np.abs(series.rate_rad_s[:, late] - sc.mission.rate_rad_s))),
+            "gap_err_max_rad": float(np.max(np.abs(series.gap_ahead_rad[:, late] - 2 * math.pi / len(sysids)))),
+        },
+        "team_shares": {"sent": shares_sent, "accepted": accepted, "delivered_ratio": round(delivered, 4),
                         "dropped": {s: st["team_dropped"] for s, st in stats.items()}},
         "qdisc": [vars(c) for c in counts],
         "wall_s": round(time.monotonic() - wall0, 1),
     }
     print("netns figures " + json.dumps(figures))
     (tmp_path / "figures.json").write_text(json.dumps(figures, indent=1))
+
+    judge("case2", t_s, states)
+    for s in sysids:
+        log = by_name[f"companion-{s}"].log()
+        assert f"on {lan.broadcast_address}:{opts.bus_port}" in log  # the daemon's own account of its bus
+        for mate in sysids:
+            if mate != s:
+                assert f"teammate {mate} joined" in log, f"companion {s} never heard {mate}:\n{log[-3000:]}"
+        # two teammates, ~10 shares/s each for over a minute, ~19 % lost
+        assert stats[s]["team_accepted"] >= 2 * 10 * DURATION_S * 0.6, stats[s]
+        assert stats[s]["stats"].get("control_errors", 0) == 0
     if lan.loss.method is None:
         warnings.warn(pytest.PytestWarning(f"links not lossy: {lan.loss.note}"))
     else:
@@ -156,4 +158,4 @@ def test_case2_team_across_three_machines_on_lossy_links(lan, procs, tmp_path):
         assert all(c.drops > 0 for c in counts), counts
         assert 0.5 * LOSS_PCT / 100 <= dropped / (sent + dropped) <= 1.5 * LOSS_PCT / 100, counts
         # and the team bus itself lost shares: each crosses two lossy ends, (1 - 0.1)^2 = 0.81 arrive
-        assert 0.7 <= figures["team_shares"]["delivered_ratio"] <= 0.9, figures["team_shares"]
+        assert 0.7 <= delivered <= 0.9, figures["team_shares"]
