@@ -14,8 +14,8 @@ bus (shares are stamped on arrival, so teammates' clocks need not agree). With
 an independent clock each, on a loaded 2-core host every emulator slipped 2.4-9
 s behind wall time in 70 s (a stalled emulator freezes its vehicle while the
 teammates fly on, which no real vehicle does), and that host artefact, not the
-network, set the worst rate error at 0.005-0.0097 rad/s against the bound of
-0.01 in trial runs (0.0013-0.0017 with the shared clock).
+network, set the worst rate error at 0.0046-0.0097 rad/s against the bound of
+0.01 in four trial runs (0.0013-0.0017 in three with the shared clock, same load).
 """
 
 from __future__ import annotations
