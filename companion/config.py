@@ -477,12 +477,14 @@ def companion_yaml(
     status_interval_s: float = 5.0,
     team_faults: dict | None = None,
     team_signing_key_file: str | None = None,
+    broadcast_address: str = TeamBusSettings.broadcast_address,
     **vehicle: Any,
 ) -> str:
     """The text of a daemon config (the schema above), for tools that generate one per vehicle
     (``companion swarm``, the benchmarks, the tests). ``model``/``control``: a path or a mapping;
-    ``team_faults``: ``team.faults`` ({tx: {...}, rx: {...}}, wall time)."""
-    team: dict[str, Any] = {"name": TeamBusSettings.name, "broadcast_address": TeamBusSettings.broadcast_address, "port": team_port}
+    ``team_faults``: ``team.faults`` ({tx: {...}, rx: {...}}, wall time); ``broadcast_address``: the
+    team bus's (one host's by default, a subnet's across machines)."""
+    team: dict[str, Any] = {"name": TeamBusSettings.name, "broadcast_address": broadcast_address, "port": team_port}
     if team_signing_key_file is not None:
         team["signing_key_file"] = team_signing_key_file
     data: dict[str, Any] = {
