@@ -237,8 +237,8 @@ class _OsqpHandle:
         res = self._public.solve(raise_error=False)
         return res.info.status_val, res.info.status, res.x
 
-    def warm_start(self, x: np.ndarray) -> None:
-        self._public.warm_start(x=x)
+    def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
+        self._public.warm_start(x=x, y=y)
 
 
 class FastMpc:
@@ -295,5 +295,7 @@ class FastMpc:
 
     def _fail(self, x0: np.ndarray, status: str) -> MpcSolution:
         self.failures[status] += 1
-        self._handle.warm_start(np.zeros(self.problem.n_z))
+        # Primal *and* dual: the duals of a failed solve on an absurd state (1e20 m) are
+        # absurd too, and warm-started from them every later solve failed as well.
+        self._handle.warm_start(np.zeros(self.problem.n_z), np.zeros(self.problem.a.shape[0]))
         return self.problem.safe_output(x0, status)

@@ -109,6 +109,18 @@ def test_non_finite_state_is_a_counted_failure_not_an_exception():
     assert fast.solve(np.array([2.0, 0, 0, 0.15, 0]), MpcReference(2.0, 0.15, 0.15)).ok
 
 
+@pytest.mark.parametrize("absurd", [[1e20, 0.0, 1e20, 1e20, 0.0], [2.0, 0.0, 1e20, 0.0, 0.0], [1e30, 1.0, 0.0, 0.0, 0.0]])
+def test_a_failed_solve_on_an_absurd_state_does_not_poison_the_next_ones(absurd):
+    """Found by the fuzz test: one finite but absurd state (a 1e20 m position) failed to solve,
+    and every later solve, warm-started from its duals, failed too (the controller stayed on
+    the fallback for good). A failure now resets the primal and dual warm start."""
+    fast = FastMpc(MpcSettings())
+    x0, ref = np.array([2.0, 0.0, 0.0, 0.3, 0.0]), MpcReference(2.0, 0.15, 0.15)
+    assert fast.solve(x0, ref).ok
+    assert not fast.solve(np.array(absurd), ref).ok
+    assert all(fast.solve(x0, ref).ok for _ in range(20))
+
+
 def test_equilibrium_needs_no_input():
     fast = FastMpc(MpcSettings())
     sol = fast.solve(np.array([2.0, 1.0, 0.0, 0.15, 0.0]), MpcReference(2.0, 0.15, 0.15))
