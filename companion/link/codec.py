@@ -193,6 +193,13 @@ class Other:
     msg: object
 
 
+# LOCAL_POSITION_NED beyond these is garbage, not a vehicle: dropped and counted.  (1000 km from
+# the local origin, where float32 still resolves 6 cm; 1000 m/s.)  A 1e20 m position reached
+# the controller before, and a setpoint 1e20 m away the vehicle.
+MAX_LOCAL_POSITION_M = 1e6
+MAX_LOCAL_SPEED_M_S = 1e3
+
+
 def _finite(*vals: float) -> bool:
     return all(math.isfinite(v) for v in vals)
 
@@ -270,6 +277,9 @@ class Codec:
             if name == "LOCAL_POSITION_NED":
                 if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
                     self.rx_errors["non_finite"] += 1
+                    return None
+                if max(abs(m.x), abs(m.y), abs(m.z)) > MAX_LOCAL_POSITION_M or max(abs(m.vx), abs(m.vy), abs(m.vz)) > MAX_LOCAL_SPEED_M_S:
+                    self.rx_errors["position_out_of_range"] += 1
                     return None
                 return LocalPosition(src, m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz)
             if name == "SET_POSITION_TARGET_LOCAL_NED":
