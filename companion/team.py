@@ -24,6 +24,9 @@ log = logging.getLogger(__name__)
 
 MAX_RATE_RAD_S = 10.0  # no quadrotor circles a target faster: larger is garbage
 MAX_RADIUS_M = 10_000.0
+# Shared angles are wrapped ([0, 2pi) here; [-pi, pi) would do as well); the slack covers
+# float32 rounding of 2pi.  A larger angle is garbage.
+MAX_ANGLE_RAD = 2.0 * math.pi + 1e-5
 
 
 @dataclass
@@ -52,7 +55,7 @@ class TeamTable:
         if not (math.isfinite(share.angle_rad) and math.isfinite(share.rate_rad_s) and math.isfinite(share.radius_m)):
             self.dropped["non_finite"] += 1
             return False
-        if not (0.0 <= share.radius_m <= MAX_RADIUS_M and abs(share.rate_rad_s) <= MAX_RATE_RAD_S and abs(share.angle_rad) <= 1e6):
+        if not (0.0 <= share.radius_m <= MAX_RADIUS_M and abs(share.rate_rad_s) <= MAX_RATE_RAD_S and abs(share.angle_rad) <= MAX_ANGLE_RAD):
             self.dropped["out_of_range"] += 1
             return False
         prev = self._entries.get(share.sysid)

@@ -20,13 +20,23 @@ def test_team_table_accepts_teammates_and_counts_every_rejection():
     assert not t.on_share(share(3, 1, angle=math.nan), 10.0)
     assert not t.on_share(share(3, 1, radius=-1.0), 10.0)
     assert not t.on_share(share(3, 1, rate=50.0), 10.0)
+    assert not t.on_share(share(3, 1, angle=7.0), 10.0)  # shared angles are wrapped: 7 rad is garbage
     assert not t.on_share(share(2, 1_000_000), 10.1)  # replay (same timestamp)
     assert not t.on_share(share(2, 900_000), 10.1)  # reordered
     assert t.on_share(share(2, 1_100_000), 10.1)
-    assert dict(t.dropped) == {"own_echo": 1, "other_team": 1, "non_finite": 1, "out_of_range": 2, "out_of_order": 2}
+    assert dict(t.dropped) == {"own_echo": 1, "other_team": 1, "non_finite": 1, "out_of_range": 3, "out_of_order": 2}
     assert t.size(10.1) == 2 and [r.sysid for r in t.fresh(10.1)] == [2]
     # the share is stamped with its arrival on our clock
     assert t.fresh(10.1)[0].stamp_s == 10.1
+
+
+def test_team_table_takes_either_angle_convention_as_sent_in_float32():
+    import numpy as np
+
+    t = TeamTable(1, "encircle", stale_after_s=1.0)
+    assert t.on_share(share(2, 1, angle=float(np.float32(2 * math.pi))), 10.0)  # [0, 2pi), rounded up by float32
+    assert t.on_share(share(3, 1, angle=-math.pi), 10.0)  # [-pi, pi)
+    assert not t.dropped
 
 
 def test_team_table_ages_out_and_accepts_a_restarted_sender():
