@@ -69,6 +69,8 @@ log = logging.getLogger(__name__)
 _RESULT_NAMES = {v: k.removeprefix("MAV_RESULT_") for k, v in vars(M).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
 AIRBORNE_M = 0.3  # armed and this high above the local origin: flying (no arming or takeoff needed)
 _TICK_S = 0.1  # wall-clock conditions (telemetry staleness) are checked at least this often
+# Vehicle-link messages dropped by the daemon itself (counted in ``stats``, shown in the status line).
+_VEHICLE_DROPS = ("position_other_sysid", "position_out_of_order", "heartbeat_not_autopilot", "ack_not_ours")
 
 
 class Phase(enum.Enum):
@@ -180,11 +182,14 @@ class Daemon:
                 if msg.target_system in (0, self.sysid) and msg.sysid == self.sysid:
                     self.acks[msg.command] = msg.result
                     self._changed.set()
+                else:
+                    self.stats["ack_not_ours"] += 1
             elif isinstance(msg, GpsOrigin):
                 self._on_origin(msg)
             elif isinstance(msg, StatusText):
                 if msg.sysid == self.sysid:
-                    log.info("vehicle says: %s", msg.text)
+                    # printable only: a newline or escape in the text must not forge log lines
+                    log.info("vehicle says: %s", "".join(c if c.isprintable() else "?" for c in msg.text))
 
     def _on_heartbeat(self, hb: Heartbeat) -> None:
         if hb.sysid != self.sysid or hb.autopilot == M.MAV_AUTOPILOT_INVALID or hb.mav_type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -244,10 +249,11 @@ class Daemon:
 
     def _on_bus_data(self, data: bytes, stream: bool) -> None:
         for msg in self.bus_codec.decode(data):
-            if isinstance(msg, TeamShare):
-                if self.vehicle_time_s is None:
-                    self.team.dropped["no_clock_yet"] += 1
-                    continue
+            if not isinstance(msg, TeamShare):
+                self.team.dropped["not_a_share"] += 1  # nothing else belongs on the team bus
+            elif self.vehicle_time_s is None:
+                self.team.dropped["no_clock_yet"] += 1
+            else:
                 self.team.on_share(msg, self.vehicle_time_s)
 
     # -- control ---------------------------------------------------------------
@@ -661,6 +667,7 @@ class Daemon:
                 parts.append(f"gaps ahead {nb.gap_ahead_rad:.3f} behind {nb.gap_behind_rad:.3f} rad")
         drops = dict(self.team.dropped)
         drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}
+        drops |= {f"vehicle_{k}": self.stats[k] for k in _VEHICLE_DROPS if self.stats[k]}
         drops |= {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
         if isinstance(self.link, UdpLink) and self.link.rx_other_peer:
             drops["vehicle_other_sender"] = self.link.rx_other_peer
