@@ -146,6 +146,7 @@ class SimVehicleServer:
         self._next_pos_s = 0.0
         self.stats: Counter[str] = Counter()
         self.max_setpoint_gap_s = 0.0
+        self.max_setpoint_offset_m = 0.0  # horizontal, of every setpoint taken, from where the vehicle was
         self._last_sp_t: float | None = None
         # After a stall, catch up at most this many physics steps at once, then slip.
         self.max_catch_up_steps = 2
@@ -207,15 +208,19 @@ class SimVehicleServer:
         if not all(math.isfinite(v) for v in (sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s, sp.ve_m_s)):
             self.stats["setpoint_non_finite"] += 1
             return
-        if self.autopilot.on_setpoint(self.t_s, sp) and self.autopilot.in_control_mode:
+        taken = self.autopilot.on_setpoint(self.t_s, sp)
+        if taken:
+            st = self.vehicle.state
+            self.max_setpoint_offset_m = max(self.max_setpoint_offset_m, math.hypot(sp.north_m - st.north_m, sp.east_m - st.east_m))
+        if not self.autopilot.in_control_mode:
+            self._last_sp_t = None
+        elif taken:  # (one refused in the control mode, e.g. a foreign frame, leaves the stream's gap clock alone)
             if self._last_sp_t is not None:
                 gap = self.t_s - self._last_sp_t
                 self.max_setpoint_gap_s = max(self.max_setpoint_gap_s, gap)
                 if gap > 0.1:  # the daemon streams at 20 Hz: a gap over 2 periods is a missed deadline
                     self.stats["setpoint_gaps_over_100ms"] += 1
             self._last_sp_t = self.t_s
-        else:
-            self._last_sp_t = None
 
     def _on_command(self, link: str, cmd: Command, addr) -> None:
         if cmd.target_system not in (0, self.sysid):
@@ -369,6 +374,7 @@ class SimVehicleServer:
             "autopilot_events": dict(self.autopilot.events),
             "stats": dict(self.stats),
             "max_setpoint_gap_s": round(self.max_setpoint_gap_s, 4),
+            "max_setpoint_offset_m": round(self.max_setpoint_offset_m, 4),
             "clock_slip_s": round(self.clock_slip_s, 4),
             "clock_slip_armed_s": round(self.clock_slip_armed_s, 4),
             "world_waits": self.world_waits,
