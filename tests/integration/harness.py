@@ -119,6 +119,34 @@ def processes_mentioning(text: str) -> list[int]:
     return out
 
 
+def udp_socket_drops(pid: int) -> dict[int, int]:
+    """Datagrams the kernel dropped (receive buffer full) per local UDP port of process ``pid``.
+
+    From /proc/net/udp, matched to the process by socket inode; read it while the process lives.
+    """
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out: dict[int, int] = {}
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        f = line.split()
+        if f[9] in inodes:
+            port = int(f[1].split(":")[1], 16)
+            out[port] = out.get(port, 0) + int(f[12])
+    return out
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a live process so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def children_alive(pids: list[int]) -> list[int]:
     alive = []
     for pid in pids:
