@@ -84,6 +84,7 @@ class Relay:
         self.emu_offboard: dict[int, tuple[str, int]] = {}
         self.emu_gcs: dict[int, tuple[str, int]] = {}
         self.last_position: dict[int, bytes] = {}
+        self.last_inject = -1.0
         self.counts: Counter[str] = Counter()
         self.errors: Counter[str] = Counter()
         self.stop = False
@@ -118,6 +119,7 @@ class Relay:
 
     def _injected(self, data: bytes, addr) -> None:
         kind, s = data[0], data[1]
+        self.last_inject = time.monotonic()
         if kind == ADDRESSES:
             self.counts["fuzz_queries"] += 1
             known = {str(v): {"offboard": self.emu_offboard[v][1], "gcs": self.emu_gcs[v][1]}
@@ -136,13 +138,13 @@ class Relay:
     def run(self) -> None:
         signal.signal(signal.SIGTERM, lambda *_: setattr(self, "stop", True))
         print("relay ready", flush=True)
-        last, max_gap = time.monotonic(), 0.0  # between turns once the fuzz began (traffic every ~1 ms): a stall of the relay
+        last, max_gap = time.monotonic(), 0.0  # between turns while the fuzz injects (every ~1 ms): a stall of the relay
         while not self.stop:
             events = self.sel.select(0.2)
             for key, _ in events:
                 self._drain(key.fileobj, key.data)
             now = time.monotonic()
-            if events and self.counts["fuzz_queries"]:
+            if events and now - self.last_inject < 0.5:
                 max_gap = max(max_gap, now - last)
             last = now
         print("relay stats " + json.dumps({"counts": dict(self.counts), "errors": dict(self.errors),
