@@ -72,6 +72,8 @@ AIRBORNE_M = 0.3  # armed and this high above the local origin: flying (no armin
 _CONFIRMED_BY_HEARTBEAT = (M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_COMPONENT_ARM_DISARM)
 _TICK_S = 0.1  # wall-clock conditions (telemetry staleness) are checked at least this often
 LINK_ID_VEHICLE, LINK_ID_TEAM = 0, 1  # MAVLink 2 signing link ids of the daemon's two links
+# Vehicle-link messages dropped by the daemon itself (counted in ``stats``, shown in the status line).
+_VEHICLE_DROPS = ("position_other_sysid", "position_out_of_order", "heartbeat_not_autopilot", "ack_not_ours")
 
 
 class Phase(enum.Enum):
@@ -189,13 +191,17 @@ class Daemon:
                     self._changed.set()
                     if msg.command in _CONFIRMED_BY_HEARTBEAT and msg.result == M.MAV_RESULT_ACCEPTED and self.profile is not None:
                         # The ACK proves nothing; the HEARTBEAT does, and comes at 1 Hz: ask for
-                        # one now instead of waiting up to a second for the next.
-                        self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT)
+                        # one now instead of waiting up to a second for the next (at most 4/s,
+                        # so forged ACKs cannot turn into a command flood).
+                        self._request_heartbeat(min_interval_s=0.25)
+                else:
+                    self.stats["ack_not_ours"] += 1
             elif isinstance(msg, GpsOrigin):
                 self._on_origin(msg)
             elif isinstance(msg, StatusText):
                 if msg.sysid == self.sysid:
-                    log.info("vehicle says: %s", msg.text)
+                    # printable only: a newline or escape in the text must not forge log lines
+                    log.info("vehicle says: %s", "".join(c if c.isprintable() else "?" for c in msg.text))
 
     def _on_heartbeat(self, hb: Heartbeat) -> None:
         if hb.sysid != self.sysid or hb.autopilot == M.MAV_AUTOPILOT_INVALID or hb.mav_type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -243,22 +249,23 @@ class Daemon:
             self._next_stream_ms = nxt + self.stream_ms if nxt is not None and t_ms - nxt < self.stream_ms else t_ms + self.stream_ms
             self._send_setpoint()
 
-    def _request_heartbeat(self) -> None:
-        """Telemetry but no HEARTBEAT yet (its first one went out before we listened): ask, at most 1/s.
+    def _request_heartbeat(self, min_interval_s: float = 1.0) -> None:
+        """Ask for a HEARTBEAT (none yet, or to confirm a mode change), at most once per ``min_interval_s``.
 
         MAV_CMD_REQUEST_MESSAGE is common to every autopilot; no mode number is involved.
         """
         now = time.monotonic()
-        if now - self._heartbeat_requested_wall >= 1.0:
+        if now - self._heartbeat_requested_wall >= min_interval_s:
             self._heartbeat_requested_wall = now
             self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT)
 
     def _on_bus_data(self, data: bytes, stream: bool) -> None:
         for msg in self.bus_codec.decode(data):
-            if isinstance(msg, TeamShare):
-                if self.vehicle_time_s is None:
-                    self.team.dropped["no_clock_yet"] += 1
-                    continue
+            if not isinstance(msg, TeamShare):
+                self.team.dropped["not_a_share"] += 1  # nothing else belongs on the team bus
+            elif self.vehicle_time_s is None:
+                self.team.dropped["no_clock_yet"] += 1
+            else:
                 self.team.on_share(msg, self.vehicle_time_s)
 
     # -- control ---------------------------------------------------------------
@@ -293,7 +300,8 @@ class Daemon:
                 self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
                 return
             self.last_output = out
-            n, e = self._slewed(*self._bounded(pos, out.setpoint_north_m, out.setpoint_east_m))
+            # the offset bound last: whatever the slew did, the setpoint stays near the vehicle
+            n, e = self._bounded(pos, *self._slewed(out.setpoint_north_m, out.setpoint_east_m))
             self.setpoint = (n, e, -self.cfg.vehicle.altitude_m)
         self.tick_cpu_us_max = max(self.tick_cpu_us_max, (time.thread_time_ns() - cpu0) / 1000.0)
 
@@ -731,6 +739,7 @@ class Daemon:
                 parts.append(f"disturbance radial {out.disturbance_radial_m_s2:+.3f} tangential {out.disturbance_tangential_m_s2:+.3f} m/s^2")
         drops = dict(self.team.dropped)
         drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}
+        drops |= {f"vehicle_{k}": self.stats[k] for k in _VEHICLE_DROPS if self.stats[k]}
         drops |= {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
         if isinstance(self.link, UdpLink) and self.link.rx_other_peer:
             drops["vehicle_other_sender"] = self.link.rx_other_peer
