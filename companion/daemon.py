@@ -44,7 +44,6 @@ import asyncio
 import dataclasses
 import enum
 import gc
-import itertools
 import json
 import logging
 import math
@@ -240,8 +239,9 @@ class Daemon:
         self.vehicle_time_ms = t_ms
         self.vehicle_time_s = t_ms / 1000.0
         self._changed.set()
-        if self.heartbeat is None:
-            self._request_heartbeat()
+        if self.heartbeat is None and self.stats["heartbeat_requests"] < self.cfg.vehicle.command_retries:
+            if self._request_heartbeat():
+                self.stats["heartbeat_requests"] += 1
         if self._next_control_ms is None or t_ms >= self._next_control_ms:
             self._control_tick(t_ms, pos)
         if self._next_stream_ms is None or t_ms >= self._next_stream_ms:
@@ -249,7 +249,7 @@ class Daemon:
             self._next_stream_ms = nxt + self.stream_ms if nxt is not None and t_ms - nxt < self.stream_ms else t_ms + self.stream_ms
             self._send_setpoint()
 
-    def _request_heartbeat(self, min_interval_s: float = 1.0) -> None:
+    def _request_heartbeat(self, min_interval_s: float = 1.0) -> bool:
         """Ask for a HEARTBEAT (none yet, or to confirm a mode change), at most once per ``min_interval_s``.
 
         MAV_CMD_REQUEST_MESSAGE is common to every autopilot; no mode number is involved.
@@ -258,6 +258,8 @@ class Daemon:
         if now - self._heartbeat_requested_wall >= min_interval_s:
             self._heartbeat_requested_wall = now
             self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT)
+            return True
+        return False
 
     def _on_bus_data(self, data: bytes, stream: bool) -> None:
         for msg in self.bus_codec.decode(data):
@@ -460,12 +462,15 @@ class Daemon:
         """A geodetic target: ask for GPS_GLOBAL_ORIGIN until it comes; the target is then known locally."""
         v = self.cfg.vehicle
         self._set_phase(Phase.WAIT_ORIGIN, "the target is given as latitude/longitude")
-        for attempt in itertools.count(1):
-            if attempt % 10 == 1:
-                log.info("asking for GPS_GLOBAL_ORIGIN (attempt %d)", attempt)
+        for attempt in range(1, v.command_retries + 1):
+            log.info("asking for GPS_GLOBAL_ORIGIN (attempt %d/%d)", attempt, v.command_retries)
             self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
             if await self._until(lambda: self.origin is not None, stop, v.command_retry_interval_s):
                 return
+            self.stats["origin_missing"] += 1
+        log.error("no GPS_GLOBAL_ORIGIN after %d requests: the lat/lon target cannot be placed; "
+                  "nothing engaged, listening for one", v.command_retries)
+        await self._until(lambda: self.origin is not None, stop)
 
     def _on_origin(self, o: GpsOrigin) -> None:
         if o.sysid != self.sysid:

@@ -180,3 +180,42 @@ def test_missing_position_stream_is_noticed_and_asked_for_again(procs, tmp_path)
     assert len(asks) == 3 and all(c.params[:2] == (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 25_000) for c in asks)  # 40 Hz
     assert all(c.command == M.MAV_CMD_SET_MESSAGE_INTERVAL for c in commands)  # no mode, no arming
     assert final_stats(d, "companion")["stats"]["position_stream_missing"] == 3
+
+
+def test_missing_gps_origin_is_asked_for_a_bounded_number_of_times(procs, tmp_path):
+    """A latitude/longitude target and a flight controller that never answers GPS_GLOBAL_ORIGIN:
+    bounded requests, a clear error, nothing engaged (no mode, no arming, no setpoint)."""
+    base = free_udp_ports(2)
+    vport, bus_port = base, base + 1
+    p = tmp_path / "companion.yaml"
+    p.write_text(daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retries=3,
+                               command_retry_interval_s=0.3).read_text()
+                 + "mission:\n  target: {lat_deg: 47.3979, lon_deg: 8.5459}\n")
+    d = procs.spawn("companion-9", "-m", "companion", "--sysid", "9", "--config", str(p))
+    fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fc.bind(("127.0.0.1", 0))
+    fc.settimeout(0.02)
+    me, rx = Codec(9, 1), Codec(255, 190)
+    got, k = [], 0
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30 and "no GPS_GLOBAL_ORIGIN after 3 requests" not in d.log():
+            if k % 20 == 0:
+                fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
+            fc.sendto(me.local_position(k * 50, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0), ("127.0.0.1", vport))
+            k += 1
+            try:
+                while True:
+                    got.extend(rx.decode(fc.recv(65536)))
+            except socket.timeout:
+                pass
+        assert "the lat/lon target cannot be placed; nothing engaged" in d.log(), d.log()[-2000:]
+        assert "phase wait_position -> wait_origin" in d.log() and "-> prestream" not in d.log()
+    finally:
+        fc.close()
+    assert d.stop() == 0
+    commands = [m for m in got if isinstance(m, Command)]
+    origin_asks = [c for c in commands if c.command == M.MAV_CMD_REQUEST_MESSAGE and c.params[0] == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN]
+    assert len(origin_asks) == 3
+    assert not [c for c in commands if c.command in (M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_COMPONENT_ARM_DISARM)]
+    assert not [m for m in got if isinstance(m, PositionTarget)]
