@@ -26,6 +26,39 @@ def setpoint_times(tlog):
     return out
 
 
+def play_flight_controller(d, sysid: int, vport: int, autopilot: int, done, position=(0.0, 0.0),
+                           positions: bool = True, watch_after_s: float = 0.0, timeout_s: float = 30.0) -> list:
+    """The test as the daemon's flight controller, on its vehicle port: a 1 Hz HEARTBEAT of
+    ``autopilot`` and, with ``positions``, 20 Hz LOCAL_POSITION_NED (everything a daemon could
+    want), until ``done()`` holds and then ``watch_after_s`` longer.  Returns all the daemon sent."""
+    fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fc.bind(("127.0.0.1", 0))
+    fc.settimeout(0.02)
+    me, rx = Codec(sysid, 1), Codec(255, 190)
+    got, k, done_at = [], 0, None
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            if k % 20 == 0:
+                fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, autopilot, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
+            if positions:
+                fc.sendto(me.local_position(k * 50, *position, 0.0, 0.0, 0.0, 0.0), ("127.0.0.1", vport))
+            k += 1
+            try:
+                while True:
+                    got.extend(rx.decode(fc.recv(65536)))
+            except socket.timeout:
+                pass
+            if done_at is None and done():
+                done_at = time.monotonic()
+            if done_at is not None and time.monotonic() - done_at >= watch_after_s:
+                break
+    finally:
+        fc.close()
+    assert done_at is not None, f"timed out playing the flight controller:\n{d.log()[-2000:]}"
+    return got
+
+
 def test_guided_arm_retries_takeoff_encircle_then_loiter_override_stops_setpoints(procs, tmp_path):
     base = free_udp_ports(3)
     vport, gcs_port, bus_port = base, base + 1, base + 2
@@ -111,33 +144,8 @@ def test_unknown_autopilot_gets_no_command_at_all(procs, tmp_path):
     vport, bus_port = base, base + 1
     cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port)
     d = procs.spawn("companion-7", "-m", "companion", "--sysid", "7", "--config", str(cfg))
-    fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    fc.bind(("127.0.0.1", 0))
-    fc.settimeout(0.02)
-    me, rx = Codec(7, 1), Codec(255, 190)
-    got = []
-    try:
-        t0 = time.monotonic()
-        refused_at = None
-        k = 0
-        while time.monotonic() - t0 < 30:
-            if k % 20 == 0:  # 1 Hz heartbeat, 20 Hz positions: everything a daemon could want
-                fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
-            fc.sendto(me.local_position(k * 50, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), ("127.0.0.1", vport))
-            k += 1
-            try:
-                while True:
-                    got.extend(rx.decode(fc.recv(65536)))
-            except socket.timeout:
-                pass
-            if refused_at is None and "-> refused" in d.log():
-                refused_at = time.monotonic()
-            if refused_at is not None and time.monotonic() - refused_at > 3:
-                break
-        assert refused_at is not None, d.log()
-        assert "autopilot 0 has no profile" in d.log()
-    finally:
-        fc.close()
+    got = play_flight_controller(d, 7, vport, M.MAV_AUTOPILOT_GENERIC, lambda: "-> refused" in d.log(), watch_after_s=3.0)
+    assert "autopilot 0 has no profile" in d.log()
     assert d.stop() == 0
     commands = [m for m in got if isinstance(m, Command)]
     # Only REQUEST_MESSAGE(HEARTBEAT) may have gone out, and only before the first heartbeat was read.
@@ -155,25 +163,11 @@ def test_missing_position_stream_is_noticed_and_asked_for_again(procs, tmp_path)
     cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, stream_timeout_s=0.5, command_retries=3,
                         position_rate_hz=40)
     d = procs.spawn("companion-8", "-m", "companion", "--sysid", "8", "--config", str(cfg))
-    fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    fc.bind(("127.0.0.1", 0))
-    fc.settimeout(0.05)
-    me, rx = Codec(8, 1), Codec(255, 190)
-    got = []
-    try:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 30 and "LOCAL_POSITION_NED never came" not in d.log():
-            fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
-            try:
-                while True:
-                    got.extend(rx.decode(fc.recv(65536)))
-            except socket.timeout:
-                pass
-        log = d.log()
-        assert "LOCAL_POSITION_NED never came; waiting for it, nothing engaged" in log, log[-2000:]
-        assert log.count("no LOCAL_POSITION_NED 0.5 s after asking") == 3
-    finally:
-        fc.close()
+    got = play_flight_controller(d, 8, vport, M.MAV_AUTOPILOT_ARDUPILOTMEGA, lambda: "LOCAL_POSITION_NED never came" in d.log(),
+                                 positions=False)
+    log = d.log()
+    assert "LOCAL_POSITION_NED never came; waiting for it, nothing engaged" in log
+    assert log.count("no LOCAL_POSITION_NED 0.5 s after asking") == 3
     assert d.stop() == 0
     commands = [m for m in got if isinstance(m, Command)]
     asks = [c for c in commands if c.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
@@ -192,27 +186,10 @@ def test_missing_gps_origin_is_asked_for_a_bounded_number_of_times(procs, tmp_pa
                                command_retry_interval_s=0.3).read_text()
                  + "mission:\n  target: {lat_deg: 47.3979, lon_deg: 8.5459}\n")
     d = procs.spawn("companion-9", "-m", "companion", "--sysid", "9", "--config", str(p))
-    fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    fc.bind(("127.0.0.1", 0))
-    fc.settimeout(0.02)
-    me, rx = Codec(9, 1), Codec(255, 190)
-    got, k = [], 0
-    try:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 30 and "no GPS_GLOBAL_ORIGIN after 3 requests" not in d.log():
-            if k % 20 == 0:
-                fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
-            fc.sendto(me.local_position(k * 50, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0), ("127.0.0.1", vport))
-            k += 1
-            try:
-                while True:
-                    got.extend(rx.decode(fc.recv(65536)))
-            except socket.timeout:
-                pass
-        assert "the lat/lon target cannot be placed; nothing engaged" in d.log(), d.log()[-2000:]
-        assert "phase wait_position -> wait_origin" in d.log() and "-> prestream" not in d.log()
-    finally:
-        fc.close()
+    got = play_flight_controller(d, 9, vport, M.MAV_AUTOPILOT_PX4, lambda: "no GPS_GLOBAL_ORIGIN after 3 requests" in d.log(),
+                                 position=(1.0, 2.0))
+    assert "the lat/lon target cannot be placed; nothing engaged" in d.log()
+    assert "phase wait_position -> wait_origin" in d.log() and "-> prestream" not in d.log()
     assert d.stop() == 0
     commands = [m for m in got if isinstance(m, Command)]
     origin_asks = [c for c in commands if c.command == M.MAV_CMD_REQUEST_MESSAGE and c.params[0] == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN]
