@@ -55,6 +55,9 @@ class Profile:
     arm_attempts: int
     # A failover when setpoints stop (PX4's COM_OBL_RC_ACT hold); ArduPilot never times out a position target.
     failover_mode_name: str | None
+    # How the autopilot turns GPS into its local frame (companion.geo.PROJECTIONS): a lat/lon
+    # target must be placed with the same formula.
+    projection: str
 
     def in_control_mode(self, custom_mode: int) -> bool:
         raise NotImplementedError
@@ -63,6 +66,10 @@ class Profile:
         raise NotImplementedError
 
     def mode_name(self, custom_mode: int) -> str:
+        raise NotImplementedError
+
+    def in_failsafe_mode(self, custom_mode: int) -> bool:
+        """Returning or landing: the daemon never takes a vehicle out of these."""
         raise NotImplementedError
 
 
@@ -77,6 +84,10 @@ class Px4Profile(Profile):
     def mode_name(self, custom_mode: int) -> str:
         return codec.px4_mode_name(custom_mode)
 
+    def in_failsafe_mode(self, custom_mode: int) -> bool:
+        return (codec.px4_main_mode(custom_mode) == codec.PX4_MAIN_AUTO
+                and codec.px4_sub_mode(custom_mode) in (codec.PX4_AUTO_RTL, codec.PX4_AUTO_LAND, 7))  # 7: AUTO.RTGS
+
 
 @dataclass(frozen=True)
 class ArduCopterProfile(Profile):
@@ -89,6 +100,9 @@ class ArduCopterProfile(Profile):
     def mode_name(self, custom_mode: int) -> str:
         return COPTER_MODE_NAMES.get(custom_mode, f"mode{custom_mode}")
 
+    def in_failsafe_mode(self, custom_mode: int) -> bool:
+        return custom_mode in (COPTER_RTL, COPTER_LAND, 21)  # 21: SMART_RTL
+
 
 _CUSTOM = float(codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 
@@ -98,7 +112,7 @@ PX4 = Px4Profile(
     control_mode_params=(_CUSTOM, codec.PX4_MAIN_OFFBOARD, 0),
     hold_mode_params=(_CUSTOM, codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER),
     type_mask=codec.TYPE_MASK_POSITION,
-    needs_prestream=True, takeoff_command=False, arm_attempts=5, failover_mode_name="AUTO.LOITER",
+    needs_prestream=True, takeoff_command=False, arm_attempts=5, failover_mode_name="AUTO.LOITER", projection="px4",
 )
 
 ARDUCOPTER = ArduCopterProfile(
@@ -107,7 +121,7 @@ ARDUCOPTER = ArduCopterProfile(
     control_mode_params=(_CUSTOM, COPTER_GUIDED, 0),
     hold_mode_params=(_CUSTOM, COPTER_LOITER, 0),
     type_mask=codec.TYPE_MASK_POSITION | codec.FORCE_SETPOINT,  # 0x0FF8, as ArduCopter SITL accepts
-    needs_prestream=False, takeoff_command=True, arm_attempts=60, failover_mode_name=None,
+    needs_prestream=False, takeoff_command=True, arm_attempts=60, failover_mode_name=None, projection="ardupilot",
 )
 
 PROFILES = {p.autopilot_id: p for p in (PX4, ARDUCOPTER)}

@@ -361,6 +361,7 @@ class VehicleLinkSettings:
     # reengage_delay_s.
     after_override: Literal["hands_off", "wait_pilot", "reengage"] = "hands_off"
     reengage_delay_s: float = 10.0
+    reengage_max: int = 3  # after_override: reengage takes the vehicle back at most this often, then hands off
     position_rate_hz: float = 50.0  # LOCAL_POSITION_NED requested with MAV_CMD_SET_MESSAGE_INTERVAL
     stream_timeout_s: float = 3.0  # no LOCAL_POSITION_NED this long (wall) after asking: ask again, warn
     telemetry_timeout_s: float = 1.0  # engaged and no position this long (wall): stop commanding
@@ -430,7 +431,8 @@ RANGE_RULES.update(
         (VehicleLinkSettings, "climb_timeout_s"): POSITIVE,
         (VehicleLinkSettings, "max_setpoint_offset_m"): POSITIVE,
         (VehicleLinkSettings, "max_setpoint_speed_m_s"): POSITIVE,
-        (VehicleLinkSettings, "reengage_delay_s"): NONNEG,
+        (VehicleLinkSettings, "reengage_delay_s"): (1.0, True, 3600.0, True),
+        (VehicleLinkSettings, "reengage_max"): (1, True, 100, True),
         (VehicleLinkSettings, "position_rate_hz"): (1.0, True, 500.0, True),
         (VehicleLinkSettings, "stream_timeout_s"): POSITIVE,
         (VehicleLinkSettings, "telemetry_timeout_s"): (0.05, True, 60.0, True),

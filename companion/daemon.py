@@ -96,6 +96,10 @@ class _Stop(Exception):
     """The stop event fired while waiting."""
 
 
+class _AutopilotChanged(Exception):
+    """The vehicle's HEARTBEAT changed autopilot after the profile was picked: its modes cannot be read."""
+
+
 def process_age_s() -> float:
     """Seconds since this process started (from /proc: imports and config loading included)."""
     try:
@@ -131,6 +135,10 @@ class Daemon:
         self.phase = Phase.WAIT_VEHICLE
         self.heartbeat: Heartbeat | None = None
         self.profile: autopilots.Profile | None = None
+        self._autopilot_changed = False  # a HEARTBEAT with another autopilot after the profile was picked
+        self._hold_tracking = False  # the hold setpoint follows the vehicle while it is not in the control mode
+        self._target_placed = False  # a lat/lon target has been put into the local frame
+        self._reengage_now = False  # after_override: reengage has waited its delay: take the vehicle back once
         self.origin: GpsOrigin | None = None
         self.mission = cfg.mission  # its target converted to the local frame when given as lat/lon
         self.position: LocalPosition | None = None
@@ -209,6 +217,19 @@ class Daemon:
             self.stats["heartbeat_not_autopilot"] += 1
             return
         prev = self.heartbeat
+        if prev is not None and hb.compid != prev.compid:
+            self.stats["heartbeat_other_component"] += 1  # only the first autopilot component speaks for the vehicle
+            return
+        if self.profile is not None and hb.autopilot != self.profile.autopilot_id:
+            # never re-read the vehicle's modes with another autopilot's numbers
+            self.stats["heartbeat_autopilot_changed"] += 1
+            if not self._autopilot_changed:
+                self._autopilot_changed = True
+                log.error("vehicle HEARTBEAT now says autopilot %d, not %s (%d): its modes can no longer be read; "
+                          "stopping setpoints, hands off", hb.autopilot, self.profile.name, self.profile.autopilot_id)
+                self.setpoint = None
+                self._changed.set()
+            return
         self.heartbeat = hb
         if isinstance(self.link, UdpLink):
             self.link.pin_peer()  # this datagram came from the flight controller
@@ -236,6 +257,10 @@ class Daemon:
                 return
         self.position = pos
         self._last_position_wall = time.monotonic()
+        if self._hold_tracking and self.setpoint is not None and not self._in_control_mode():
+            # waiting to be given the vehicle (prestream, mode request, the pilot): the hold
+            # setpoint stays on it, so entering the control mode never pulls it back
+            self.setpoint = (pos.north_m, pos.east_m, self.setpoint[2])
         self.vehicle_time_ms = t_ms
         self.vehicle_time_s = t_ms / 1000.0
         self._changed.set()
@@ -284,7 +309,7 @@ class Daemon:
         own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)
         tgt = self.mission.target
         p = None  # nothing true to share while a lat/lon target is not placed in our frame yet
-        if not tgt.geodetic or self.origin is not None:
+        if not tgt.geodetic or self._target_placed:
             try:
                 p = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tgt.north_m, tgt.east_m,
                              min_radius_m=self.cfg.control.min_radius_m)
@@ -370,15 +395,17 @@ class Daemon:
                 waiter.cancel()
                 stopper.cancel()
 
-    def _hold_here(self, down_m: float | None = None) -> None:
+    def _hold_here(self, down_m: float | None = None, track: bool = False) -> None:
+        """Hold setpoint at the vehicle; with ``track`` it follows the vehicle until the control mode is entered."""
         p = self.position
         assert p is not None
         self.setpoint = (p.north_m, p.east_m, p.down_m if down_m is None else down_m)
+        self._hold_tracking = track
 
     def _in_control_mode(self) -> bool:
         """In the profile's control mode (PX4 OFFBOARD, ArduCopter GUIDED)."""
         hb, pr = self.heartbeat, self.profile
-        return hb is not None and pr is not None and pr.in_control_mode(hb.custom_mode)
+        return hb is not None and pr is not None and not self._autopilot_changed and pr.in_control_mode(hb.custom_mode)
 
     def _armed(self) -> bool:
         return bool(self.heartbeat and self.heartbeat.armed)
@@ -395,6 +422,8 @@ class Daemon:
         v = self.cfg.vehicle
         attempts = attempts or v.command_retries
         for attempt in range(1, attempts + 1):
+            if self._autopilot_changed:
+                raise _AutopilotChanged
             if pred():
                 return True
             log.info("%s (attempt %d/%d)", what, attempt, attempts)
@@ -432,15 +461,20 @@ class Daemon:
         await self._request_position_stream(stop)
         if self.cfg.mission.target.geodetic:
             await self._resolve_target(stop)
-        while True:
-            if not await self._take_control(stop):
-                continue
-            why = await self._mission(stop)
-            if stop.is_set():
-                raise _Stop
-            if why == "telemetry_lost" and await self._telemetry_lost(stop):
-                continue
-            await self._after_override(stop)
+        try:
+            while True:
+                if not await self._take_control(stop):
+                    continue
+                why = await self._mission(stop)
+                if stop.is_set():
+                    raise _Stop
+                if why == "telemetry_lost" and await self._telemetry_lost(stop):
+                    continue
+                await self._after_override(stop)
+        except _AutopilotChanged:
+            self.setpoint = None
+            self._set_phase(Phase.REFUSED, "the vehicle's HEARTBEAT changed autopilot; sending no commands")
+            await self._hands_off(stop)
 
     async def _request_position_stream(self, stop: asyncio.Event) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED, re-sent (bounded) while it does not come."""
@@ -466,29 +500,35 @@ class Daemon:
             log.info("asking for GPS_GLOBAL_ORIGIN (attempt %d/%d)", attempt, v.command_retries)
             self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
             if await self._until(lambda: self.origin is not None, stop, v.command_retry_interval_s):
+                self._place_target()
                 return
             self.stats["origin_missing"] += 1
         log.error("no GPS_GLOBAL_ORIGIN after %d requests: the lat/lon target cannot be placed; "
                   "nothing engaged, listening for one", v.command_retries)
         await self._until(lambda: self.origin is not None, stop)
+        self._place_target()
 
     def _on_origin(self, o: GpsOrigin) -> None:
-        if o.sysid != self.sysid:
-            return
-        if self.origin == o:
+        if o.sysid != self.sysid or self.origin == o:
             return
         if self.origin is not None:
             log.warning("vehicle EKF origin moved: %.7f, %.7f -> %.7f, %.7f", self.origin.lat_deg, self.origin.lon_deg, o.lat_deg, o.lon_deg)
         self.origin = o
-        tgt = self.cfg.mission.target
-        if tgt.geodetic:
-            n, e = geo.to_ned(o.lat_deg, o.lon_deg, tgt.lat_deg, tgt.lon_deg)
-            self.mission = dataclasses.replace(self.cfg.mission, target=dataclasses.replace(tgt, north_m=n, east_m=e))
-            if self.controller is not None:
-                self.controller.mission = self.mission
-            log.info("target %.7f, %.7f is %.2f m north, %.2f m east of this vehicle's origin %.7f, %.7f",
-                     tgt.lat_deg, tgt.lon_deg, n, e, o.lat_deg, o.lon_deg)
+        self._place_target()
         self._changed.set()
+
+    def _place_target(self) -> None:
+        """A lat/lon target in this vehicle's local frame, with its autopilot's own projection."""
+        o, tgt, pr = self.origin, self.cfg.mission.target, self.profile
+        if o is None or pr is None or not tgt.geodetic:
+            return
+        n, e = geo.PROJECTIONS[pr.projection].forward(o.lat_deg, o.lon_deg, tgt.lat_deg, tgt.lon_deg)
+        self.mission = dataclasses.replace(self.cfg.mission, target=dataclasses.replace(tgt, north_m=n, east_m=e))
+        if self.controller is not None:
+            self.controller.mission = self.mission
+        self._target_placed = True
+        log.info("target %.7f, %.7f is %.2f m north, %.2f m east of this vehicle's origin %.7f, %.7f (%s projection)",
+                 tgt.lat_deg, tgt.lon_deg, n, e, o.lat_deg, o.lon_deg, pr.projection)
 
     async def _take_control(self, stop: asyncio.Event) -> bool:
         """From whatever the vehicle is doing, reach: control mode, armed, at altitude.
@@ -506,29 +546,60 @@ class Daemon:
             self._hold_here()
             self._load_controller()
         else:
-            if self._airborne():
+            if self._autopilot_changed:
+                raise _AutopilotChanged
+            mode = self.heartbeat.custom_mode
+            if self._airborne() or self.stats["overrides"]:
+                # Someone else has (or had) the vehicle.  Take it only from our own failover
+                # (PX4's hold after our setpoints stopped) or when after_override says so;
+                # never out of a return or a landing, never re-arm what the pilot disarmed.
+                ours = pr.failover_mode_name is not None and pr.in_hold_mode(mode) and self._airborne()
+                if pr.in_failsafe_mode(mode) or not self._armed():
+                    why = "returning or landing" if pr.in_failsafe_mode(mode) else "disarmed after an override"
+                    self._set_phase(Phase.PILOT, f"vehicle {why} ({self._mode_name(self.heartbeat)}): not taking it; hands off")
+                    await self._hands_off(stop)
+                if not ours and not self._reengage_now:
+                    await self._after_override(stop)
+                    return False
+                self._reengage_now = False
                 log.info("vehicle armed and airborne in %s: taking it back", self._mode_name(self.heartbeat))
                 self._load_controller()  # no climb to hide the load behind
             if pr.needs_prestream:
                 # PX4 accepts OFFBOARD only after a setpoint stream (also when the pilot selects it);
                 # hold-here setpoints are harmless outside OFFBOARD
-                self._hold_here()
+                self._hold_here(track=True)
                 start = self.vehicle_time_s
                 self._set_phase(Phase.PRESTREAM, f"hold setpoints for {v.prestream_s:g} s")
-                await self._until(lambda: self._track_hold() or self.vehicle_time_s - start >= v.prestream_s, stop)
+                mode0 = self.heartbeat.custom_mode
+                await self._until(lambda: self.vehicle_time_s - start >= v.prestream_s or self.heartbeat.custom_mode != mode0, stop)
+                if v.engage == "auto" and self.heartbeat.custom_mode != mode0 and not self._in_control_mode():
+                    await self._after_override(stop)  # the pilot (or a GCS) changed the mode meanwhile
+                    return False
         if v.engage == "manual" and not (self._in_control_mode() and self._armed()):
             self._set_phase(Phase.WAIT_PILOT, f"engage: manual; waiting for the pilot to select {pr.control_mode_name} and arm")
-            await self._until(lambda: self._track_hold() or (self._in_control_mode() and self._armed()), stop)
+            await self._until(lambda: (self._in_control_mode() and self._armed()), stop)
         elif v.engage == "auto":
             self._set_phase(Phase.REQUEST_MODE, f"{pr.control_mode_name} ({pr.name})")
-            if not await self._confirmed(f"request {pr.control_mode_name}", M.MAV_CMD_DO_SET_MODE, pr.control_mode_params, self._in_control_mode, stop):
+            mode0 = self.heartbeat.custom_mode
+            changed = lambda: self.heartbeat.custom_mode != mode0  # noqa: E731
+            entered = await self._confirmed(f"request {pr.control_mode_name}", M.MAV_CMD_DO_SET_MODE, pr.control_mode_params,
+                                            lambda: self._in_control_mode() or changed(), stop)
+            if entered and not self._in_control_mode():
+                await self._after_override(stop)  # another mode was selected meanwhile: not ours to override
+                return False
+            if not entered:
                 self.setpoint = None
                 self._set_phase(Phase.REFUSED, f"vehicle would not enter {pr.control_mode_name}; hands off")
                 await self._hands_off(stop)
             if not self._armed():
                 self._set_phase(Phase.ARM)
-                if not await self._confirmed("arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1,), self._armed, stop,
-                                             attempts=max(v.command_retries, pr.arm_attempts)):
+                armed = await self._confirmed("arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1,),
+                                              lambda: self._armed() or not self._in_control_mode(), stop,
+                                              attempts=max(v.command_retries, pr.arm_attempts))
+                if armed and not self._in_control_mode():
+                    await self._after_override(stop)  # the pilot left the mode while we were arming
+                    return False
+                if not armed:
                     self.setpoint = None
                     self._set_phase(Phase.REFUSED, "vehicle would not arm; hands off")
                     await self._hands_off(stop)
@@ -536,12 +607,6 @@ class Daemon:
         # once it then does not compete with their first setpoints.
         self._load_controller()
         return await self._climb(stop)
-
-    def _track_hold(self) -> bool:
-        """While waiting to be given the vehicle, keep the hold setpoint on the vehicle (never a jump)."""
-        if self.position is not None and self.setpoint is not None and not self._in_control_mode():
-            self._hold_here()
-        return False
 
     async def _climb(self, stop: asyncio.Event) -> bool:
         v, pr = self.cfg.vehicle, self.profile
@@ -558,10 +623,16 @@ class Daemon:
                 await self._hands_off(stop)
         if self._in_control_mode():
             self._hold_here(-v.altitude_m)
-            reached = await self._until(
-                lambda: at_alt() or not self._in_control_mode() or self.vehicle_time_s - t_climb > v.climb_timeout_s, stop
+            await self._until(
+                lambda: at_alt() or not self._in_control_mode() or self.vehicle_time_s - t_climb > v.climb_timeout_s
+                or self._telemetry_stale(), stop
             )
-            if reached and self._in_control_mode() and not at_alt():
+            if self._telemetry_stale():
+                if await self._telemetry_lost(stop):
+                    return False  # start over from what the vehicle does now
+                await self._after_override(stop)
+                return False
+            if self._in_control_mode() and not at_alt():
                 log.warning("climb: altitude not reached in %g s (at %.2f m); going on anyway", v.climb_timeout_s, -self.position.down_m)
         if not self._in_control_mode():
             self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({self._mode_name(self.heartbeat)}) while climbing")
@@ -600,12 +671,17 @@ class Daemon:
             self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({mode}): not fighting the pilot, hands off")
             await self._hands_off(stop)
         if v.after_override == "wait_pilot":
-            self._hold_here()
+            self._hold_here(track=True)
             self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({mode}); flying again when the pilot selects it")
-            await self._until(lambda: self._track_hold() or (self._in_control_mode() and self._armed()), stop)
+            await self._until(lambda: (self._in_control_mode() and self._armed()), stop)
             return
+        if self.stats["reengagements"] >= v.reengage_max:
+            self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({mode}); re-engaged {v.reengage_max} times already: hands off")
+            await self._hands_off(stop)
         self._set_phase(Phase.PILOT, f"vehicle left {pr.control_mode_name} ({mode}); re-engaging in {v.reengage_delay_s:g} s (after_override: reengage)")
         await self._until(lambda: False, stop, v.reengage_delay_s)
+        self.stats["reengagements"] += 1
+        self._reengage_now = True
 
     async def _hands_off(self, stop: asyncio.Event) -> None:
         """Nothing more to command (refused, or the pilot has the vehicle): wait to be stopped."""
@@ -649,7 +725,8 @@ class Daemon:
         was = self.phase
         self._set_phase(Phase.STOPPING)
         pr = self.profile
-        if pr is None or self.position is None or was in (Phase.PILOT, Phase.REFUSED, Phase.TELEMETRY_LOST) or not self._in_control_mode():
+        if (pr is None or self._autopilot_changed or self.position is None
+                or was in (Phase.PILOT, Phase.REFUSED, Phase.TELEMETRY_LOST) or not self._in_control_mode()):
             return
         self._hold_here()
         self._send_setpoint()
@@ -796,13 +873,19 @@ class Daemon:
                 tg.create_task(self._status_loop(stop), name="status")
                 if self.notifier.enabled:
                     tg.create_task(self._notify_loop(stop), name="sd_notify")
+                failure: BaseException | None = None
                 try:
                     await self._engage(stop)
                 except _Stop:
                     pass
+                except Exception as exc:  # a bug must still leave the vehicle holding
+                    log.exception("engagement failed: holding the vehicle, then exiting 1")
+                    failure = exc
                 self.notifier.notify("STOPPING=1", "STATUS=stopping: handing the vehicle to hold")
                 await self._shutdown()
                 stop.set()
+                if failure is not None:
+                    raise failure
         finally:
             self.notifier.close()
             self.link.close()

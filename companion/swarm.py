@@ -80,15 +80,15 @@ class _Track:
 class _Gcs(asyncio.DatagramProtocol):
     """Listens to every vehicle's GCS stream; positions are put into the common frame.
 
-    ``offsets[sysid]`` is where that vehicle's local origin is in the common
-    frame (vehicles with their own EKF origins report in their own frames).
+    ``frames`` moves each vehicle's positions from its own local frame (its
+    own EKF origin and autopilot projection) into the common one.
     """
 
-    def __init__(self, t0: float, speedup: float, offsets: dict[int, tuple[float, float]] | None = None) -> None:
+    def __init__(self, t0: float, speedup: float, frames: "Frames | None" = None) -> None:
         self.t0, self.speedup = t0, speedup
         self.codec = Codec(255, 190)
         self.tracks: dict[int, _Track] = {}
-        self.offsets = offsets or {}
+        self.frames = frames
 
     def wall_emulated(self) -> float:
         """Wall time since start x speedup: only for time-outs."""
@@ -110,8 +110,8 @@ class _Gcs(asyncio.DatagramProtocol):
             if isinstance(m, Heartbeat):
                 tr.heartbeat = m
             elif isinstance(m, LocalPosition):
-                dn, de = self.offsets.get(m.sysid, (0.0, 0.0))
-                tr.raw.append((m.time_boot_ms / 1000.0, (m.north_m + dn, m.east_m + de, m.vn_m_s, m.ve_m_s, m.down_m)))
+                n, e = (m.north_m, m.east_m) if self.frames is None else self.frames.to_common(m.sysid, m.north_m, m.east_m)
+                tr.raw.append((m.time_boot_ms / 1000.0, (n, e, m.vn_m_s, m.ve_m_s, m.down_m)))
 
     def engaged(self, sysid: int, altitude_m: float) -> bool:
         tr = self.tracks.get(sysid)
@@ -156,9 +156,34 @@ def origin_of(sc: Scenario, v) -> GeoPoint:
     return sc.origin.offset(v.origin_offset.north_m, v.origin_offset.east_m)
 
 
-def frame_offsets(sc: Scenario) -> dict[int, tuple[float, float]]:
-    """Where each vehicle's local origin is in the common frame."""
-    return {v.sysid: sc.origin.ned_of(origin_of(sc, v)) for v in sc.vehicles}
+class Frames:
+    """Each vehicle's local frame against the scenario's common one.
+
+    An emulated vehicle's local frame is what its autopilot would make of GPS: its own
+    projection (``companion.geo.PROJECTIONS``, PX4's or ArduPilot's) about its own origin.
+    Positions go local -> latitude/longitude -> common (the generic projection about the
+    scenario's origin).  Velocities are taken as they are: the frames' north axes differ by
+    far less than 1e-3 rad over a team's extent.
+    """
+
+    def __init__(self, sc: Scenario, kinds: dict[int, str]) -> None:
+        self.origin = sc.origin
+        self.of = {v.sysid: (origin_of(sc, v), kinds[v.sysid]) for v in sc.vehicles}
+        self.trivial = all(o == sc.origin for o, _ in self.of.values())
+
+    def to_common(self, sysid: int, north_m: float, east_m: float) -> tuple[float, float]:
+        if self.trivial or sysid not in self.of:
+            return north_m, east_m
+        o, kind = self.of[sysid]
+        return self.origin.ned_of(o.offset(north_m, east_m, kind))
+
+    def to_local(self, sysid: int, north_m: float, east_m: float) -> tuple[float, float]:
+        if self.trivial:
+            return north_m, east_m
+        o, kind = self.of[sysid]
+        return o.ned_of(self.origin.offset(north_m, east_m), kind)
+
+
 def vehicle_faults(sc: Scenario, faults: LinkFaults, sysid: int) -> LinkFaults:
     """One vehicle's faults: its own random draws (the seed mixes scenario, faults and sysid)."""
     return dataclasses.replace(faults, seed=(sc.seed * 1000 + faults.seed) * 256 + sysid)
@@ -229,16 +254,15 @@ class Swarm:
         """
         sc, o = self.sc, self.opts
         kinds = autopilots_of(sc, o)
-        offsets = frame_offsets(sc)
+        frames = Frames(sc, kinds)
         out = []
         for idx, v in enumerate(sc.vehicles):
-            n, e = v.start.position(sc.mission.target)  # common frame
-            dn, de = offsets[v.sysid]
+            ln, le = frames.to_local(v.sysid, *v.start.position(sc.mission.target))
             org = origin_of(sc, v)
             port = offboard_port(v.sysid, o.base_port)
             out.append((v.sysid, f"sim-vehicle-{v.sysid}", [
                 sys.executable, "-m", "sim_vehicle", "--sysid", str(v.sysid), "--config", str(spath),
-                f"--start={n - dn!r},{e - de!r}", "--speedup", repr(o.speedup), "--seed", str(sc.seed * 1000 + idx),
+                f"--start={ln!r},{le!r}", "--speedup", repr(o.speedup), "--seed", str(sc.seed * 1000 + idx),
                 "--offboard", f"127.0.0.1:{port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
                 *(("--world", str(world)) if world is not None else ()),
                 "--autopilot", kinds[v.sysid], f"--origin={org.lat_deg!r},{org.lon_deg!r},{org.alt_m!r}",
@@ -370,7 +394,7 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
 
     async def main() -> tuple[float, float, _Gcs]:
         loop = asyncio.get_running_loop()
-        gcs = _Gcs(time.monotonic(), opts.speedup, frame_offsets(sc))
+        gcs = _Gcs(time.monotonic(), opts.speedup, Frames(sc, autopilots_of(sc, opts)))
         try:
             transport, _ = await loop.create_datagram_endpoint(lambda: gcs, local_addr=("127.0.0.1", sw.gcs_port))
         except OSError as exc:

@@ -26,11 +26,12 @@ def setpoint_times(tlog):
     return out
 
 
-def play_flight_controller(d, sysid: int, vport: int, autopilot: int, done, position=(0.0, 0.0),
+def play_flight_controller(d, sysid: int, vport: int, autopilot, done, position=(0.0, 0.0),
                            positions: bool = True, watch_after_s: float = 0.0, timeout_s: float = 30.0) -> list:
     """The test as the daemon's flight controller, on its vehicle port: a 1 Hz HEARTBEAT of
-    ``autopilot`` and, with ``positions``, 20 Hz LOCAL_POSITION_NED (everything a daemon could
-    want), until ``done()`` holds and then ``watch_after_s`` longer.  Returns all the daemon sent."""
+    ``autopilot`` (an id, or a callable giving the id now) and, with ``positions``, 20 Hz
+    LOCAL_POSITION_NED (everything a daemon could want), until ``done()`` holds and then
+    ``watch_after_s`` longer.  Returns all the daemon sent, as (monotonic time, message)."""
     fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     fc.bind(("127.0.0.1", 0))
     fc.settimeout(0.02)
@@ -40,13 +41,15 @@ def play_flight_controller(d, sysid: int, vport: int, autopilot: int, done, posi
         t0 = time.monotonic()
         while time.monotonic() - t0 < timeout_s:
             if k % 20 == 0:
-                fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, autopilot, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
+                ap = autopilot() if callable(autopilot) else autopilot
+                fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, ap, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
             if positions:
                 fc.sendto(me.local_position(k * 50, *position, 0.0, 0.0, 0.0, 0.0), ("127.0.0.1", vport))
             k += 1
             try:
                 while True:
-                    got.extend(rx.decode(fc.recv(65536)))
+                    data = fc.recv(65536)
+                    got.extend((time.monotonic(), m) for m in rx.decode(data))
             except socket.timeout:
                 pass
             if done_at is None and done():
@@ -57,6 +60,10 @@ def play_flight_controller(d, sysid: int, vport: int, autopilot: int, done, posi
         fc.close()
     assert done_at is not None, f"timed out playing the flight controller:\n{d.log()[-2000:]}"
     return got
+
+
+def commands_in(got, command=None) -> list:
+    return [m for _, m in got if isinstance(m, Command) and (command is None or m.command == command)]
 
 
 def test_guided_arm_retries_takeoff_encircle_then_loiter_override_stops_setpoints(procs, tmp_path):
@@ -147,10 +154,10 @@ def test_unknown_autopilot_gets_no_command_at_all(procs, tmp_path):
     got = play_flight_controller(d, 7, vport, M.MAV_AUTOPILOT_GENERIC, lambda: "-> refused" in d.log(), watch_after_s=3.0)
     assert "autopilot 0 has no profile" in d.log()
     assert d.stop() == 0
-    commands = [m for m in got if isinstance(m, Command)]
+    commands = commands_in(got)
     # Only REQUEST_MESSAGE(HEARTBEAT) may have gone out, and only before the first heartbeat was read.
     assert all(c.command == M.MAV_CMD_REQUEST_MESSAGE for c in commands), commands
-    assert not [m for m in got if isinstance(m, PositionTarget)]
+    assert not [m for _, m in got if isinstance(m, PositionTarget)]
     assert final_stats(d, "companion")["phase"] in ("refused", "stopping")
 
 
@@ -169,7 +176,7 @@ def test_missing_position_stream_is_noticed_and_asked_for_again(procs, tmp_path)
     assert "LOCAL_POSITION_NED never came; waiting for it, nothing engaged" in log
     assert log.count("no LOCAL_POSITION_NED 0.5 s after asking") == 3
     assert d.stop() == 0
-    commands = [m for m in got if isinstance(m, Command)]
+    commands = commands_in(got)
     asks = [c for c in commands if c.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
     assert len(asks) == 3 and all(c.params[:2] == (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 25_000) for c in asks)  # 40 Hz
     assert all(c.command == M.MAV_CMD_SET_MESSAGE_INTERVAL for c in commands)  # no mode, no arming
@@ -191,8 +198,86 @@ def test_missing_gps_origin_is_asked_for_a_bounded_number_of_times(procs, tmp_pa
     assert "the lat/lon target cannot be placed; nothing engaged" in d.log()
     assert "phase wait_position -> wait_origin" in d.log() and "-> prestream" not in d.log()
     assert d.stop() == 0
-    commands = [m for m in got if isinstance(m, Command)]
+    commands = commands_in(got)
     origin_asks = [c for c in commands if c.command == M.MAV_CMD_REQUEST_MESSAGE and c.params[0] == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN]
     assert len(origin_asks) == 3
     assert not [c for c in commands if c.command in (M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_COMPONENT_ARM_DISARM)]
-    assert not [m for m in got if isinstance(m, PositionTarget)]
+    assert not [m for _, m in got if isinstance(m, PositionTarget)]
+
+
+def test_a_heartbeat_that_changes_autopilot_stops_every_command(procs, tmp_path):
+    """PX4 at first (the daemon picks the PX4 profile and asks for OFFBOARD, which the stand-in never
+    grants), then the same component says ArduPilot: its modes can no longer be read with PX4's
+    numbers (PX4's OFFBOARD is ArduCopter's RTL), so the daemon must stop commanding at once."""
+    base = free_udp_ports(2)
+    vport, bus_port = base, base + 1
+    cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retry_interval_s=0.3, command_retries=50)
+    d = procs.spawn("companion-10", "-m", "companion", "--sysid", "10", "--config", str(cfg))
+    switched = []
+
+    def autopilot():
+        if not switched and "request OFFBOARD (attempt 2/" in d.log():
+            switched.append(time.monotonic())
+        return M.MAV_AUTOPILOT_ARDUPILOTMEGA if switched else M.MAV_AUTOPILOT_PX4
+
+    got = play_flight_controller(d, 10, vport, autopilot, lambda: "-> refused" in d.log(), watch_after_s=2.0)
+    assert "HEARTBEAT now says autopilot 3, not px4" in d.log()
+    assert d.stop() == 0
+    t_switch = switched[0]
+    late = [(t, m) for t, m in got if isinstance(m, (Command, PositionTarget)) and t > t_switch + 1.5]
+    assert not late, late[:3]  # within a heartbeat period of the change: nothing more
+    assert len(commands_in(got, M.MAV_CMD_DO_SET_MODE)) >= 2
+    assert final_stats(d, "companion")["stats"]["heartbeat_autopilot_changed"] >= 1
+
+
+def test_a_restarted_daemon_leaves_a_copter_the_pilot_flies(procs, tmp_path):
+    """ArduCopter airborne in LOITER (the pilot's mode; GUIDED targets never time out, so this is
+    never our own failover): a daemon starting now must not take it (hands_off), nor send any mode."""
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)
+    try:
+        v = procs.sim_vehicle(11, vport, "--autopilot", "ardupilot", "--start=2.0,0.0", gcs_port=gcs_port, speedup=2.0)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retry_interval_s=0.5)
+        d = procs.spawn("companion-11", "-m", "companion", "--sysid", "11", "--config", str(cfg))
+        wait_for(lambda: "phase climb -> encircle" in d.log(), 60, "the first daemon to fly", watch=(v, d))
+        d.popen.kill()
+        d.popen.wait()
+        gcs.send(gcs.codec.command_long(11, 1, M.MAV_CMD_DO_SET_MODE, 1, autopilots.COPTER_LOITER))  # the pilot takes it
+        wait_for(lambda: gcs.mode(11) == "LOITER", 10, "LOITER")
+        d2 = procs.spawn("companion-11-restarted", "-m", "companion", "--sysid", "11", "--config", str(cfg))
+        wait_for(lambda: "-> pilot" in d2.log(), 30, "the restarted daemon to leave the copter alone", watch=(v, d2))
+        n0 = len(gcs.get(11).positions)
+        wait_for(lambda: len(gcs.get(11).positions) >= n0 + 100, 10, "2 s more flight")
+        assert gcs.mode(11) == "LOITER" and gcs.armed(11)
+        assert d2.stop() == 0
+        assert v.stop() == 0
+    finally:
+        gcs.close()
+    assert "request GUIDED" not in d2.log()
+    modes = [m for _, _, m, _ in final_stats(v, "sim-vehicle")["mode_requests"]]
+    assert modes == [autopilots.COPTER_GUIDED, autopilots.COPTER_LOITER]  # the first daemon's, then the pilot's
+
+
+def test_pilot_leaving_guided_while_the_daemon_arms_stops_the_arming(procs, tmp_path):
+    """The emulated EKF refuses arming for 8 s; the pilot switches to LOITER meanwhile: the daemon
+    stops its arming attempts (it must not arm a vehicle in the pilot's mode) and hands off."""
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)
+    try:
+        v = procs.sim_vehicle(12, vport, "--autopilot", "ardupilot", gcs_port=gcs_port)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retry_interval_s=0.5)
+        d = procs.spawn("companion-12", "-m", "companion", "--sysid", "12", "--config", str(cfg))
+        wait_for(lambda: "arm (attempt 2/" in d.log(), 30, "the daemon to be retrying the arming", watch=(v, d))
+        gcs.send(gcs.codec.command_long(12, 1, M.MAV_CMD_DO_SET_MODE, 1, autopilots.COPTER_LOITER))
+        wait_for(lambda: "-> pilot" in d.log(), 10, "the daemon to yield", watch=(v, d))
+        n0 = len(gcs.get(12).positions)
+        wait_for(lambda: len(gcs.get(12).positions) >= n0 + 400, 15, "8 s more: past the EKF's arming delay")
+        assert not gcs.armed(12) and gcs.mode(12) == "LOITER"
+        assert d.stop() == 0
+        assert v.stop() == 0
+    finally:
+        gcs.close()
+    attempts = d.log().count("arm (attempt")
+    assert final_stats(v, "sim-vehicle")["stats"].get("cmd_400_4", 0) == attempts  # every attempt refused (FAILED)

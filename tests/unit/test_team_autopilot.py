@@ -168,3 +168,29 @@ def test_flat_earth_conversion_round_trip_and_error_scale():
     assert abs(n - 30.87) < 0.05 and abs(e - 20.94) < 0.05
     # across the antimeridian
     assert geo.to_ned(0.0, 179.9999, 0.0, -179.9999)[1] > 0
+
+
+def test_the_autopilots_own_projections():
+    from companion import autopilots, geo
+
+    lat0, lon0 = 47.397742, 8.545594
+    # ArduPilot: 1e-7 degree is LOCATION_SCALING_FACTOR metres; longitude at the mean latitude
+    n, e = geo.ardupilot_project(lat0, lon0, lat0 + 1e-7, lon0)
+    assert abs(n - 0.011131884502145034) < 1e-9 and e == 0.0  # float: lat0 + 1e-7 - lat0 is not exactly 1e-7
+    lat1 = lat0 + 0.01
+    n, e = geo.ardupilot_project(lat0, lon0, lat1, lon0 + 0.01)
+    assert abs(e - 0.01 * 1e7 * 0.011131884502145034 * math.cos(math.radians((lat0 + lat1) / 2))) < 1e-6
+    # PX4: azimuthal equidistant: the distance from the origin is the great-circle distance on
+    # PX4's sphere, and the direction is the initial bearing
+    lat, lon = 47.41, 8.52
+    n, e = geo.px4_project(lat0, lon0, lat, lon)
+    p1, p2, dl = math.radians(lat0), math.radians(lat), math.radians(lon - lon0)
+    hav = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+    assert abs(math.hypot(n, e) - 2 * geo.PX4_EARTH_RADIUS_M * math.asin(math.sqrt(hav))) < 1e-6
+    bearing = math.atan2(math.sin(dl) * math.cos(p2), math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl))
+    assert abs(math.atan2(e, n) - bearing) < 1e-12
+    # every projection inverts exactly; each profile names one
+    for proj in geo.PROJECTIONS.values():
+        for north, east in ((250.0, -75.0), (-3000.0, 1200.0)):
+            assert max(abs(a - b) for a, b in zip(proj.forward(lat0, lon0, *proj.inverse(lat0, lon0, north, east)), (north, east))) < 1e-6
+    assert {p.projection for p in autopilots.PROFILES.values()} == {"px4", "ardupilot"} <= set(geo.PROJECTIONS)
