@@ -10,7 +10,9 @@ stop too: the autopilot's own offboard-loss failover then holds the vehicle.
 
 Autopilot.  The HEARTBEAT's ``autopilot`` field picks a profile
 (``companion.autopilots``: PX4 OFFBOARD or ArduCopter GUIDED); every mode
-number sent comes from it.  An unknown autopilot gets no command at all.
+number sent comes from it.  An unknown autopilot gets no mode, arming or any other
+command (before its first HEARTBEAT is read, the daemon may ask for one with
+REQUEST_MESSAGE, which every autopilot understands and which carries no mode).
 
 Engagement, each step logged, each mode change confirmed from HEARTBEAT (never
 from the ACK alone), each command retried a bounded number of times:

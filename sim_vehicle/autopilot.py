@@ -86,8 +86,9 @@ class EmulatedAutopilot:
         self.events: Counter[str] = Counter()
         self.mode_log: list[tuple[float, str]] = []
         self.mode_requests: list[tuple[float, int, int, int]] = []  # (t_s, base_mode, custom_main, custom_sub) as received
-        # Fault injection: ACK a mode change but do not take it (a real autopilot can).
-        self.ignore_mode_changes = False
+        # Fault injection: ACK this many mode changes but do not take them (a real autopilot
+        # can); math.inf: never take one.
+        self.ignore_mode_changes: float = 0
 
     def mode_name(self, mode: int) -> str:
         raise NotImplementedError
@@ -120,7 +121,7 @@ class EmulatedAutopilot:
         mode, refusal = self._mode_for(t_s, int(custom_main), int(custom_sub))
         if mode is None:
             return refusal
-        if self.ignore_mode_changes:
+        if self.events["mode_change_acked_not_taken"] < self.ignore_mode_changes:
             self.events["mode_change_acked_not_taken"] += 1
             return M.MAV_RESULT_ACCEPTED
         self._enter(t_s, mode, position)

@@ -122,8 +122,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="the airframe's model file (a1, a0, b per axis), replacing the config's: e.g. a model the daemon does not know (mismatch)")
     p.add_argument("--wind", default=None, metavar="N,E[,GUST_STD]",
                    help="constant wind as accelerations NORTH_M_S2,EAST_M_S2, optionally Gauss-Markov gusts of GUST_STD_M_S2, replacing the config's")
-    p.add_argument("--ack-mode-not-taken", action="store_true",
-                   help="fault: ACK mode changes as accepted but do not take them (seen on real autopilots)")
+    p.add_argument("--ack-mode-not-taken", nargs="?", type=int, const=-1, default=0, metavar="N",
+                   help="fault: ACK mode changes as accepted but do not take them (seen on real autopilots); "
+                        "with N, only the first N (the N+1st is taken)")
     p.add_argument("--step-response", action="store_true", help="print the model's step response and exit")
     p.add_argument("--step-m", type=float, default=1.0)
     p.add_argument("--csv", type=Path, default=None, help="with --step-response: write t_s,axis,setpoint_m,position_m")
@@ -183,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
 
     server = SimVehicleServer(args.sysid, model, HorizontalState(north, east, 0.0, 0.0), Endpoints(offboard, gcs),
                               settings, args.speedup, args.seed, world=args.world, signing_key=key)
-    server.autopilot.ignore_mode_changes = args.ack_mode_not_taken
+    server.autopilot.ignore_mode_changes = math.inf if args.ack_mode_not_taken < 0 else args.ack_mode_not_taken
     asyncio.run(_serve(server))
     return 0
 

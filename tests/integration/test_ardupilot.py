@@ -129,6 +129,28 @@ def test_guided_acked_but_not_taken_bounded_retries_never_arms(procs, tmp_path):
     assert [(b, m, sub) for _, b, m, sub in vs["mode_requests"]] == [(1, autopilots.COPTER_GUIDED, 0)] * 3
 
 
+def test_guided_acked_but_not_taken_twice_is_retried_until_the_heartbeat_shows_it(procs, tmp_path):
+    base = free_udp_ports(3)
+    vport, gcs_port, bus_port = base, base + 1, base + 2
+    gcs = Peer(gcs_port)
+    try:
+        v = procs.sim_vehicle(13, vport, "--autopilot", "ardupilot", "--ack-mode-not-taken", "2", gcs_port=gcs_port, speedup=2.0)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retries=5, command_retry_interval_s=0.5)
+        d = procs.spawn("companion-13", "-m", "companion", "--sysid", "13", "--config", str(cfg))
+        wait_for(lambda: "phase request_mode -> arm" in d.log(), 30, "GUIDED to be confirmed", watch=(v, d))
+        log = d.log()
+        assert log.count("request GUIDED (attempt") == 3 and log.count("heartbeat does not show it yet (ACK: ACCEPTED)") == 2
+        assert "request GUIDED: confirmed by heartbeat" in log
+        wait_for(lambda: gcs.mode(13) == "GUIDED", 5, "the GCS to see GUIDED")
+        assert d.stop() == 0
+        assert v.stop() == 0
+    finally:
+        gcs.close()
+    vs = final_stats(v, "sim-vehicle")
+    assert vs["autopilot_events"]["mode_change_acked_not_taken"] == 2
+    assert [m for _, m in vs["mode_log"]][0] == "GUIDED"
+
+
 def test_configured_px4_but_vehicle_is_ardupilot_refuses_and_sends_no_command(procs, tmp_path):
     base = free_udp_ports(3)
     vport, gcs_port, bus_port = base, base + 1, base + 2

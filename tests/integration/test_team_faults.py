@@ -261,3 +261,16 @@ def test_telemetry_lost_stops_commanding_and_resumes_cleanly(procs, tmp_path, au
     inside = [m._timestamp for m in iter(lambda: mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED"), None)
               if gap[0] + 0.06 < m._timestamp < gap[1]]
     assert not inside, f"{len(inside)} setpoints sent while blind"
+    # and nothing stale when it returns: the first setpoint after the gap is where the vehicle is
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="common")
+    pos = None
+    while (m := mlog.recv_match(type=["LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"])) is not None:
+        if m._timestamp < gap[1] - 1e-3:
+            continue
+        if m.get_type() == "LOCAL_POSITION_NED":
+            pos = (m.x, m.y)
+        elif pos is not None:
+            assert math.dist(pos, (m.x, m.y)) <= 0.05, (pos, (m.x, m.y))
+            break
+    else:
+        raise AssertionError("no setpoint after the telemetry came back")

@@ -91,7 +91,7 @@ def test_no_disarm_in_the_air_unless_forced_and_acked_not_taken():
     ap.arm(0.0, True, False, landed=True)
     assert ap.arm(1.0, False, False, landed=False) == M.MAV_RESULT_DENIED and ap.armed
     assert ap.arm(1.0, False, True, landed=False) == M.MAV_RESULT_ACCEPTED and not ap.armed
-    ap.ignore_mode_changes = True
+    ap.ignore_mode_changes = math.inf
     assert ap.set_mode(0.0, 1, codec.PX4_MAIN_POSCTL, 0, Target3D(0, 0, 0)) == M.MAV_RESULT_ACCEPTED
     assert ap.custom_mode == LOITER
     assert ap.set_mode(0.0, 1, 42, 0, Target3D(0, 0, 0)) == M.MAV_RESULT_UNSUPPORTED
