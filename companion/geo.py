@@ -43,7 +43,8 @@ ARDUPILOT_LOCATION_SCALING_FACTOR = 0.011131884502145034  # metres per 1e-7 degr
 
 
 def _wrap_deg(d: float) -> float:
-    return (d + 180.0) % 360.0 - 180.0
+    """Into [-180, 180]; exact for what is already there."""
+    return d if -180.0 <= d <= 180.0 else (d + 180.0) % 360.0 - 180.0
 
 
 def radii_m(lat_deg: float) -> tuple[float, float]:

@@ -159,8 +159,10 @@ def origin_of(sc: Scenario, v) -> GeoPoint:
 class Frames:
     """Each vehicle's local frame against the scenario's common one.
 
-    An emulated vehicle's local frame is what its autopilot would make of GPS: its own
-    projection (``companion.geo.PROJECTIONS``, PX4's or ArduPilot's) about its own origin.
+    A lab scenario (no origin offsets, a local target) has one shared frame, taken as
+    the truth.  Otherwise (GPS vehicles) an emulated vehicle's local frame is what its
+    autopilot makes of GPS: its own projection (``companion.geo.PROJECTIONS``, PX4's or
+    ArduPilot's) about its own origin, and the judge works in true metres.
     Positions go local -> latitude/longitude -> common (the generic projection about the
     scenario's origin).  Velocities are taken as they are: the frames' north axes differ by
     far less than 1e-3 rad over a team's extent.
@@ -169,7 +171,9 @@ class Frames:
     def __init__(self, sc: Scenario, kinds: dict[int, str]) -> None:
         self.origin = sc.origin
         self.of = {v.sysid: (origin_of(sc, v), kinds[v.sysid]) for v in sc.vehicles}
-        self.trivial = all(o == sc.origin for o, _ in self.of.values())
+        # A lab team (one shared frame, a local target): the local frames are the truth.
+        self.trivial = not sc.mission.target.geodetic and all(
+            (v.origin_offset.north_m, v.origin_offset.east_m) == (0.0, 0.0) for v in sc.vehicles)
 
     def to_common(self, sysid: int, north_m: float, east_m: float) -> tuple[float, float]:
         if self.trivial or sysid not in self.of:
