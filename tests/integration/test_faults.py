@@ -74,3 +74,28 @@ def test_offboard_link_loses_and_delays_both_ways_while_the_gcs_link_stays_clean
     assert st["stats"].get("heartbeats_in", 0) + commands == up["delivered"]
     assert abs(1 - st["stats"].get("heartbeats_in", 0) / n_hb - LOSS_UP / 100) < 0.15
     assert down["dropped_loss"] > 0 and down["delayed"] == down["submitted"] - down["dropped_loss"]
+
+
+def test_offboard_link_duplicates_and_reorders_while_the_gcs_link_stays_clean(procs):
+    """Duplication and reordering, for real: positions arrive twice and out of order on the
+    impaired offboard link, exactly once and in order on the clean GCS link."""
+    base = free_udp_ports(2)
+    offboard, gcs = Peer(base), Peer(base + 1)
+    try:
+        v = procs.sim_vehicle(SYSID, base, "--downlink-faults", "duplicate_pct=20,reorder_pct=20,seed=3", gcs_port=base + 1)
+        wait_for(lambda: len(arrivals(offboard)) >= 500, 30, "500 positions on the offboard link", watch=(v,))
+        with offboard._lock:
+            got = [p.time_boot_ms for p in offboard.seen[SYSID].positions]
+        with gcs._lock:
+            clean = [p.time_boot_ms for p in gcs.seen[SYSID].positions]
+        assert v.stop() == 0
+    finally:
+        offboard.close()
+        gcs.close()
+    duplicates = len(got) - len(set(got))
+    inversions = sum(1 for a, b in zip(got, got[1:]) if b < a)
+    # 20 % each over >= 500 positions: ~100 of either; far from 0 with any seed
+    assert duplicates >= 40 and inversions >= 40, (duplicates, inversions)
+    assert len(clean) == len(set(clean)) and clean == sorted(clean)
+    counters = final_stats(v)["faults"]["downlink"]
+    assert counters["duplicated"] >= duplicates and counters["held_for_reorder"] >= 40, counters
