@@ -98,7 +98,8 @@ def lost_at(log: str, sysid: int) -> float:
     return float(m.group(1))
 
 
-def test_team_survives_a_killed_daemon_its_restart_a_killed_vehicle_and_a_newcomer(procs, tmp_path):
+def flying_team(procs, tmp_path) -> tuple["Team", Peer]:
+    """Three vehicle + daemon pairs (Case 2 starts), engaged and spread to 2pi/3."""
     base = free_udp_ports(10)
     gcs = Peer(base + 8)
     team = Team(procs, tmp_path, gcs, base, bus_port=base + 9)
@@ -110,8 +111,16 @@ def test_team_survives_a_killed_daemon_its_restart_a_killed_vehicle_and_a_newcom
         team.alive = {"sim-vehicle-1", "sim-vehicle-2", "sim-vehicle-3", "companion-1", "companion-2", "companion-3"}
         wait_for(lambda: all(team.engaged(s) for s in (1, 2, 3)), 60, "three vehicles engaged", watch=tuple(procs.all))
         team.wait_spread((1, 2, 3), 60, "the team of 3 spread to 2pi/3", clock=1)
+    except BaseException:
+        gcs.close()
+        raise
+    return team, gcs
 
-        # 1. Daemon 2 dies (SIGKILL): its vehicle fails over to hold; 1 and 3 re-spread to pi.
+
+def test_a_killed_daemon_its_team_respreads_and_its_restart_rejoins_without_a_jump(procs, tmp_path):
+    team, gcs = flying_team(procs, tmp_path)
+    try:
+        # Daemon 2 dies (SIGKILL): its vehicle fails over to hold; 1 and 3 re-spread to pi.
         team.daemons[2].popen.send_signal(signal.SIGKILL)
         team.daemons[2].popen.wait()
         team.alive.discard("companion-2")
@@ -121,8 +130,8 @@ def test_team_survives_a_killed_daemon_its_restart_a_killed_vehicle_and_a_newcom
         t_spread = team.wait_spread((1, 3), 30, "1 and 3 to re-spread to pi", clock=1)
         assert t_spread - t_lost <= 30.0, (t_lost, t_spread)
 
-        # 2. Daemon 2 restarts: it re-attaches to its airborne vehicle (no arming, no climb from the ground),
-        #    rejoins, and the three re-spread.
+        # Daemon 2 restarts: it re-attaches to its airborne vehicle (no arming, no climb from the
+        # ground), rejoins, and the three re-spread.
         team.add_daemon(2, name="companion-2-restarted")
         team.alive.add("companion-2-restarted")
         d2 = team.daemons[2]
@@ -130,11 +139,25 @@ def test_team_survives_a_killed_daemon_its_restart_a_killed_vehicle_and_a_newcom
         log2 = d2.log()
         assert "vehicle armed and airborne in AUTO.LOITER: taking it back" in log2
         assert "arm (attempt" not in log2
-        t_join = float(re.search(r"teammate 2 joined at t ([0-9.]+) s", team.daemons[1].log()[team.daemons[1].log().index("teammate 2 lost"):]).group(1))
+        after_loss = team.daemons[1].log()[team.daemons[1].log().index("teammate 2 lost"):]
+        t_join = float(re.search(r"teammate 2 joined at t ([0-9.]+) s", after_loss).group(1))
         t_spread = team.wait_spread((1, 2, 3), 30, "the three to re-spread after the restart", clock=1)
         assert t_spread - t_join <= 30.0
+        for s in (1, 2, 3):
+            assert team.daemons[s].stop() == 0
+    finally:
+        gcs.close()
+    # The restarted daemon's first 10 s of setpoints (hold, then the controller): no jump from where
+    # the vehicle was, and at most max_setpoint_speed_m_s x 0.1 s (0.2 m) from one to the next.
+    jumps = setpoint_steps(tmp_path / "companion-2-restarted.tlog", count=200)
+    assert jumps["first_offset_m"] <= 0.05 and jumps["max_step_m"] <= 0.2 + 1e-3, jumps
+    assert final_stats(team.daemons[2], "companion")["stats"]["setpoint_slew_limited"] > 0  # the guard did act
 
-        # 3. Vehicle 3 dies outright: its daemon loses telemetry and stops; 1 and 2 re-spread.
+
+def test_a_killed_vehicle_its_team_respreads_and_a_newcomer_is_absorbed(procs, tmp_path):
+    team, gcs = flying_team(procs, tmp_path)
+    try:
+        # Vehicle 3 dies outright: its daemon loses telemetry and stops; 1 and 2 re-spread.
         team.vehicles[3].popen.send_signal(signal.SIGKILL)
         team.vehicles[3].popen.wait()
         team.alive.discard("sim-vehicle-3")
@@ -144,13 +167,12 @@ def test_team_survives_a_killed_daemon_its_restart_a_killed_vehicle_and_a_newcom
         t_spread = team.wait_spread((1, 2), 30, "1 and 2 to re-spread to pi", clock=1)
         assert t_spread - t_lost <= 30.0
 
-        # 4. A new vehicle 4 joins mid-run (from the ground, its own clock): absorbed, 2pi/3 again.
+        # A new vehicle 4 joins mid-run (from the ground, its own clock): absorbed, 2pi/3 again.
         team.add_vehicle(4, 90, world=False)
         team.add_daemon(4)
         team.alive |= {"sim-vehicle-4", "companion-4"}
         wait_for(lambda: team.engaged(4), 60, "vehicle 4 engaged", watch=(team.vehicles[4], team.daemons[4]))
         team.wait_spread((1, 2, 4), 40, "1, 2 and 4 spread to 2pi/3", clock=1)
-
         for s in (1, 2, 4):
             assert team.daemons[s].stop() == 0
         assert team.daemons[3].stop() == 0  # still alive, not commanding
@@ -158,11 +180,6 @@ def test_team_survives_a_killed_daemon_its_restart_a_killed_vehicle_and_a_newcom
         gcs.close()
     st3 = final_stats(team.daemons[3], "companion")
     assert st3["stats"]["telemetry_lost"] == 1 and st3["phase"] in ("telemetry_lost", "stopping")
-    # The restarted daemon's first 10 s of setpoints (hold, then the controller): no jump from where
-    # the vehicle was, and at most max_setpoint_speed_m_s x 0.1 s (0.2 m) from one to the next.
-    jumps = setpoint_steps(tmp_path / "companion-2-restarted.tlog", count=200)
-    assert jumps["first_offset_m"] <= 0.05 and jumps["max_step_m"] <= 0.2 + 1e-3, jumps
-    assert final_stats(team.daemons[2], "companion")["stats"]["setpoint_slew_limited"] > 0  # the guard did act
 
 
 @pytest.mark.parametrize("policy", ["reengage", "wait_pilot"])
