@@ -51,8 +51,9 @@ class Profile:
     needs_prestream: bool
     # ArduCopter: GUIDED, arm, then MAV_CMD_NAV_TAKEOFF; position targets move it only once airborne.
     takeoff_command: bool
-    # Arming is refused for tens of seconds after an ArduPilot boot ("Need Position Estimate").
-    arm_attempts: int
+    # At least this many arming attempts (vehicle.command_retries if that is more): arming is
+    # refused for tens of seconds after an ArduPilot boot ("Need Position Estimate").
+    min_arm_attempts: int
     # A failover when setpoints stop (PX4's COM_OBL_RC_ACT hold); ArduPilot never times out a position target.
     failover_mode_name: str | None
     # How the autopilot turns GPS into its local frame (companion.geo.PROJECTIONS): a lat/lon
@@ -112,7 +113,7 @@ PX4 = Px4Profile(
     control_mode_params=(_CUSTOM, codec.PX4_MAIN_OFFBOARD, 0),
     hold_mode_params=(_CUSTOM, codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER),
     type_mask=codec.TYPE_MASK_POSITION,
-    needs_prestream=True, takeoff_command=False, arm_attempts=5, failover_mode_name="AUTO.LOITER", projection="px4",
+    needs_prestream=True, takeoff_command=False, min_arm_attempts=1, failover_mode_name="AUTO.LOITER", projection="px4",
 )
 
 ARDUCOPTER = ArduCopterProfile(
@@ -121,7 +122,7 @@ ARDUCOPTER = ArduCopterProfile(
     control_mode_params=(_CUSTOM, COPTER_GUIDED, 0),
     hold_mode_params=(_CUSTOM, COPTER_LOITER, 0),
     type_mask=codec.TYPE_MASK_POSITION | codec.FORCE_SETPOINT,  # 0x0FF8, as ArduCopter SITL accepts
-    needs_prestream=False, takeoff_command=True, arm_attempts=60, failover_mode_name=None, projection="ardupilot",
+    needs_prestream=False, takeoff_command=True, min_arm_attempts=60, failover_mode_name=None, projection="ardupilot",
 )
 
 PROFILES = {p.autopilot_id: p for p in (PX4, ARDUCOPTER)}

@@ -498,17 +498,18 @@ class Daemon:
         """A geodetic target: ask for GPS_GLOBAL_ORIGIN until it comes; the target is then known locally."""
         v = self.cfg.vehicle
         self._set_phase(Phase.WAIT_ORIGIN, "the target is given as latitude/longitude")
+        self._place_target()  # an origin heard before the profile was known; later ones: _on_origin
         for attempt in range(1, v.command_retries + 1):
+            if self._target_placed:
+                return
             log.info("asking for GPS_GLOBAL_ORIGIN (attempt %d/%d)", attempt, v.command_retries)
             self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-            if await self._until(lambda: self.origin is not None, stop, v.command_retry_interval_s):
-                self._place_target()
+            if await self._until(lambda: self._target_placed, stop, v.command_retry_interval_s):
                 return
             self.stats["origin_missing"] += 1
         log.error("no GPS_GLOBAL_ORIGIN after %d requests: the lat/lon target cannot be placed; "
                   "nothing engaged, listening for one", v.command_retries)
-        await self._until(lambda: self.origin is not None, stop)
-        self._place_target()
+        await self._until(lambda: self._target_placed, stop)
 
     def _on_origin(self, o: GpsOrigin) -> None:
         if o.sysid != self.sysid or self.origin == o:
@@ -597,7 +598,7 @@ class Daemon:
                 self._set_phase(Phase.ARM)
                 armed = await self._confirmed("arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1,),
                                               lambda: self._armed() or not self._in_control_mode(), stop,
-                                              attempts=max(v.command_retries, pr.arm_attempts))
+                                              attempts=max(v.command_retries, pr.min_arm_attempts))
                 if armed and not self._in_control_mode():
                     await self._after_override(stop)  # the pilot left the mode while we were arming
                     return False

@@ -44,7 +44,6 @@ from companion.config import TeamBusSettings, companion_yaml, offboard_port
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults
 from companion.scenario import Scenario
-from companion.link import codec
 from companion.link.codec import Codec, Heartbeat, LocalPosition
 
 log = logging.getLogger(__name__)

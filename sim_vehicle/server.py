@@ -36,7 +36,7 @@ import numpy as np
 from companion.control.model import HorizontalState, VehicleModel
 from companion.geo import GeoPoint
 from companion.link import codec
-from companion.link.codec import M, Codec, Command, Heartbeat, Other, PositionTarget
+from companion.link.codec import M, Codec, Command, Heartbeat, PositionTarget
 from companion.link.impair import Impairer, VehicleLinkFaults
 from sim_vehicle.autopilot import ArduCopterRules, OffboardRules, Target3D, make_autopilot
 from sim_vehicle.dynamics import AltitudeModel, Disturbance, EmulatedVehicle

@@ -85,6 +85,22 @@ class Link:
         raise NotImplementedError
 
     def send(self, data: bytes) -> bool:
+        if not self.connected:
+            self.tx_dropped_no_peer += 1
+            return False
+        try:
+            n = self._write(data)
+        except (OSError, RuntimeError):  # BlockingIOError: UART buffer full; RuntimeError: a closing TCP transport
+            self.tx_errors += 1
+            return False
+        self.tx_bytes += n
+        if n < len(data):
+            self.tx_errors += 1  # partly written: the frame is cut (a newer setpoint follows)
+            return False
+        return True
+
+    def _write(self, data: bytes) -> int:
+        """Hand ``data`` to the OS; the number of bytes taken."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -92,7 +108,8 @@ class Link:
 
     @property
     def connected(self) -> bool:
-        return True
+        """Whether ``send`` has somewhere to send to."""
+        raise NotImplementedError
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
@@ -162,21 +179,13 @@ class UdpLink(Link):
             self.peer = addr
         self.on_data(data, False)
 
-    def send(self, data: bytes) -> bool:
-        if self._transport is None or self.peer is None:
-            self.tx_dropped_no_peer += 1
-            return False
-        try:
-            self._transport.sendto(data, self.peer)
-        except OSError:
-            self.tx_errors += 1
-            return False
-        self.tx_bytes += len(data)
-        return True
+    def _write(self, data: bytes) -> int:
+        self._transport.sendto(data, self.peer)
+        return len(data)
 
     @property
     def connected(self) -> bool:
-        return self.peer is not None
+        return self._transport is not None and self.peer is not None
 
     def close(self) -> None:
         if self._transport is not None:
@@ -217,17 +226,9 @@ class TcpLink(Link):
                 writer.close()
             await asyncio.sleep(1.0)
 
-    def send(self, data: bytes) -> bool:
-        if self._writer is None:
-            self.tx_dropped_no_peer += 1
-            return False
-        try:
-            self._writer.write(data)
-        except (OSError, RuntimeError):
-            self.tx_errors += 1
-            return False
-        self.tx_bytes += len(data)
-        return True
+    def _write(self, data: bytes) -> int:
+        self._writer.write(data)
+        return len(data)
 
     @property
     def connected(self) -> bool:
@@ -277,20 +278,12 @@ class SerialLink(Link):
             self.rx_bytes += len(data)
             self.on_data(data, True)
 
-    def send(self, data: bytes) -> bool:
-        if self._fd is None:
-            self.tx_dropped_no_peer += 1
-            return False
-        try:
-            n = os.write(self._fd, data)
-        except OSError:  # BlockingIOError included: UART buffer full
-            self.tx_errors += 1
-            return False
-        self.tx_bytes += n
-        if n < len(data):
-            self.tx_errors += 1  # partly written: the frame is cut (a newer setpoint follows)
-            return False
-        return True
+    def _write(self, data: bytes) -> int:
+        return os.write(self._fd, data)
+
+    @property
+    def connected(self) -> bool:
+        return self._fd is not None
 
     def close(self) -> None:
         if self._fd is not None:

@@ -75,7 +75,7 @@ class Team:
     def wait_spread(self, sysids, within_s: float, what: str, clock: int) -> float:
         """Wait until spread (stable for 2 s of vehicle time); returns when it was first reached, on ``clock``'s vehicle."""
         t_first = None
-        live = list(self.vehicles.values()) + [d for d in self.daemons.values()]
+        live = [*self.vehicles.values(), *self.daemons.values()]
 
         def stable():
             nonlocal t_first
@@ -86,10 +86,15 @@ class Team:
                 t_first = self.t_s(clock)
             return self.t_s(clock) - t_first >= 2.0
 
-        wait_for(stable, within_s / SPEEDUP + 20, what, watch=tuple(p for p in live if p.popen.poll() is None and p.name in self.alive))
+        # every process still running must stay up (the ones killed on purpose have exited already)
+        wait_for(stable, within_s / SPEEDUP + 20, what, watch=tuple(p for p in live if p.popen.poll() is None))
         return t_first
 
-    alive: set = set()
+    @staticmethod
+    def kill(proc) -> None:
+        """SIGKILL, as a crash or a power loss would."""
+        proc.popen.send_signal(signal.SIGKILL)
+        proc.popen.wait()
 
 
 def lost_at(log: str, sysid: int) -> float:
@@ -108,7 +113,6 @@ def flying_team(procs, tmp_path) -> tuple["Team", Peer]:
             team.add_vehicle(sysid, angle)
         for sysid in (1, 2, 3):
             team.add_daemon(sysid)
-        team.alive = {"sim-vehicle-1", "sim-vehicle-2", "sim-vehicle-3", "companion-1", "companion-2", "companion-3"}
         wait_for(lambda: all(team.engaged(s) for s in (1, 2, 3)), 60, "three vehicles engaged", watch=tuple(procs.all))
         team.wait_spread((1, 2, 3), 60, "the team of 3 spread to 2pi/3", clock=1)
     except BaseException:
@@ -121,9 +125,7 @@ def test_a_killed_daemon_its_team_respreads_and_its_restart_rejoins_without_a_ju
     team, gcs = flying_team(procs, tmp_path)
     try:
         # Daemon 2 dies (SIGKILL): its vehicle fails over to hold; 1 and 3 re-spread to pi.
-        team.daemons[2].popen.send_signal(signal.SIGKILL)
-        team.daemons[2].popen.wait()
-        team.alive.discard("companion-2")
+        team.kill(team.daemons[2])
         wait_for(lambda: "teammate 2 lost" in team.daemons[1].log(), 10, "daemon 1 to notice")
         t_lost = lost_at(team.daemons[1].log(), 2)
         wait_for(lambda: gcs.mode(2) == "AUTO.LOITER", 10, "vehicle 2 to fail over to hold")
@@ -133,7 +135,6 @@ def test_a_killed_daemon_its_team_respreads_and_its_restart_rejoins_without_a_ju
         # Daemon 2 restarts: it re-attaches to its airborne vehicle (no arming, no climb from the
         # ground), rejoins, and the three re-spread.
         team.add_daemon(2, name="companion-2-restarted")
-        team.alive.add("companion-2-restarted")
         d2 = team.daemons[2]
         wait_for(lambda: "phase climb -> encircle" in d2.log(), 30, "the restarted daemon to fly", watch=(d2,))
         log2 = d2.log()
@@ -158,9 +159,7 @@ def test_a_killed_vehicle_its_team_respreads_and_a_newcomer_is_absorbed(procs, t
     team, gcs = flying_team(procs, tmp_path)
     try:
         # Vehicle 3 dies outright: its daemon loses telemetry and stops; 1 and 2 re-spread.
-        team.vehicles[3].popen.send_signal(signal.SIGKILL)
-        team.vehicles[3].popen.wait()
-        team.alive.discard("sim-vehicle-3")
+        team.kill(team.vehicles[3])
         wait_for(lambda: "-> telemetry_lost" in team.daemons[3].log(), 10, "daemon 3 to notice its vehicle is gone")
         wait_for(lambda: "teammate 3 lost" in team.daemons[1].log(), 10, "daemon 1 to lose 3")
         t_lost = lost_at(team.daemons[1].log(), 3)
@@ -170,7 +169,6 @@ def test_a_killed_vehicle_its_team_respreads_and_a_newcomer_is_absorbed(procs, t
         # A new vehicle 4 joins mid-run (from the ground, its own clock): absorbed, 2pi/3 again.
         team.add_vehicle(4, 90, world=False)
         team.add_daemon(4)
-        team.alive |= {"sim-vehicle-4", "companion-4"}
         wait_for(lambda: team.engaged(4), 60, "vehicle 4 engaged", watch=(team.vehicles[4], team.daemons[4]))
         team.wait_spread((1, 2, 4), 40, "1, 2 and 4 spread to 2pi/3", clock=1)
         for s in (1, 2, 4):
