@@ -68,6 +68,9 @@ IGNORE_VELOCITY = IGNORE_VX | IGNORE_VY | IGNORE_VZ
 IGNORE_ACCEL = IGNORE_AX | IGNORE_AY | IGNORE_AZ
 TYPE_MASK_POSITION = IGNORE_VELOCITY | IGNORE_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE  # 0x0DF8
 TYPE_MASK_POSITION_VELOCITY = IGNORE_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE  # 0x0DC0
+# Position + velocity + acceleration (yaw and yaw rate ignored): both PX4 and ArduCopter use the
+# velocity and acceleration as feed-forward to their own position loops.
+TYPE_MASK_POSITION_VELOCITY_ACCEL = IGNORE_YAW | IGNORE_YAW_RATE  # 0x0C00
 MAV_FRAME_LOCAL_NED = M.MAV_FRAME_LOCAL_NED  # 1
 
 # Autopilots, from HEARTBEAT.autopilot.
@@ -150,6 +153,9 @@ class PositionTarget:
     vn_m_s: float
     ve_m_s: float
     vd_m_s: float
+    an_m_s2: float = 0.0
+    ae_m_s2: float = 0.0
+    ad_m_s2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -206,6 +212,32 @@ class StatusText:
 
 
 @dataclass(frozen=True)
+class GlobalPosition:
+    """GLOBAL_POSITION_INT: the autopilot's own (EKF) geodetic position estimate."""
+
+    sysid: int
+    time_boot_ms: int
+    lat_deg: float
+    lon_deg: float
+    relative_alt_m: float  # above home
+    vn_m_s: float
+    ve_m_s: float
+
+
+@dataclass(frozen=True)
+class TrueState:
+    """A simulator's ground truth, not the estimate: SIMSTATE (ArduPilot SITL; ardupilotmega dialect,
+    no timestamp: ``time_usec`` is None) or HIL_STATE_QUATERNION (PX4 SIH's display link)."""
+
+    sysid: int
+    time_usec: int | None
+    lat_deg: float
+    lon_deg: float
+    vn_m_s: float | None = None
+    ve_m_s: float | None = None
+
+
+@dataclass(frozen=True)
 class Other:
     """Any other well-formed message: kept for logging, not interpreted."""
 
@@ -243,13 +275,21 @@ class Codec:
     """One link's MAVLink 2 encoder/decoder (sequence numbers and parser state are per link)."""
 
     def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time, dialect: str = "common") -> None:
         self.sysid, self.compid = sysid, compid
+        # ``dialect="ardupilotmega"`` (a superset of common) only for lab tools that read ArduPilot's
+        # own messages (SIMSTATE); the daemon speaks common.
+        if dialect == "common":
+            d = mavlink
+        elif dialect == "ardupilotmega":
+            from pymavlink.dialects.v20 import ardupilotmega as d
+        else:
+            raise ValueError(f"unknown dialect {dialect!r}")
         # One pymavlink object parses (never given the key: we check signatures ourselves),
         # another packs (sequence numbers, outgoing signatures).
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav = d.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
-        self._tx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._tx = d.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         if signing_key is not None and len(signing_key) != SIGNING_KEY_BYTES:
             raise ValueError(f"a MAVLink 2 signing key has {SIGNING_KEY_BYTES} bytes, got {len(signing_key)}")
         if not 0 <= link_id <= 255:
@@ -341,8 +381,14 @@ class Codec:
             if name == "SET_POSITION_TARGET_LOCAL_NED":
                 return PositionTarget(
                     src, m.target_system, m.time_boot_ms, m.coordinate_frame, m.type_mask,
-                    m.x, m.y, m.z, m.vx, m.vy, m.vz,
+                    m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz,
                 )
+            if name == "GLOBAL_POSITION_INT":
+                return GlobalPosition(src, m.time_boot_ms, m.lat / 1e7, m.lon / 1e7, m.relative_alt / 1000.0, m.vx / 100.0, m.vy / 100.0)
+            if name == "HIL_STATE_QUATERNION":
+                return TrueState(src, m.time_usec, m.lat / 1e7, m.lon / 1e7, m.vx / 100.0, m.vy / 100.0)
+            if name == "SIMSTATE":
+                return TrueState(src, None, m.lat / 1e7, m.lng / 1e7)
             if name == "COMMAND_LONG":
                 return Command(
                     src, comp, m.target_system, m.target_component, m.command,
@@ -415,11 +461,12 @@ class Codec:
         north_m: float, east_m: float, down_m: float,
         vn_m_s: float = 0.0, ve_m_s: float = 0.0, vd_m_s: float = 0.0,
         type_mask: int = TYPE_MASK_POSITION,
+        an_m_s2: float = 0.0, ae_m_s2: float = 0.0, ad_m_s2: float = 0.0,
     ) -> bytes:
         return self._pack(
             self.mav.set_position_target_local_ned_encode(
                 time_boot_ms & 0xFFFFFFFF, target_system, target_component, MAV_FRAME_LOCAL_NED, type_mask,
-                north_m, east_m, down_m, vn_m_s, ve_m_s, vd_m_s, 0.0, 0.0, 0.0, 0.0, 0.0,
+                north_m, east_m, down_m, vn_m_s, ve_m_s, vd_m_s, an_m_s2, ae_m_s2, ad_m_s2, 0.0, 0.0,
             )
         )
 
