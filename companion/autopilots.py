@@ -17,7 +17,8 @@ arm                    ARM_DISARM(1), a few retries     ARM_DISARM(1), retried f
                                                         of seconds while the EKF settles
 take off               position setpoints at altitude   MAV_CMD_NAV_TAKEOFF(alt), no
                                                         setpoints until it is up
-setpoint type_mask     0x0DF8 (position)                0x0FF8 (position)
+setpoint type_mask     0x0DF8 (position interface)      0x0FF8 (position interface)
+                       0x0C00 (trajectory: pos+vel+acc)  0x0C00 (trajectory: pos+vel+acc)
 hold on stop           AUTO.LOITER                      LOITER (5)
 setpoints stop         failover after COM_OF_LOSS_T     hovers at the last target
 pilot took over        any mode other than OFFBOARD     any mode other than GUIDED
@@ -59,6 +60,10 @@ class Profile:
     # How the autopilot turns GPS into its local frame (companion.geo.PROJECTIONS): a lat/lon
     # target must be placed with the same formula.
     projection: str
+    # vehicle.interface "auto": what this autopilot is sent.  Both PX4 and ArduCopter track
+    # position + velocity + acceleration with their own cascaded loops (feed-forward), which
+    # no identified second-order model of a position step describes: "trajectory".
+    default_interface: str = "trajectory"
 
     def in_control_mode(self, custom_mode: int) -> bool:
         raise NotImplementedError

@@ -40,6 +40,7 @@ from companion.control.settings import (
     MpcWeights,
     SolverSettings,
     Target,
+    TrajectorySettings,
 )
 from companion.geo import GeoPoint
 from companion.link.impair import Blackout, LinkFaults, TeamBusFaults
@@ -81,6 +82,12 @@ RANGE_RULES: dict[tuple[type, str], _Rule] = {
     (DisturbanceObserverSettings, "time_constant_s"): POSITIVE,
     (DisturbanceObserverSettings, "max_m_s2"): NONNEG,
     (DisturbanceObserverSettings, "max_gap_s"): POSITIVE,
+    (TrajectorySettings, "offset_time_constant_s"): POSITIVE,
+    (TrajectorySettings, "fixed_offset_time_constant_s"): POSITIVE,
+    (TrajectorySettings, "max_offset_m"): NONNEG,
+    (TrajectorySettings, "reset_error_m"): POSITIVE,
+    (TrajectorySettings, "lead_s"): (0.0, True, 1.0, True),
+    (TrajectorySettings, "max_gap_s"): POSITIVE,
     (Mission, "radius_m"): POSITIVE,
     (Target, "lat_deg"): (-90.0, True, 90.0, True),
     (Target, "lon_deg"): (-180.0, True, 180.0, True),
@@ -355,6 +362,12 @@ class VehicleLinkSettings:
     # HEARTBEAT says otherwise, the daemon refuses (a wrong mode number can mean RTL).
     autopilot: Literal["detect", "px4", "ardupilot"] = "detect"
     engage: Literal["auto", "manual"] = "auto"  # manual: wait for the pilot to select OFFBOARD/GUIDED and arm
+    # What the setpoints are (README, "Setpoint interfaces"): "position", the paper's path (a
+    # position setpoint from feedback linearization through the identified model: a Qball-like
+    # position loop); "trajectory", the MPC's planned reference as position + velocity +
+    # acceleration, tracked by the autopilot's own cascaded loops (PX4, ArduCopter); "auto",
+    # the autopilot profile's choice (trajectory for both PX4 and ArduCopter).
+    interface: Literal["auto", "position", "trajectory"] = "auto"
     # After the vehicle left the control mode while we could see it (the pilot or a GCS took over):
     # hands_off: send nothing more until restarted; wait_pilot: stream harmless hold-here setpoints
     # and fly again when the pilot selects the control mode; reengage: request it again after

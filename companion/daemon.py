@@ -148,6 +148,9 @@ class Daemon:
         self.vehicle_time_s: float | None = None
         self.vehicle_time_ms: int | None = None  # exact, for deadlines and stamps
         self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m
+        self.trajectory = None  # the trajectory interface: the reference sampled at each send while encircling
+        self._last_sent: tuple[int, float, float] | None = None  # (vehicle ms, north_m, east_m) of the last setpoint sent
+        self.interface: str = "position" if cfg.vehicle.interface == "auto" else cfg.vehicle.interface  # auto: set from the profile
         self.last_output = None
         # Deadlines in integer vehicle milliseconds: no float drift against time_boot_ms.
         self.dt_ms = int(round(self.dt_s * 1000))
@@ -176,11 +179,34 @@ class Daemon:
         self.stats[f"cmd_{command}_sent"] += 1
 
     def _send_setpoint(self) -> None:
+        """Send what is commanded now: a hold or the controller's setpoint, or a sample of its trajectory.
+
+        The guards act here, on exactly what is sent: a setpoint of the controller moves at most
+        ``max_setpoint_speed_m_s`` from the one sent before, and every setpoint stays within
+        ``max_setpoint_offset_m`` of the vehicle; when either acts, the feed-forward is dropped
+        (it would describe a motion the clipped position does not have).
+        """
         if self.setpoint is None or self.vehicle_time_s is None:
             return
         n, e, d = self.setpoint
-        mask = self.profile.type_mask if self.profile is not None else codec.TYPE_MASK_POSITION
-        self._send(self.codec.position_target(self.vehicle_time_ms, self.sysid, codec.MAV_COMP_ID_AUTOPILOT1, n, e, d, type_mask=mask))
+        vn = ve = an = ae = 0.0
+        from_controller = self.phase is Phase.ENCIRCLE
+        if from_controller and self.trajectory is not None:
+            ref = self.trajectory.at(self.vehicle_time_s + self.cfg.control.trajectory.lead_s)
+            n, e, vn, ve, an, ae = ref.north_m, ref.east_m, ref.vn_m_s, ref.ve_m_s, ref.an_m_s2, ref.ae_m_s2
+        gn, ge = n, e
+        if from_controller:
+            gn, ge = self._slewed(gn, ge)
+        gn, ge = self._bounded(self.position, gn, ge)
+        if (gn, ge) != (n, e):
+            n, e, vn, ve, an, ae = gn, ge, 0.0, 0.0, 0.0, 0.0
+        self._last_sent = (self.vehicle_time_ms, n, e)
+        if self.interface == "trajectory":
+            mask = codec.TYPE_MASK_POSITION_VELOCITY_ACCEL
+        else:
+            mask = self.profile.type_mask if self.profile is not None else codec.TYPE_MASK_POSITION
+        self._send(self.codec.position_target(self.vehicle_time_ms, self.sysid, codec.MAV_COMP_ID_AUTOPILOT1, n, e, d,
+                                              vn, ve, 0.0, type_mask=mask, an_m_s2=an, ae_m_s2=ae))
         self.stats["setpoints_sent"] += 1
         if self.first_setpoint_wall_s is None:
             self.first_setpoint_wall_s = process_age_s()
@@ -317,8 +343,7 @@ class Daemon:
                              min_radius_m=self.cfg.control.min_radius_m)
             except SingularPolarState:
                 pass
-        if p is not None and self.bus is not None:
-            self.bus.send(self.bus_codec.team_share(self.cfg.team.name, t_ms * 1000, p.angle_rad, p.rate_rad_s, p.radius_m))
+        share = None if p is None else (p.angle_rad, p.rate_rad_s, p.radius_m)
         mates = self.team.fresh(t)
         if self.phase is Phase.ENCIRCLE and self.controller is not None:
             try:
@@ -326,25 +351,34 @@ class Daemon:
             except Exception:  # never leave the vehicle without a setpoint
                 log.exception("control step failed: holding position")
                 self.stats["control_errors"] += 1
+                self.trajectory = None
                 self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
-                return
-            self.last_output = out
-            # the offset bound last: whatever the slew did, the setpoint stays near the vehicle
-            n, e = self._bounded(pos, *self._slewed(out.setpoint_north_m, out.setpoint_east_m))
-            self.setpoint = (n, e, -self.cfg.vehicle.altitude_m)
+                out = None
+            if out is not None:
+                self.last_output = out
+                self.trajectory = out.trajectory  # sampled at every send until the next step
+                self.setpoint = (out.setpoint_north_m, out.setpoint_east_m, -self.cfg.vehicle.altitude_m)
+                if out.share is not None and p is not None:
+                    share = out.share  # the trajectory interface: where the vehicle is, without the EKF's noise
+        if share is not None and self.bus is not None:
+            self.bus.send(self.bus_codec.team_share(self.cfg.team.name, t_ms * 1000, *share))
         self.tick_cpu_us_max = max(self.tick_cpu_us_max, (time.thread_time_ns() - cpu0) / 1000.0)
 
     def _slewed(self, n: float, e: float) -> tuple[float, float]:
-        """Move the setpoint at most ``max_setpoint_speed_m_s`` per control period (a guard, counted).
+        """Move the setpoint at most ``max_setpoint_speed_m_s`` from the one sent before (a guard, counted).
 
         In steady flight the setpoint moves at about the vehicle's speed and this never acts;
         it smooths the hand-over from a hold setpoint to the controller (engaging, re-attaching
-        after a restart, re-engaging), where the first MPC setpoints would otherwise jump.
+        after a restart, re-engaging), where the first MPC setpoints would otherwise jump.  A
+        setpoint sent longer than a control period ago (before a gap) is no reference.
         """
-        if self.setpoint is None:
+        if self._last_sent is None or self.vehicle_time_ms is None:
             return n, e
-        pn, pe, _ = self.setpoint
-        step = self.cfg.vehicle.max_setpoint_speed_m_s * self.dt_s
+        t_ms, pn, pe = self._last_sent
+        elapsed_ms = self.vehicle_time_ms - t_ms
+        if not 0 <= elapsed_ms <= self.dt_ms:
+            return n, e
+        step = self.cfg.vehicle.max_setpoint_speed_m_s * max(elapsed_ms, self.stream_ms) / 1000.0
         d = math.hypot(n - pn, e - pe)
         if d > step:
             self.stats["setpoint_slew_limited"] += 1
@@ -448,6 +482,8 @@ class Daemon:
         if prof is not None and want != "detect" and prof.name != want:
             prof, why = None, f"configured vehicle.autopilot: {want}, but the HEARTBEAT says {prof.name}"
         self.profile = prof
+        if prof is not None and self.cfg.vehicle.interface == "auto":
+            self.interface = prof.default_interface
         return why
 
     async def _engage(self, stop: asyncio.Event) -> None:
@@ -458,7 +494,8 @@ class Daemon:
             self._set_phase(Phase.REFUSED, f"{why}; sending no commands")
             await self._hands_off(stop)
         pr = self.profile
-        log.info("autopilot profile %s: control mode %s, hold mode %s", pr.name, pr.control_mode_name, pr.hold_mode_name)
+        log.info("autopilot profile %s: control mode %s, hold mode %s; %s setpoints%s", pr.name, pr.control_mode_name, pr.hold_mode_name,
+                 self.interface, " (position + velocity + acceleration)" if self.interface == "trajectory" else "")
         self._set_phase(Phase.WAIT_POSITION)
         await self._request_position_stream(stop)
         if self.cfg.mission.target.geodetic:
@@ -701,9 +738,9 @@ class Daemon:
             return
 
         def build():
-            from companion.control.controller import EncirclementController
+            from companion.control.controller import make_controller
 
-            return EncirclementController(self.sysid, self.mission, self.cfg.model, self.cfg.control)
+            return make_controller(self.interface, self.sysid, self.mission, self.cfg.model, self.cfg.control)
 
         self._controller_task = asyncio.ensure_future(asyncio.to_thread(build))
 
@@ -719,6 +756,7 @@ class Daemon:
             # cyclic GC, whose full passes over it took ~10 ms in the loop thread.
             gc.freeze()
         self.controller.reset()  # no estimate carried over from before a gap
+        self.trajectory = None
         self._set_phase(Phase.ENCIRCLE)
         await self._until(lambda: not self._in_control_mode() or self._telemetry_stale(), stop)
         return "left_mode" if not self._in_control_mode() else "telemetry_lost"
@@ -820,7 +858,10 @@ class Daemon:
             parts.append(f"r {p.radius_m:.3f} m rate {p.rate_rad_s:.4f} rad/s")
             if nb is not None and nb.n_vehicles > 1:
                 parts.append(f"gaps ahead {nb.gap_ahead_rad:.3f} behind {nb.gap_behind_rad:.3f} rad")
-            if self.cfg.control.disturbance_observer.enabled:
+            if out.trajectory is not None:
+                parts.append(f"tracking offset radial {out.offset_radial_m:+.3f} along {out.offset_along_m:+.3f} "
+                             f"north {out.offset_north_m:+.3f} east {out.offset_east_m:+.3f} m")
+            elif self.cfg.control.disturbance_observer.enabled:
                 parts.append(f"disturbance radial {out.disturbance_radial_m_s2:+.3f} tangential {out.disturbance_tangential_m_s2:+.3f} m/s^2")
         drops = dict(self.team.dropped)
         drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}

@@ -20,6 +20,18 @@ control:
     time_constant_s: 0.5   # low-pass of the estimate [s]
     max_m_s2: 0.5          # clamp of each channel's estimate [m/s^2]
     max_gap_s: 0.5         # more time than this between two steps restarts it from zero [s]
+  # The trajectory interface (vehicle.interface: trajectory, the default for PX4 and ArduCopter;
+  # companion/control/trajectory.py): the MPC plans a reference on the kinematic polar model and
+  # the autopilot tracks its position + velocity + acceleration.  The offset vehicle - reference
+  # is estimated (a part turning with the vehicle, a part fixed in the local frame) and planned
+  # around, so that the vehicle, not only its reference, flies the mission.
+  trajectory:
+    offset_time_constant_s: 2.0        # the turning part (lag, limits) [s]
+    fixed_offset_time_constant_s: 10.0 # the fixed part (wind, trim, EKF bias) [s]
+    max_offset_m: 0.5                  # clamp of each part [m]
+    reset_error_m: 1.0                 # the vehicle this far from its reference: restart it from the vehicle [m]
+    lead_s: 0.0                        # sample the reference this far ahead of the position's time [s]
+    max_gap_s: 0.5                     # longer between two steps: restart the reference [s]
   mpc:
     dt_s: 0.1            # control period = prediction step [s]
     horizon: 8           # prediction horizon Np (paper: 8)

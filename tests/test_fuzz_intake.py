@@ -136,14 +136,16 @@ def test_team_table_keeps_only_finite_in_range_shares(sysid, team, t_us, angle, 
 class RecordingLink:
     """Stands in for the transport: what the daemon sends is decoded, nothing goes on a wire."""
 
-    def __init__(self) -> None:
+    def __init__(self, vehicle=None) -> None:
         self.codec = Codec(SYSID, 1)
-        self.setpoints: list[PositionTarget] = []
+        self.setpoints: list[tuple[PositionTarget, LocalPosition | None]] = []  # with the vehicle's position when sent
         self.frames = 0
+        self.vehicle = vehicle  # the daemon, whose position is read at each send
 
     def send(self, data: bytes) -> bool:
         self.frames += 1
-        self.setpoints += [m for m in self.codec.decode(data) if isinstance(m, PositionTarget)]
+        at = None if self.vehicle is None else self.vehicle.position
+        self.setpoints += [(m, at) for m in self.codec.decode(data) if isinstance(m, PositionTarget)]
         return True
 
 
@@ -152,7 +154,7 @@ class Flight:
 
     def __init__(self) -> None:
         self.d = d = Daemon(SYSID, CFG)
-        d.link, d.bus = RecordingLink(), RecordingLink()
+        d.link, d.bus = RecordingLink(d), RecordingLink()
         self.fc = Codec(SYSID, 1)
         self.mates = {s: Codec(s, 191) for s in (2, 3)}
         hb = Heartbeat(SYSID, 1, M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 129, codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD), 4)
@@ -192,11 +194,11 @@ class Flight:
                 self.d._on_bus_data(c.team_share("encircle", self.t_ms * 1000 + s, (a + 2.0944 * (s - 1)) % (2 * math.pi), 0.15, 2.0), False)
 
     def check_setpoints(self) -> None:
-        """Finite, and within the limit of the position the setpoint was computed from (the
-        stream repeats the last control step's setpoint until the next one)."""
-        g = self.control_position
-        for sp in self.d.link.setpoints:
-            assert all(math.isfinite(v) for v in (sp.north_m, sp.east_m, sp.down_m))
+        """Finite, and within the limit of the vehicle's position when it was sent (the guards
+        act on what is sent, against the latest position accepted)."""
+        for sp, g in self.d.link.setpoints:
+            assert all(math.isfinite(v) for v in (sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s, sp.ve_m_s, sp.an_m_s2, sp.ae_m_s2))
+            assert g is not None and position_ok(g)
             f32 = 2.5e-7 * max(abs(g.north_m), abs(g.east_m), 1.0)  # the wire carries float32
             assert math.hypot(sp.north_m - g.north_m, sp.east_m - g.east_m) <= LIMIT_M + f32
         self.d.link.setpoints.clear()

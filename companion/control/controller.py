@@ -43,10 +43,56 @@ class ControlOutput:
     # The input disturbance estimate this step cancelled (0 with the observer off).
     disturbance_radial_m_s2: float = 0.0
     disturbance_tangential_m_s2: float = 0.0
+    # The trajectory interface (companion.control.trajectory): the reference to sample for
+    # position + velocity + acceleration setpoints until the next step; None: a position setpoint.
+    trajectory: object | None = None
+    # What to share on the team bus (angle, rate, radius); None: the measured polar state.
+    share: tuple[float, float, float] | None = None
+    # The trajectory interface's offset estimate, vehicle - reference: the part turning with the
+    # vehicle (radial, along the track) and the part fixed in the local frame (north, east).
+    offset_radial_m: float = 0.0
+    offset_along_m: float = 0.0
+    offset_north_m: float = 0.0
+    offset_east_m: float = 0.0
 
 
 class Mpc(Protocol):
     def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None) -> MpcSolution: ...
+
+
+def formation_reference(
+    sysid: int, angle_rad: float, rate_rad_s: float, teammates: Sequence[TeammateReport], now_s: float,
+    mission: Mission, settings: ControllerSettings,
+) -> tuple[formation.Neighbours, float, float, float]:
+    """The formation law for one vehicle at ``angle_rad``: (neighbours, desired rate, sep, the neighbours' midpoint rate).
+
+    Teammates' shared angles are moved forward by their shared rate to ``now_s`` (at most
+    ``max_extrapolation_s``).  Alone, there is nothing to space from: sep 0, midpoint rate = desired rate.
+    """
+    cap = settings.max_extrapolation_s
+    members = [
+        formation.Member(t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s)
+        for t in teammates if t.sysid != sysid
+    ]
+    nb = formation.neighbours(formation.Member(sysid, angle_rad, rate_rad_s), members)
+    rate_ref = formation.desired_rate(mission.rate_rad_s, settings.formation_gain, nb)
+    if nb.n_vehicles > 1:
+        return nb, rate_ref, nb.separation_error_rad, nb.neighbour_rate_rad_s
+    return nb, rate_ref, 0.0, rate_ref
+
+
+def escape_output(own: HorizontalState, mission: Mission) -> ControlOutput:
+    """On (or next to) the target: a position setpoint radially out to the circle.
+
+    The direction is away from the target, or north when exactly on it.
+    """
+    dn, de = own.north_m - mission.target.north_m, own.east_m - mission.target.east_m
+    d = math.hypot(dn, de)
+    cn, ce = (dn / d, de / d) if d > 1e-9 else (1.0, 0.0)
+    return ControlOutput(
+        mission.target.north_m + mission.radius_m * cn, mission.target.east_m + mission.radius_m * ce,
+        0.0, 0.0, None, None, mission.rate_rad_s, mode="singular", status="inside_min_radius",
+    )
 
 
 class EncirclementController:
@@ -100,13 +146,7 @@ class EncirclementController:
                 self.events[f"observer_reset_{reset}"] += 1
             d[0], d[1] = obs.input_disturbance(polar.radius_m)
 
-        members = [self._member_at(t, now_s) for t in teammates if t.sysid != self.sysid]
-        nb = formation.neighbours(formation.Member(self.sysid, polar.angle_rad, polar.rate_rad_s), members)
-        rate_ref = formation.desired_rate(m.rate_rad_s, s.formation_gain, nb)
-        if nb.n_vehicles > 1:
-            sep, w = nb.separation_error_rad, nb.neighbour_rate_rad_s
-        else:
-            sep, w = 0.0, rate_ref  # alone: nothing to space from
+        nb, rate_ref, sep, w = formation_reference(self.sysid, polar.angle_rad, polar.rate_rad_s, teammates, now_s, m, s)
 
         x0 = self._x0
         x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = (
@@ -129,21 +169,17 @@ class EncirclementController:
             disturbance_tangential_m_s2=obs.tangential_m_s2 if obs is not None else 0.0,
         )
 
-    def _member_at(self, t: TeammateReport, now_s: float) -> formation.Member:
-        age = min(max(now_s - t.stamp_s, 0.0), self.settings.max_extrapolation_s)
-        return formation.Member(t.sysid, t.angle_rad + t.rate_rad_s * age, t.rate_rad_s)
-
     def _escape(self, own: HorizontalState) -> ControlOutput:
-        """On (or next to) the target: head radially out to the circle.
-
-        The direction is away from the target, or north when exactly on it.
-        """
         self.events["singular"] += 1
-        m = self.mission
-        dn, de = own.north_m - m.target.north_m, own.east_m - m.target.east_m
-        d = math.hypot(dn, de)
-        cn, ce = (dn / d, de / d) if d > 1e-9 else (1.0, 0.0)
-        return ControlOutput(
-            m.target.north_m + m.radius_m * cn, m.target.east_m + m.radius_m * ce,
-            0.0, 0.0, None, None, m.rate_rad_s, mode="singular", status="inside_min_radius",
-        )
+        return escape_output(own, self.mission)
+
+
+def make_controller(interface: str, sysid: int, mission: Mission, model: VehicleModel, settings: ControllerSettings):
+    """The controller for a vehicle interface: ``position`` (the paper's FL path) or ``trajectory``."""
+    if interface == "position":
+        return EncirclementController(sysid, mission, model, settings)
+    if interface == "trajectory":
+        from companion.control.trajectory import TrajectoryController
+
+        return TrajectoryController(sysid, mission, settings)
+    raise ValueError(f"unknown interface {interface!r} (expected 'position' or 'trajectory')")

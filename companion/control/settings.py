@@ -109,6 +109,34 @@ class DisturbanceObserverSettings:
 
 
 @dataclass(frozen=True)
+class TrajectorySettings:
+    """The trajectory interface (``companion.control.trajectory``, ``vehicle.interface: trajectory``).
+
+    The MPC plans a reference on the kinematic polar model and the autopilot's own
+    position loop tracks it (position + velocity + acceleration feed-forward).  The
+    offset between where the vehicle is and its reference is estimated slowly and
+    planned around, so what the vehicle does (not only its reference) meets the mission.
+    """
+
+    # The offset vehicle - reference is estimated as a part that turns with the vehicle
+    # (radial and along the track: loop lag, limits) plus a part fixed in the local frame
+    # (wind, a trim), each by a Kalman filter that behaves as a low-pass of this time
+    # constant [s]: longer passes less estimator noise into the reference, shorter corrects sooner.
+    offset_time_constant_s: float = 2.0
+    fixed_offset_time_constant_s: float = 10.0
+    # Clamp of each part's estimate [m] (its length).
+    max_offset_m: float = 0.5
+    # The vehicle this far from its reference [m]: it is not following (a limit, wind, a
+    # pilot): the reference restarts from the vehicle (counted as reference_reset).
+    reset_error_m: float = 1.0
+    # The reference is sampled this far ahead of the vehicle time of the position that
+    # triggered the send [s]: the link and loop delay before the autopilot acts on it.
+    lead_s: float = 0.0
+    # A longer gap between two control steps [s] restarts the reference from the vehicle.
+    max_gap_s: float = 0.5
+
+
+@dataclass(frozen=True)
 class ControllerSettings:
     mpc: MpcSettings = field(default_factory=MpcSettings)
     # Offset-free tracking: estimate and cancel a constant acceleration
@@ -123,6 +151,8 @@ class ControllerSettings:
     sampled_fl: bool = True
     # Teammate angles are extrapolated with their shared rate by at most this long.
     max_extrapolation_s: float = 1.0
+    # The trajectory interface's reference and its offset estimate.
+    trajectory: TrajectorySettings = field(default_factory=TrajectorySettings)
 
 
 @dataclass(frozen=True)

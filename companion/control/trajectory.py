@@ -1,0 +1,253 @@
+r"""The trajectory interface: the MPC plans a reference, the autopilot's own loops track it.
+
+Why
+---
+Real autopilots (PX4's ``PositionControl``, ArduCopter's ``AC_PosControl``) are
+cascaded loops -- position P, velocity PID, attitude, rates -- with speed,
+acceleration and jerk limits, running on an EKF.  A position setpoint alone
+is not a second-order plant input for them (ArduCopter even re-plans it through
+its own path shaping), so the paper's feedback linearization through an
+identified (a1, a0, b) model inverts a model the vehicle does not follow, and it
+feeds the EKF's noise straight into the setpoint.  Both stacks take position,
+velocity and acceleration in one SET_POSITION_TARGET_LOCAL_NED and use the
+velocity and acceleration as feed-forward.  So here the MPC plans on the
+kinematic polar model itself -- after FL the paper's model *is* a double
+integrator in (r, theta) -- and the whole planned state goes to the autopilot,
+which closes the loop with its own tuned gains.
+
+The reference
+-------------
+A virtual vehicle about the target, ``PolarSegment``: (r, theta, rdot, thdot)
+at ``t0_s`` and the MPC's inputs (u1 = rddot, u2 = thddot), held constant
+until the next control step.  It is exact kinematics: sampled at any time in
+between it gives the position, velocity and acceleration (centripetal and
+Coriolis terms included) the autopilot is sent.  Each step propagates it to
+the new time and solves the same condensed QP as ``FastMpc`` from *its*
+state, not from the measurement: the reference is smooth by construction and
+EKF noise never reaches the setpoint directly.
+
+Feedback from the vehicle
+-------------------------
+The vehicle does not sit exactly on its reference.  Part of the offset turns
+with it -- it lags along the track and cuts inside or swings outside (loop
+delays, the autopilot's own limits) -- and part stays put in the local frame
+(a steady wind its integrators have not caught up with, a trim, an EKF bias).
+``OffsetEstimator`` estimates both from the measured offset vehicle - reference,
+as one Kalman filter over four constants: (north, east) fixed in the frame and
+(radial, along) turning with the vehicle.  The vehicle's motion around the
+circle is what tells them apart; each behaves as a low-pass of its own time
+constant, so what is slow (offsets the autopilot keeps) passes and what is
+fast (estimator noise) does not.  Both are planned around, as output
+disturbances: the reference circles the target moved by minus the fixed part,
+at the radius R_D minus the radial part, so that the *vehicle* circles the
+target at R_D; and the angle this vehicle shares with its team (and spaces
+itself by) is where the vehicle is estimated to be -- reference plus both
+offsets -- not where its reference is.  When the vehicle is farther than
+``reset_error_m`` from its reference (it cannot follow: a limit, wind, a
+pilot) or the steps stop for ``max_gap_s``, the reference restarts from the
+measured state (counted).
+
+Pure: no sockets, clocks or logging; ``step(own, teammates, now_s)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from companion.control.controller import ControlOutput, Mpc, escape_output, formation_reference
+from companion.control.model import HorizontalState
+from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference
+from companion.control.polar import SingularPolarState, to_polar, wrap_2pi
+from companion.control.settings import ControllerSettings, Mission, TeammateReport
+
+
+@dataclass(frozen=True)
+class Sample:
+    """The reference at one instant, in the local NED frame (horizontal)."""
+
+    north_m: float
+    east_m: float
+    vn_m_s: float
+    ve_m_s: float
+    an_m_s2: float
+    ae_m_s2: float
+
+
+@dataclass(frozen=True)
+class PolarSegment:
+    """A reference about the target: its polar state at ``t0_s`` and the inputs held from then on."""
+
+    t0_s: float
+    target_north_m: float
+    target_east_m: float
+    radius_m: float
+    angle_rad: float
+    radial_speed_m_s: float
+    rate_rad_s: float
+    u_radial_m_s2: float = 0.0
+    u_angular_rad_s2: float = 0.0
+
+    def polar_at(self, t_s: float) -> tuple[float, float, float, float]:
+        """(r, theta, rdot, thdot) at ``t_s``: the double integrators advanced exactly."""
+        tau = t_s - self.t0_s
+        u1, u2 = self.u_radial_m_s2, self.u_angular_rad_s2
+        return (
+            self.radius_m + self.radial_speed_m_s * tau + 0.5 * u1 * tau * tau,
+            self.angle_rad + self.rate_rad_s * tau + 0.5 * u2 * tau * tau,
+            self.radial_speed_m_s + u1 * tau,
+            self.rate_rad_s + u2 * tau,
+        )
+
+    def at(self, t_s: float) -> Sample:
+        """Position, velocity and acceleration of the reference at ``t_s``."""
+        r, th, rd, w = self.polar_at(t_s)
+        c, s = math.cos(th), math.sin(th)
+        vt = r * w
+        a_r = self.u_radial_m_s2 - r * w * w
+        a_t = r * self.u_angular_rad_s2 + 2.0 * rd * w
+        return Sample(
+            self.target_north_m + r * c, self.target_east_m + r * s,
+            rd * c - vt * s, rd * s + vt * c,
+            a_r * c - a_t * s, a_r * s + a_t * c,
+        )
+
+
+class OffsetEstimator:
+    """vehicle - reference = c + R(theta) d: c fixed in the local frame, d = (radial, along) turning with theta.
+
+    A Kalman filter over x = [c_north, c_east, d_radial, d_along] (metres), each a random
+    walk.  With measurements every T seconds of noise sigma, a random walk of intensity q
+    [m^2/s] is followed as by a low-pass of time constant sigma * sqrt(T / q); so
+    q = sigma^2 T / tau^2 gives each part the time constant asked for (sigma only sets the
+    scale).  The two parts are told apart by the vehicle's motion around the circle; a vehicle
+    that does not move around leaves their split to the prior, and only their sum matters then.
+    """
+
+    SIGMA_M = 0.01
+
+    def __init__(self, time_constant_s: float, fixed_time_constant_s: float, max_offset_m: float, dt_s: float) -> None:
+        s2 = self.SIGMA_M**2
+        self._q = np.array([s2 * dt_s / fixed_time_constant_s**2] * 2 + [s2 * dt_s / time_constant_s**2] * 2)
+        self._r = s2
+        self.max_offset_m = max_offset_m
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = np.zeros(4)
+        self.p = np.diag([self.SIGMA_M**2] * 4)  # no offset known: small, so nothing jumps at a start
+
+    @property
+    def fixed_m(self) -> tuple[float, float]:
+        return float(self.x[0]), float(self.x[1])
+
+    @property
+    def turning_m(self) -> tuple[float, float]:
+        return float(self.x[2]), float(self.x[3])
+
+    def update(self, err_north_m: float, err_east_m: float, angle_rad: float, elapsed_s: float) -> None:
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        h = np.array([[1.0, 0.0, c, -s], [0.0, 1.0, s, c]])
+        p = self.p
+        p[np.diag_indices(4)] += self._q * max(elapsed_s, 0.0)
+        ph = p @ h.T
+        gain = ph @ np.linalg.inv(h @ ph + self._r * np.eye(2))
+        self.x += gain @ (np.array([err_north_m, err_east_m]) - h @ self.x)
+        self.p = p - gain @ ph.T
+        for part in (slice(0, 2), slice(2, 4)):  # each part's length clamped
+            n = float(np.hypot(*self.x[part]))
+            if n > self.max_offset_m:
+                self.x[part] *= self.max_offset_m / n
+
+    def offset_at(self, angle_rad: float) -> tuple[float, float]:
+        """The estimated (north, east) offset of a vehicle whose reference is at ``angle_rad``."""
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        cn, ce, dr, dt = (float(v) for v in self.x)
+        return cn + c * dr - s * dt, ce + s * dr + c * dt
+
+
+class TrajectoryController:
+    """One vehicle's encirclement on the trajectory interface (see the module docstring)."""
+
+    def __init__(self, sysid: int, mission: Mission, settings: ControllerSettings = ControllerSettings(), mpc: Mpc | None = None) -> None:
+        self.sysid = sysid
+        self.mission = mission
+        self.settings = settings
+        self.mpc: Mpc = mpc if mpc is not None else FastMpc(settings.mpc)
+        self.events: Counter[str] = Counter()
+        self.reference: PolarSegment | None = None
+        ts = settings.trajectory
+        self.offsets = OffsetEstimator(ts.offset_time_constant_s, ts.fixed_offset_time_constant_s, ts.max_offset_m, settings.mpc.dt_s)
+        self._x0 = np.zeros(N_STATES)
+
+    def reset(self) -> None:
+        """Start the reference from the vehicle at the next step (after a gap, a hand-over)."""
+        self.reference = None
+        self.offsets.reset()
+
+    @property
+    def dt_s(self) -> float:
+        return self.settings.mpc.dt_s
+
+    def step(self, own: HorizontalState, teammates: Sequence[TeammateReport], now_s: float) -> ControlOutput:
+        if not own.is_finite():
+            raise ValueError(f"non-finite vehicle state {own!r}")
+        m, s, ts = self.mission, self.settings, self.settings.trajectory
+        tn, te = m.target.north_m, m.target.east_m
+        try:
+            polar = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tn, te, min_radius_m=s.min_radius_m)
+        except SingularPolarState:
+            self.reset()
+            return self._escape(own)
+        ref, est = self.reference, self.offsets
+        restart = None if ref is not None else "start"
+        if ref is not None and not 0.0 <= now_s - ref.t0_s <= ts.max_gap_s:
+            restart = "restart"
+        if restart is None:
+            here = ref.at(now_s)
+            err_n, err_e = own.north_m - here.north_m, own.east_m - here.east_m
+            if math.hypot(err_n, err_e) > ts.reset_error_m:
+                restart = "reset"
+            else:
+                est.update(err_n, err_e, ref.polar_at(now_s)[1], now_s - ref.t0_s)
+                pn, pe, vn, ve = here.north_m, here.east_m, here.vn_m_s, here.ve_m_s
+        if restart is not None:
+            self.events[f"reference_{restart}"] += 1
+            est.reset()
+            pn, pe, vn, ve = own.north_m, own.east_m, own.vn_m_s, own.ve_m_s
+        # The reference circles the target moved by minus the fixed offset (its own centre).
+        cn, ce = est.fixed_m
+        centre_n, centre_e = tn - cn, te - ce
+        try:
+            rp = to_polar(pn, pe, vn, ve, centre_n, centre_e, min_radius_m=s.min_radius_m)
+        except SingularPolarState:
+            self.reset()
+            return self._escape(own)
+        # Where the vehicle is estimated to be (reference + both offsets): what the team is told.
+        on, oe = est.offset_at(rp.angle_rad)
+        vehicle_n, vehicle_e = pn + on, pe + oe
+        own_angle = wrap_2pi(math.atan2(vehicle_e - te, vehicle_n - tn))
+        d_r, d_along = est.turning_m
+        nb, rate_ref, sep, w_mid = formation_reference(self.sysid, own_angle, rp.rate_rad_s, teammates, now_s, m, s)
+        x0 = self._x0
+        x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = rp.radius_m, rp.angle_rad, rp.radial_speed_m_s, rp.rate_rad_s, sep
+        sol = self.mpc.solve(x0, MpcReference(m.radius_m - d_r, rate_ref, w_mid))
+        if not sol.ok:
+            self.events[f"mpc_{sol.status}"] += 1
+        self.reference = seg = PolarSegment(now_s, centre_n, centre_e, rp.radius_m, rp.angle_rad, rp.radial_speed_m_s,
+                                            rp.rate_rad_s, sol.u_radial_m_s2, sol.u_angular_rad_s2)
+        return ControlOutput(
+            pn, pe, sol.u_radial_m_s2, sol.u_angular_rad_s2, polar, nb, rate_ref,
+            mode="mpc" if sol.ok else "fallback", status=sol.status,
+            trajectory=seg, share=(own_angle, rp.rate_rad_s, math.hypot(vehicle_n - tn, vehicle_e - te)),
+            offset_radial_m=d_r, offset_along_m=d_along, offset_north_m=cn, offset_east_m=ce,
+        )
+
+    def _escape(self, own: HorizontalState) -> ControlOutput:
+        """On (or next to) the target: a position setpoint radially out to the circle, no feed-forward."""
+        self.events["singular"] += 1
+        return escape_output(own, self.mission)
