@@ -118,6 +118,38 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
     return swarm.run(sc, opts, csv_path=args.csv, plot_path=args.plot)
 
 
+def _cmd_sitl(args: argparse.Namespace) -> int:
+    from companion import sitl
+
+    if args.isolate:
+        argv = [sys.executable, "-m", "companion"] + [a for a in sys.argv[1:] if a != "--isolate"]
+        os.execvp("unshare", sitl.isolate_argv(argv))
+    try:
+        events = tuple(sitl.Event.parse(e) for e in args.event)
+    except ValueError as exc:
+        raise _Usage(f"--event: {exc}") from None
+    params = []
+    for item in args.param:
+        name, eq, value = item.partition("=")
+        try:
+            params.append((name.strip(), float(value)))
+        except ValueError:
+            raise _Usage(f"--param: expected NAME=NUMBER, got {item!r}") from None
+        if not eq or not name.strip() or len(name.strip()) > 16:
+            raise _Usage(f"--param: expected NAME=NUMBER (a parameter name of at most 16 characters), got {item!r}")
+    params = tuple(params)
+    opts = sitl.SitlOptions(
+        kind=args.kind, config=args.config_file or sitl.REPO / "configs" / "sitl" / ("arducopter.yaml" if args.kind == "arducopter" else "px4-sih.yaml"),
+        starts=args.starts, duration_s=args.duration_s, judge_s=args.judge_s, speedup=args.speedup,
+        first_instance=args.first_instance, stock=args.stock, log_dir=args.log_dir or Path("out") / f"sitl-{args.kind}",
+        autopilots_dir=args.autopilots, events=events, n_vehicles=args.vehicles, params=params,
+    )
+    try:
+        return sitl.main(opts, json_path=args.json)
+    except sitl.SitlUnavailable as exc:
+        raise _Usage(str(exc)) from None
+
+
 def _cmd_steptest(args: argparse.Namespace) -> int:
     from companion.config import load_companion
     from companion.daemon import StepTest
@@ -230,6 +262,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the emulated vehicles speak (mixed: alternating PX4 and ArduCopter; default: the scenario's autopilot key)")
     w.add_argument("--team-signing", action="store_true", help="sign the team bus (MAVLink 2) with a fresh key in the log dir")
     w.set_defaults(func=_cmd_swarm)
+
+    from companion import sitl as _sitl  # light: no control core
+
+    q = sub.add_parser("sitl", help="fly real ArduCopter SITL or PX4 SIH vehicles with the daemons, judged from ground truth")
+    q.add_argument("kind", choices=_sitl.KINDS)
+    q.add_argument("--config", type=Path, default=None, dest="config_file", help="every daemon's config (default configs/sitl/KIND.yaml)")
+    q.add_argument("--starts", type=Path, default=_sitl.REPO / "configs" / "scenarios" / "case2.yaml", help="scenario whose vehicles' starts are used")
+    q.add_argument("--vehicles", type=int, default=None, help="fly only the first N vehicles of the starts")
+    q.add_argument("--duration-s", type=float, default=180.0, help="run time after engagement (vehicle seconds)")
+    q.add_argument("--judge-s", type=float, default=80.0, help="judge the last this many seconds")
+    q.add_argument("--speedup", type=float, default=4.0, help="ArduCopter SITL speed-up (PX4 SIH runs in real time)")
+    q.add_argument("--first-instance", type=int, default=0, help="SITL instance of the first vehicle (sysid = instance + 1)")
+    q.add_argument("--stock", action="store_true", help="PX4: the launcher's --stock (PX4's default parameters)")
+    q.add_argument("--autopilots", type=Path, default=_sitl.DEFAULT_AUTOPILOTS, help="folder with the SITL launchers")
+    q.add_argument("--event", action="append", default=[], help="T:kill|start|mode:SYSID[:ARG], e.g. 60:mode:1:LOITER")
+    q.add_argument("--param", action="append", default=[], help="NAME=VALUE: set an autopilot parameter over the ground-station link after boot")
+    q.add_argument("--log-dir", type=Path, default=None)
+    q.add_argument("--json", type=Path, default=None, help="write the result here (default LOG_DIR/result.json)")
+    q.add_argument("--isolate", action="store_true", help="run in a network namespace of its own (unshare -n)")
+    q.set_defaults(func=_cmd_sitl)
 
     st = sub.add_parser("steptest", help="fly a position step on one axis and record it to a tlog")
     st.add_argument("--sysid", type=int, required=True, dest="sysid")

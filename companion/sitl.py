@@ -1,0 +1,623 @@
+"""``companion sitl``: a team of real autopilot SITLs flown by our daemons, judged from ground truth.
+
+The lab counterpart of ``companion swarm``, with the autopilots our users fly
+instead of ``sim-vehicle``: one ArduCopter SITL (``arducopter-sitl``) or PX4
+SITL with SIH (``px4-sih``) per vehicle, from the folder given by
+``--autopilots`` (default ``../shared/autopilots``, see its README), and one
+``companion --sysid N --config CONFIG`` daemon per vehicle, unchanged: the
+daemons do everything (stream requests, mode, arming, take-off, encircle).
+
+* Each vehicle starts on the ground at a start of a scenario (``--starts``,
+  default Case 2), its home placed there around the config's latitude/longitude
+  target, so each has its own EKF origin (its own local frame).
+* The judge listens like a ground station, never to the daemons: ArduCopter's
+  SERIAL0 (TCP 5760+10i) gives GLOBAL_POSITION_INT (the EKF) and SIMSTATE (the
+  simulator's true position); PX4 gives GLOBAL_POSITION_INT on its GCS link
+  (UDP 14550) and its true state as HIL_STATE_QUATERNION on the SIH display
+  link (UDP 19410+i).  Positions are put about the target in true metres.
+* The run's t = 0 is when every vehicle is armed, in its control mode and at
+  altitude; it lasts ``--duration-s`` (vehicle time) and the metrics are taken
+  over the last ``--judge-s``.  The angular rate is the slope of a vehicle's
+  angle over a 1 s window of its own clock (least squares over the samples in
+  the window: a plain difference of two samples carries the 1e-7 degree
+  quantization of the truth, ~1.1 cm, i.e. up to ~5 mrad/s at 2 m).  The gaps
+  are taken at common instants of the judge's clock.
+* Timed events (``--event T:ACTION:SYSID[:ARG]``, T in run seconds): ``kill``
+  (SIGKILL the daemon), ``start`` (start it again), ``mode`` (the ground
+  station asks the vehicle for a mode, e.g. ``mode:1:LOITER``: a pilot taking over).
+
+Everything binds the autopilots' well-known ports; run it in a network
+namespace of its own (``--isolate`` re-executes it under ``unshare -n`` with the
+loopback up) when anything else might use them.  Several PX4 instances with the
+same id cannot run on one machine at all (PX4 locks ``/tmp/px4_lock-i``):
+``--first-instance`` moves the team.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion import autopilots
+from companion.config import load_companion
+from companion.control.formation import TWO_PI, Member, ring_gaps
+from companion.geo import GeoPoint
+from companion.link.codec import M, Codec, GlobalPosition, Heartbeat, TrueState
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_AUTOPILOTS = REPO.parent / "shared" / "autopilots"
+KINDS = ("arducopter", "px4")
+LAUNCHER = {"arducopter": "arducopter-sitl", "px4": "px4-sih"}
+HOME_ALT_M = 488.0  # the launchers' default home altitude
+RATE_WINDOW_S = 1.0
+GCS_SYSID, GCS_COMPID = 255, 190
+ENGAGED_ALT_TOL_M = 0.2
+
+
+class SitlUnavailable(RuntimeError):
+    """The SITL folder (or a launcher in it) is missing: the reason, for a skip."""
+
+
+@dataclass(frozen=True)
+class Event:
+    t_s: float  # run time (after engagement), vehicle seconds
+    action: str  # kill | start | mode
+    sysid: int
+    arg: str = ""
+
+    @staticmethod
+    def parse(text: str) -> "Event":
+        parts = text.split(":")
+        if len(parts) not in (3, 4) or parts[1] not in ("kill", "start", "mode"):
+            raise ValueError(f"expected T:kill|start|mode:SYSID[:ARG], got {text!r}")
+        ev = Event(float(parts[0]), parts[1], int(parts[2]), parts[3] if len(parts) == 4 else "")
+        if ev.action == "mode" and not ev.arg:
+            raise ValueError(f"{text!r}: a mode event names the mode, e.g. 60:mode:1:LOITER")
+        return ev
+
+
+@dataclass
+class SitlOptions:
+    kind: str  # arducopter | px4
+    config: Path  # every daemon's config
+    starts: Path = REPO / "configs" / "scenarios" / "case2.yaml"  # the vehicles' starts (about the target)
+    duration_s: float = 180.0
+    judge_s: float = 80.0
+    speedup: float = 4.0  # ArduCopter only (lockstep); PX4 SIH runs in real time
+    first_instance: int = 0
+    stock: bool = False  # PX4: the launcher's --stock (PX4's default parameters)
+    log_dir: Path = Path("out/sitl")
+    autopilots_dir: Path = DEFAULT_AUTOPILOTS
+    events: tuple[Event, ...] = ()
+    engage_timeout_s: float = 150.0  # vehicle seconds for every vehicle to be engaged
+    daemon_args: tuple[str, ...] = ()
+    # Autopilot parameters set over the ground-station link once it is up (PARAM_SET), e.g. to try
+    # another tuning: ((name, value), ...).  The launchers' own tuning is the default.
+    params: tuple[tuple[str, float], ...] = ()
+    n_vehicles: int | None = None  # default: every vehicle of the starts file
+
+    @property
+    def clock_rate(self) -> float:
+        """Vehicle seconds per wall second."""
+        return self.speedup if self.kind == "arducopter" else 1.0
+
+
+@dataclass
+class Track:
+    """What the judge heard from one vehicle."""
+
+    # (wall, vehicle_s, north, east, vn, ve); a velocity the source does not give is NaN
+    truth: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
+    ekf: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
+    heartbeat: Heartbeat | None = None
+    relative_alt_m: float | None = None
+    time_boot_s: float | None = None  # of the last time-stamped message
+    modes: list[tuple[float, str, bool]] = field(default_factory=list)  # (wall, mode, armed) on every change
+    last_truth_wall: float = -math.inf
+
+    def mode(self) -> str | None:
+        hb = self.heartbeat
+        return None if hb is None else autopilots.mode_name(hb.autopilot, hb.custom_mode)
+
+
+def launcher(autopilots_dir: Path, kind: str) -> Path:
+    path = Path(autopilots_dir) / LAUNCHER[kind]
+    if not path.is_file() or not os.access(path, os.X_OK):
+        raise SitlUnavailable(f"{path}: no {kind} SITL launcher (see ../shared/autopilots/README.md)")
+    return path
+
+
+class SitlRun:
+    """One team: SITL processes, daemons, and the judge's links to every vehicle."""
+
+    def __init__(self, opts: SitlOptions) -> None:
+        from companion.scenario import load_scenario
+
+        if opts.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {opts.kind!r}")
+        self.opts = opts
+        self.launcher = launcher(opts.autopilots_dir, opts.kind)
+        self.cfg = load_companion(opts.config)
+        tgt = self.cfg.mission.target
+        if not tgt.geodetic:
+            raise ValueError(f"{opts.config}: mission.target must be a lat_deg/lon_deg target: every SITL has its own local frame")
+        self.target = GeoPoint(tgt.lat_deg, tgt.lon_deg, HOME_ALT_M)
+        sc = load_scenario(opts.starts)
+        vehicles = sc.vehicles[: opts.n_vehicles] if opts.n_vehicles else sc.vehicles
+        self.sysids = [opts.first_instance + k + 1 for k in range(len(vehicles))]
+        self.homes: dict[int, GeoPoint] = {}
+        for s, v in zip(self.sysids, vehicles):
+            n, e = v.start.position(dataclasses.replace(sc.mission.target, north_m=0.0, east_m=0.0))
+            self.homes[s] = self.target.offset(n, e)
+        self.tracks: dict[int, Track] = {s: Track() for s in self.sysids}
+        self.sitl_procs: dict[int, subprocess.Popen] = {}
+        self.daemon_procs: dict[int, subprocess.Popen] = {}
+        self.daemon_starts: dict[int, int] = defaultdict(int)
+        self.wall0 = time.monotonic()
+        self.t_engaged_wall: float | None = None
+        self.codecs: dict[int, Codec] = {}
+        self._writers: dict[int, asyncio.StreamWriter] = {}
+        self._udp: asyncio.DatagramTransport | None = None
+        self._px4_gcs_addr: dict[int, tuple[str, int]] = {}
+        self.event_log: list[dict] = []
+
+    # -- processes ------------------------------------------------------------
+
+    def _spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None, cwd: Path | None = None) -> subprocess.Popen:
+        from companion.swarm import _pdeathsig
+
+        logf = (self.opts.log_dir / f"{name}.log").open("ab")
+        full_env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1", **(env or {}))
+        return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=full_env,
+                                cwd=cwd, preexec_fn=_pdeathsig)
+
+    def start_sitls(self) -> None:
+        o = self.opts
+        work = o.log_dir / "sitl"
+        work.mkdir(parents=True, exist_ok=True)
+        for s in self.sysids:
+            i, h = s - 1, self.homes[s]
+            if o.kind == "arducopter":
+                argv = [str(self.launcher), str(i), "--speedup", f"{o.speedup:g}", "--home", f"{h.lat_deg:.8f},{h.lon_deg:.8f},{h.alt_m:g},0", "--wipe"]
+            else:
+                argv = [str(self.launcher), str(i), "--home", f"{h.lat_deg:.8f},{h.lon_deg:.8f},{h.alt_m:g}", "--clean"]
+                if o.stock:
+                    argv.append("--stock")
+            self.sitl_procs[s] = self._spawn(f"{o.kind}-{s}", argv, env={"SITL_WORKDIR": str(work)})
+
+    def start_daemon(self, sysid: int) -> None:
+        self.daemon_starts[sysid] += 1
+        argv = [sys.executable, "-m", "companion", "--sysid", str(sysid), "--config", str(self.opts.config),
+                "--tlog", str(self.opts.log_dir / f"companion-{sysid}-{self.daemon_starts[sysid]}.tlog"), *self.opts.daemon_args]
+        self.daemon_procs[sysid] = self._spawn(f"companion-{sysid}", argv)
+
+    def kill_daemon(self, sysid: int) -> None:
+        p = self.daemon_procs.get(sysid)
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait()
+
+    def stop(self) -> None:
+        """SIGTERM the daemons (they hand the vehicles to hold), then the autopilots."""
+        for group in (self.daemon_procs, self.sitl_procs):
+            for p in group.values():
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + 10.0
+            for p in group.values():
+                try:
+                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+    def dead(self) -> list[str]:
+        out = [f"{self.opts.kind}-{s} (exit {p.returncode})" for s, p in self.sitl_procs.items() if p.poll() is not None]
+        return out
+
+    # -- the judge's links ------------------------------------------------------
+
+    def _on_message(self, sysid_hint: int | None, m: object) -> None:
+        now = time.monotonic()
+        sysid = getattr(m, "sysid", None)
+        tr = self.tracks.get(sysid) if sysid is not None else None
+        if tr is None:
+            return
+        if isinstance(m, Heartbeat):
+            if m.mav_type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER) or m.autopilot == M.MAV_AUTOPILOT_INVALID:
+                return
+            prev = tr.heartbeat
+            tr.heartbeat = m
+            if prev is None or prev.custom_mode != m.custom_mode or prev.armed != m.armed:
+                tr.modes.append((now, tr.mode() or "?", m.armed))
+        elif isinstance(m, GlobalPosition):
+            tr.time_boot_s = m.time_boot_ms / 1000.0
+            tr.relative_alt_m = m.relative_alt_m
+            n, e = self.target.ned_of(GeoPoint(m.lat_deg, m.lon_deg))
+            tr.ekf.append((now, tr.time_boot_s, n, e, m.vn_m_s, m.ve_m_s))
+        elif isinstance(m, TrueState):
+            if m.time_usec:
+                t = m.time_usec / 1e6
+            elif self.opts.kind == "arducopter":
+                t = tr.time_boot_s  # SIMSTATE follows the GLOBAL_POSITION_INT of the same pass, on one TCP stream
+            else:
+                t = now  # SIH's display link stamps nothing (time_usec 0); PX4 SIH runs in real time
+            if t is None:
+                return
+            n, e = self.target.ned_of(GeoPoint(m.lat_deg, m.lon_deg))
+            tr.truth.append((now, t, n, e, math.nan if m.vn_m_s is None else m.vn_m_s, math.nan if m.ve_m_s is None else m.ve_m_s))
+            tr.last_truth_wall = now
+
+    async def _ardupilot_link(self, sysid: int, stop: asyncio.Event) -> None:
+        """ArduCopter SERIAL0 (TCP 5760+10i): HEARTBEAT, GLOBAL_POSITION_INT, SIMSTATE."""
+        port = 5760 + 10 * (sysid - 1)
+        codec = Codec(GCS_SYSID, GCS_COMPID, dialect="ardupilotmega")
+        self.codecs[sysid] = codec
+        while not stop.is_set():
+            try:
+                reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            except OSError:
+                await asyncio.sleep(0.2)
+                continue
+            self._writers[sysid] = writer
+            asked = -math.inf
+            try:
+                while not stop.is_set():
+                    tr = self.tracks[sysid]
+                    now = time.monotonic()
+                    if now - asked > 2.0 and (not tr.truth or now - tr.last_truth_wall > 1.0):
+                        asked = now
+                        for msg_id in (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 164):  # 164: SIMSTATE (ardupilotmega)
+                            writer.write(codec.command_long(sysid, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 20000))
+                        writer.write(codec.heartbeat(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID))
+                    try:
+                        data = await asyncio.wait_for(reader.read(65536), 0.5)
+                    except TimeoutError:
+                        continue
+                    if not data:
+                        break
+                    for m in codec.decode_stream(data):
+                        self._on_message(sysid, m)
+            except (OSError, ConnectionError):
+                pass
+            finally:
+                self._writers.pop(sysid, None)
+                writer.close()
+
+    async def _px4_links(self, stop: asyncio.Event) -> None:
+        """PX4: the GCS link (UDP 14550, every instance) and each SIH display link (UDP 19410+i)."""
+        loop = asyncio.get_running_loop()
+        run = self
+
+        class Proto(asyncio.DatagramProtocol):
+            def __init__(self, codec: Codec) -> None:
+                self.codec = codec
+
+            def datagram_received(self, data: bytes, addr) -> None:
+                for m in self.codec.decode(data):
+                    if isinstance(m, (Heartbeat, GlobalPosition)) and getattr(m, "sysid", None) in run.tracks:
+                        run._px4_gcs_addr[m.sysid] = addr
+                    run._on_message(None, m)
+
+        gcs_codec = Codec(GCS_SYSID, GCS_COMPID)
+        self.codecs[0] = gcs_codec
+        transports = []
+        t, _ = await loop.create_datagram_endpoint(lambda: Proto(gcs_codec), local_addr=("127.0.0.1", 14550))
+        self._udp = t
+        transports.append(t)
+        for s in self.sysids:
+            tt, _ = await loop.create_datagram_endpoint(lambda: Proto(Codec(GCS_SYSID, GCS_COMPID)), local_addr=("127.0.0.1", 19410 + s - 1))
+            transports.append(tt)
+        asked: dict[int, float] = {}
+        try:
+            while not stop.is_set():
+                now = time.monotonic()
+                for s in self.sysids:
+                    addr = self._px4_gcs_addr.get(s)
+                    tr = self.tracks[s]
+                    if addr is None:
+                        continue
+                    if now - asked.get(s, -math.inf) > 2.0:
+                        asked[s] = now
+                        self._udp.sendto(gcs_codec.heartbeat(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID), addr)
+                        if not tr.ekf or now - tr.ekf[-1][0] > 1.0 or len(tr.ekf) < 10:
+                            self._udp.sendto(gcs_codec.command_long(s, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                                    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 20000), addr)
+                try:
+                    async with asyncio.timeout(0.5):
+                        await stop.wait()
+                except TimeoutError:
+                    pass
+        finally:
+            for tt in transports:
+                tt.close()
+
+    def _send_to_vehicle(self, sysid: int, frame_of) -> bool:
+        """Send a frame on vehicle ``sysid``'s ground-station link (``frame_of(codec)``); False if not up yet."""
+        if self.opts.kind == "arducopter":
+            w = self._writers.get(sysid)
+            if w is None:
+                return False
+            w.write(frame_of(self.codecs[sysid]))
+            return True
+        addr = self._px4_gcs_addr.get(sysid)
+        if addr is None or self._udp is None:
+            return False
+        self._udp.sendto(frame_of(self.codecs[0]), addr)
+        return True
+
+    def set_params(self) -> bool:
+        """PARAM_SET every ``opts.params`` on every vehicle; True once all links took them."""
+        ok = True
+        for s in self.sysids:
+            for name, value in self.opts.params:
+                ok &= self._send_to_vehicle(s, lambda c: c._pack(c.mav.param_set_encode(s, 1, name.encode(), float(value), 9)))
+        return ok
+
+    def send_mode(self, sysid: int, mode: str) -> None:
+        """The ground station asks vehicle ``sysid`` for ``mode`` (a pilot or operator taking over)."""
+        hb = self.tracks[sysid].heartbeat
+        if hb is None:
+            raise RuntimeError(f"vehicle {sysid}: no HEARTBEAT yet, its autopilot is unknown")
+        params = mode_params(hb.autopilot, mode)
+        if self.opts.kind == "arducopter":
+            w = self._writers.get(sysid)
+            if w is None:
+                raise RuntimeError(f"vehicle {sysid}: no ground-station link")
+            w.write(self.codecs[sysid].command_long(sysid, 1, M.MAV_CMD_DO_SET_MODE, *params))
+        else:
+            addr = self._px4_gcs_addr.get(sysid)
+            if addr is None or self._udp is None:
+                raise RuntimeError(f"vehicle {sysid}: no ground-station link")
+            self._udp.sendto(self.codecs[0].command_long(sysid, 1, M.MAV_CMD_DO_SET_MODE, *params), addr)
+
+    # -- state -------------------------------------------------------------------
+
+    def engaged(self, sysid: int) -> bool:
+        tr = self.tracks[sysid]
+        hb = tr.heartbeat
+        if hb is None or tr.relative_alt_m is None:
+            return False
+        prof = autopilots.PROFILES.get(hb.autopilot)
+        return (hb.armed and prof is not None and prof.in_control_mode(hb.custom_mode)
+                and abs(tr.relative_alt_m - self.cfg.vehicle.altitude_m) < ENGAGED_ALT_TOL_M)
+
+    def run_time(self, wall: float | None = None) -> float:
+        """Run seconds (vehicle time, t = 0 at engagement) at a wall time of the judge."""
+        assert self.t_engaged_wall is not None
+        return ((time.monotonic() if wall is None else wall) - self.t_engaged_wall) * self.opts.clock_rate
+
+    async def fly(self) -> None:
+        """Start everything, wait for engagement, fly the run with its events, stop everything."""
+        o = self.opts
+        if o.log_dir.exists():
+            shutil.rmtree(o.log_dir)
+        o.log_dir.mkdir(parents=True)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        links = [asyncio.ensure_future(self._ardupilot_link(s, stop)) for s in self.sysids] if o.kind == "arducopter" else [
+            asyncio.ensure_future(self._px4_links(stop))]
+        try:
+            self.start_sitls()
+            for s in self.sysids:
+                self.start_daemon(s)
+            print(f"{len(self.sysids)} {o.kind} SITL + {len(self.sysids)} daemons started (config {o.config}); waiting for engagement", flush=True)
+            deadline = time.monotonic() + o.engage_timeout_s / o.clock_rate
+            params_sent = 0
+            while not all(self.engaged(s) for s in self.sysids):
+                if o.params and params_sent < 3 and all(self.tracks[s].heartbeat for s in self.sysids) and self.set_params():
+                    params_sent += 1
+                if stop.is_set():
+                    raise RuntimeError("interrupted")
+                if time.monotonic() > deadline:
+                    state = {s: (self.tracks[s].mode(), self.tracks[s].relative_alt_m) for s in self.sysids}
+                    raise RuntimeError(f"not every vehicle engaged after {o.engage_timeout_s:g} s: {state} (logs in {o.log_dir})")
+                if self.dead():
+                    raise RuntimeError(f"exited early: {', '.join(self.dead())}")
+                await asyncio.sleep(0.1)
+            self.t_engaged_wall = time.monotonic()
+            print(f"all engaged after {(self.t_engaged_wall - self.wall0) * o.clock_rate:.1f} s; flying {o.duration_s:g} s", flush=True)
+            pending = sorted(o.events, key=lambda e: e.t_s)
+            next_progress = 0.0
+            while self.run_time() < o.duration_s:
+                if stop.is_set():
+                    raise RuntimeError("interrupted")
+                if self.dead():
+                    raise RuntimeError(f"exited early: {', '.join(self.dead())}")
+                t = self.run_time()
+                while pending and pending[0].t_s <= t:
+                    self._do(pending.pop(0), t)
+                if t >= next_progress:
+                    print(self.progress_line(t), flush=True)
+                    next_progress += 20.0
+                await asyncio.sleep(0.05)
+        finally:
+            stop.set()
+            await asyncio.gather(*links, return_exceptions=True)
+            await loop.run_in_executor(None, self.stop)
+
+    def _do(self, ev: Event, t: float) -> None:
+        print(f"t {t:6.1f} s: event {ev.action} {ev.sysid} {ev.arg}".rstrip(), flush=True)
+        self.event_log.append({"t_s": t, "action": ev.action, "sysid": ev.sysid, "arg": ev.arg})
+        if ev.action == "kill":
+            self.kill_daemon(ev.sysid)
+        elif ev.action == "start":
+            self.start_daemon(ev.sysid)
+        elif ev.action == "mode":
+            self.send_mode(ev.sysid, ev.arg)
+
+    def progress_line(self, t: float) -> str:
+        cells = []
+        for s in self.sysids:
+            tr = self.tracks[s]
+            if not tr.truth:
+                cells.append(f"{s}: -")
+                continue
+            _, _, n, e, _, _ = tr.truth[-1]
+            cells.append(f"{s}: r {math.hypot(n, e):5.2f} {tr.mode()}")
+        return f"t {t:6.1f} s | " + " | ".join(cells)
+
+    # -- judging ---------------------------------------------------------------
+
+    def series(self, sysid: int, source: str = "truth") -> dict[str, np.ndarray]:
+        """One vehicle's samples: run time (judge clock, 0 at engagement), its own clock, north, east, vn, ve."""
+        rows = np.array(getattr(self.tracks[sysid], source) or np.zeros((0, 6)), dtype=float).reshape(-1, 6)
+        wall, tv, n, e, vn, ve = rows.T
+        t_run = (wall - self.t_engaged_wall) * self.opts.clock_rate
+        return {"t_run": t_run, "t_vehicle": tv, "north": n, "east": e, "vn": vn, "ve": ve}
+
+    def judge(self, source: str = "truth", window: tuple[float, float] | None = None) -> dict:
+        """Radius, rate (1 s slope) and gap errors over ``window`` (run seconds; default the last judge_s)."""
+        o, m = self.opts, self.cfg.mission
+        t0, t1 = window if window is not None else (o.duration_s - o.judge_s, o.duration_s)
+        out: dict = {"source": source, "window_s": [t0, t1], "vehicles": {}}
+        angles_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for s in self.sysids:
+            ser = self.series(s, source)
+            keep = (ser["t_run"] >= t0) & (ser["t_run"] <= t1)
+            n, e = ser["north"][keep], ser["east"][keep]
+            if n.size < 10:
+                out["vehicles"][s] = {"samples": int(n.size)}
+                continue
+            r = np.hypot(n, e)
+            ang = np.unwrap(np.arctan2(e, n))
+            rate = window_slopes(ser["t_vehicle"][keep], ang, RATE_WINDOW_S)
+            out["vehicles"][s] = {
+                "samples": int(n.size),
+                "radius_err_max_m": float(np.max(np.abs(r - m.radius_m))),
+                "radius_err_mean_m": float(np.mean(np.abs(r - m.radius_m))),
+                "radius_mean_m": float(np.mean(r)),
+                "rate_err_max_rad_s": float(np.max(np.abs(rate - m.rate_rad_s))) if rate.size else math.nan,
+                "rate_err_rms_rad_s": float(np.sqrt(np.mean((rate - m.rate_rad_s) ** 2))) if rate.size else math.nan,
+                "rate_mean_rad_s": float(np.mean(rate)) if rate.size else math.nan,
+            }
+            angles_at[s] = (ser["t_run"][keep], ang)
+        if len(angles_at) == len(self.sysids) and len(self.sysids) > 1:
+            grid = np.arange(t0, t1, 0.1)
+            ang = {s: np.interp(grid, *angles_at[s]) for s in self.sysids}
+            gap_d = TWO_PI / len(self.sysids)
+            worst = {s: 0.0 for s in self.sysids}
+            for k in range(grid.size):
+                for mem, g in ring_gaps([Member(s, float(ang[s][k])) for s in self.sysids]):
+                    worst[mem.sysid] = max(worst[mem.sysid], abs(g - gap_d))
+            for s in self.sysids:
+                out["vehicles"][s]["gap_err_max_rad"] = worst[s]
+        v = out["vehicles"].values()
+        for key in ("radius_err_max_m", "rate_err_max_rad_s", "gap_err_max_rad"):
+            vals = [x[key] for x in v if key in x]
+            out[key] = max(vals) if len(vals) == len(self.sysids) else math.nan
+        return out
+
+    def write_tracks(self, path: Path) -> None:
+        with path.open("w") as fh:
+            fh.write("source,sysid,t_run_s,t_vehicle_s,north_m,east_m,vn_m_s,ve_m_s\n")
+            for source in ("truth", "ekf"):
+                for s in self.sysids:
+                    ser = self.series(s, source)
+                    for row in zip(ser["t_run"], ser["t_vehicle"], ser["north"], ser["east"], ser["vn"], ser["ve"]):
+                        fh.write(f"{source},{s}," + ",".join(f"{v:.4f}" for v in row) + "\n")
+
+
+def window_slopes(t_s: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray:
+    """Least-squares slope of y over every window [t_i, t_i + window_s] that the samples span."""
+    order = np.argsort(t_s, kind="stable")
+    t, y = t_s[order], y[order]
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, y = t[keep], y[keep]
+    out = []
+    j = 0
+    for i in range(t.size):
+        while j < t.size and t[j] - t[i] <= window_s + 1e-9:
+            j += 1
+        if t[j - 1] - t[i] < 0.9 * window_s:
+            break
+        tw, yw = t[i:j] - t[i], y[i:j]
+        tm = tw.mean()
+        out.append(float(np.sum((tw - tm) * (yw - yw.mean())) / np.sum((tw - tm) ** 2)))
+    return np.array(out)
+
+
+def mode_params(autopilot: int, mode: str) -> tuple[float, float, float]:
+    """DO_SET_MODE params for a mode name, in that autopilot's own numbers."""
+    custom = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+    if autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        numbers = {v: k for k, v in autopilots.COPTER_MODE_NAMES.items()}
+        if mode not in numbers:
+            raise ValueError(f"unknown ArduCopter mode {mode!r}")
+        return custom, float(numbers[mode]), 0.0
+    if autopilot == M.MAV_AUTOPILOT_PX4:
+        from companion.link import codec
+
+        table = {"POSCTL": (codec.PX4_MAIN_POSCTL, 0), "OFFBOARD": (codec.PX4_MAIN_OFFBOARD, 0),
+                 "AUTO.LOITER": (codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER), "AUTO.LAND": (codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LAND),
+                 "AUTO.RTL": (codec.PX4_MAIN_AUTO, codec.PX4_AUTO_RTL)}
+        if mode not in table:
+            raise ValueError(f"unknown PX4 mode {mode!r}")
+        return custom, float(table[mode][0]), float(table[mode][1])
+    raise ValueError(f"autopilot {autopilot} has no mode table")
+
+
+def format_report(rep: dict, mission_rate: float) -> str:
+    lines = [f"{rep['source']}, run {rep['window_s'][0]:g}-{rep['window_s'][1]:g} s:",
+             "sysid  r err max  r err mean  rate err max  rate err rms  rate mean  gap err max  samples"]
+    for s, v in rep["vehicles"].items():
+        if "radius_err_max_m" not in v:
+            lines.append(f"{s:5d}  (only {v['samples']} samples)")
+            continue
+        lines.append(f"{s:5d}  {v['radius_err_max_m']:9.4f}  {v['radius_err_mean_m']:10.4f}  {v['rate_err_max_rad_s']:12.4f}  "
+                     f"{v['rate_err_rms_rad_s']:12.4f}  {v['rate_mean_rad_s']:9.4f}  {v.get('gap_err_max_rad', math.nan):11.4f}  {v['samples']:7d}")
+    lines.append(f"worst: radius {rep['radius_err_max_m']:.4f} m, rate {rep['rate_err_max_rad_s']:.4f} rad/s, gap {rep['gap_err_max_rad']:.4f} rad")
+    return "\n".join(lines)
+
+
+def isolate_argv(argv: list[str]) -> list[str]:
+    """``argv`` run in a network namespace of its own with the loopback up (needs root or user namespaces)."""
+    import shlex
+
+    return ["unshare", "-n", "--", "sh", "-c", "ip link set lo up && exec " + " ".join(shlex.quote(a) for a in argv)]
+
+
+def main(opts: SitlOptions, json_path: Path | None = None, csv_path: Path | None = None) -> int:
+    run = SitlRun(opts)
+    try:
+        asyncio.run(run.fly())
+    except RuntimeError as exc:
+        print(f"companion sitl: {exc}", file=sys.stderr)
+        ok = False
+    else:
+        ok = True
+    result: dict = {"kind": opts.kind, "config": str(opts.config), "ok": ok, "sysids": run.sysids,
+                    "events": run.event_log, "engaged": run.t_engaged_wall is not None,
+                    "homes": {s: [h.lat_deg, h.lon_deg] for s, h in run.homes.items()},
+                    "modes": {s: [((w - run.wall0) * opts.clock_rate, mode, armed) for w, mode, armed in tr.modes] for s, tr in run.tracks.items()}}
+    if run.t_engaged_wall is not None:
+        result["engaged_after_s"] = (run.t_engaged_wall - run.wall0) * opts.clock_rate
+        result["mode_changes_run_s"] = {s: [(run.run_time(w), mode, armed) for w, mode, armed in tr.modes] for s, tr in run.tracks.items()}
+        if ok:
+            for source in ("truth", "ekf"):
+                rep = run.judge(source)
+                result[source] = rep
+                print(format_report(rep, run.cfg.mission.rate_rad_s))
+        run.write_tracks(csv_path or opts.log_dir / "tracks.csv")
+    (json_path or opts.log_dir / "result.json").write_text(json.dumps(result, indent=1))
+    print(f"logs, tracks.csv and result.json in {opts.log_dir}")
+    return 0 if ok else 1
