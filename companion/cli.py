@@ -3,7 +3,7 @@
     companion --sysid N [--config PATH] [--tlog PATH]        the per-vehicle daemon
     companion swarm SCENARIO.yaml [--speedup K] [--autopilot px4|ardupilot|mixed] [--team-signing] [--csv PATH] [--plot PATH]
     companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
-    companion steptest --sysid N --axis north --step-m 1 --tlog PATH [--config PATH]
+    companion steptest --sysid N [--axis both|north|east] [--step-m 1] --tlog PATH [--config PATH]
     companion identify DATA.csv|STEP.tlog [MORE ...] [--base MODEL.yaml] [--output MODEL.yaml]
     companion keygen PATH [--force]                          a MAVLink 2 signing key (mode 0600)
 
@@ -126,13 +126,20 @@ def _cmd_steptest(args: argparse.Namespace) -> int:
         raise _Usage(f"--sysid: expected 1-255, got {args.sysid}")
     if not (abs(args.step_m) > 0 and abs(args.step_m) <= 10):
         raise _Usage("--step-m: expected a non-zero step of at most 10 m")
+    for flag, value in (("--before-s", args.before_s), ("--after-s", args.after_s)):
+        if not (value > 0 and value <= 600):
+            raise _Usage(f"{flag}: expected a number of seconds > 0 and <= 600, got {value:g}")
     cfg = load_companion(args.config)
     test = StepTest(args.sysid, cfg, str(args.tlog), args.axis, args.step_m, args.before_s, args.after_s)
     _run_until_signal(test.run)
     if not test.done:
-        print(f"companion: step test not completed (phase {test.phase.value}); {args.tlog} holds what was recorded", file=sys.stderr)
+        got = f"recorded: {', '.join(test.steps_done)}" if test.steps_done else "no step recorded"
+        print(f"companion: step test not completed (phase {test.phase.value}; {got}); {args.tlog} holds what was recorded",
+              file=sys.stderr)
         return EXIT_FAILED
-    print(f"step test recorded to {args.tlog}; fit it with: companion identify {args.tlog} --base MODEL.yaml", file=sys.stderr)
+    base = "" if args.axis == "both" else " --base MODEL.yaml"
+    print(f"step test ({', '.join(test.steps_done)}) recorded to {args.tlog}; fit it with: "
+          f"companion identify {args.tlog}{base} -o MODEL.yaml", file=sys.stderr)
     return EXIT_OK
 
 
@@ -143,7 +150,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     from companion.control.model import VehicleModel
 
     records: dict = {}
-    for path in args.data:  # e.g. one steptest tlog per axis
+    for path in args.data:  # one steptest tlog with both axes, or one per axis
         for axis, rec in (stepdata.read_tlog(path) if path.suffix == ".tlog" else stepdata.read_csv(path)).items():
             if axis in records:
                 raise _Usage(f"{path}: axis {axis!r} is also in an earlier file; give each axis once")
@@ -170,7 +177,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
             print(f"{name}: no samples, kept from {args.base}", file=sys.stderr)
         else:
             raise _Usage(f"{' '.join(map(str, args.data))}: no samples for axis {name!r}; "
-                         "record it too (one file per axis is fine), or pass --base MODEL.yaml to keep that axis")
+                         "record it too (steptest --axis both, or one file per axis), or pass --base MODEL.yaml to keep that axis")
     model = VehicleModel(north=axes["north"], east=axes["east"])
     header = (
         f"Identified by `companion identify {' '.join(map(str, args.data))}` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.\n"
@@ -231,18 +238,19 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--team-signing", action="store_true", help="sign the team bus (MAVLink 2) with a fresh key in the log dir")
     w.set_defaults(func=_cmd_swarm)
 
-    st = sub.add_parser("steptest", help="fly a position step on one axis and record it to a tlog")
+    st = sub.add_parser("steptest", help="fly a position step on each axis in turn (or on one) and record it to a tlog")
     st.add_argument("--sysid", type=int, required=True, dest="sysid")
-    st.add_argument("--axis", choices=("north", "east"), required=True)
-    st.add_argument("--step-m", type=float, default=1.0)
+    st.add_argument("--axis", choices=("both", "north", "east"), default="both",
+                    help="both (default): step north, record, then step east, record, in one flight; or one axis")
+    st.add_argument("--step-m", type=float, default=1.0, help="step size on each axis stepped [m]")
     st.add_argument("--tlog", type=Path, required=True, dest="tlog")
     st.add_argument("--config", type=Path, default=DEFAULT_CONFIG, dest="config")
     st.add_argument("--before-s", type=float, default=3.0, help="hold before the step (vehicle time)")
-    st.add_argument("--after-s", type=float, default=15.0, help="record after the step (vehicle time)")
+    st.add_argument("--after-s", type=float, default=15.0, help="record after each step (vehicle time)")
     st.set_defaults(func=_cmd_steptest)
 
     i = sub.add_parser("identify", help="fit the per-axis second-order model from step-test data")
-    i.add_argument("data", type=Path, nargs="+", help="CSV with columns t_s,axis,setpoint_m,position_m, or steptest .tlog (one per axis)")
+    i.add_argument("data", type=Path, nargs="+", help="CSV with columns t_s,axis,setpoint_m,position_m, or a steptest .tlog (both axes, or one per file)")
     i.add_argument("--base", type=Path, default=None, help="model YAML supplying any axis the data lacks")
     i.add_argument("-o", "--output", type=Path, default=None, help="model YAML to write (default: stdout)")
     i.set_defaults(func=_cmd_identify)
@@ -262,7 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     daemon = args.command is None and args.sysid is not None
-    _setup_logging(args.verbose + (1 if daemon else 0))  # a daemon logs its state changes by default
+    # a daemon (and a step test, which flies like one) logs its state changes by default
+    _setup_logging(args.verbose + (1 if daemon or args.command == "steptest" else 0))
     if args.command is None and not daemon:
         parser.print_help(sys.stderr)
         return EXIT_USAGE

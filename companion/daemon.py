@@ -908,20 +908,30 @@ def _signing(cd: Codec) -> str:
 
 
 class StepTest(Daemon):  # flies no encirclement: never loads the control core
-    """``companion steptest``: engage, hold, step one axis, record, hand back to hold.
+    """``companion steptest``: engage, hold, step each axis in turn, record, hand back to hold.
+
+    ``axis`` is ``north``, ``east`` or ``both``.  Both: hold ``before_s``,
+    step north by ``step_m`` and record ``after_s``, then step east by
+    ``step_m`` (north staying where it is) and record ``after_s`` more, all in
+    one flight and one tlog.  (A second run would have to take the vehicle
+    back from the hold mode the first left it in, which ArduCopter's LOITER
+    rightly forbids: the daemon reads it as the pilot's mode.)
 
     The record is the daemon's tlog: setpoints as sent (stamped with the
     vehicle clock) and positions as received, which ``companion identify
     PATH.tlog`` fits.
     """
 
+    AXES = {"north": ("north",), "east": ("east",), "both": ("north", "east")}  # what ``axis`` steps, in order
+
     def __init__(self, sysid: int, cfg: CompanionConfig, tlog_path: str, axis: str, step_m: float,
                  before_s: float = 3.0, after_s: float = 15.0) -> None:
+        if axis not in self.AXES:
+            raise ValueError(f"axis must be one of {', '.join(self.AXES)}, got {axis!r}")
         Path(tlog_path).unlink(missing_ok=True)  # one step test per file (the daemon's own tlog appends)
         super().__init__(sysid, cfg, tlog_path=tlog_path, join_team=False)
-        if axis not in ("north", "east"):
-            raise ValueError(f"axis must be 'north' or 'east', got {axis!r}")
         self.axis, self.step_m, self.before_s, self.after_s = axis, step_m, before_s, after_s
+        self.steps_done: list[str] = []  # the axes stepped and recorded for after_s, in order
         self.done = False
 
     def _load_controller(self) -> None:
@@ -934,22 +944,26 @@ class StepTest(Daemon):  # flies no encirclement: never loads the control core
         raise _Stop
 
     async def _wait_vehicle_s(self, duration_s: float, stop: asyncio.Event) -> bool:
-        """Wait ``duration_s`` of vehicle time; False if the vehicle left OFFBOARD first."""
+        """Wait ``duration_s`` of vehicle time; False if the vehicle left the control mode first."""
         t0 = self.vehicle_time_s
         await self._until(lambda: self.vehicle_time_s - t0 >= duration_s or not self._in_control_mode(), stop)
         return self._in_control_mode()
 
     async def _mission(self, stop: asyncio.Event) -> str:
-        self._set_phase(Phase.STEP_TEST, f"{self.step_m:+g} m on {self.axis} after {self.before_s:g} s, then {self.after_s:g} s")
+        axes = self.AXES[self.axis]
+        self._set_phase(Phase.STEP_TEST, f"{self.step_m:+g} m on {' then '.join(axes)} after {self.before_s:g} s, "
+                        f"{self.after_s:g} s each")
         assert self.setpoint is not None
-        n, e, d = self.setpoint
         if not await self._wait_vehicle_s(self.before_s, stop):
             return "left_mode"
-        self.setpoint = (n + self.step_m, e, d) if self.axis == "north" else (n, e + self.step_m, d)
-        log.info("step: setpoint %s %+g m", self.axis, self.step_m)
-        if not await self._wait_vehicle_s(self.after_s, stop):
-            return "left_mode"
-        log.info("step test complete")
+        for axis in axes:
+            n, e, d = self.setpoint  # the previous step stays where it is
+            self.setpoint = (n + self.step_m, e, d) if axis == "north" else (n, e + self.step_m, d)
+            log.info("step: setpoint %s %+g m at vehicle time %.2f s", axis, self.step_m, self.vehicle_time_s)
+            if not await self._wait_vehicle_s(self.after_s, stop):
+                return "left_mode"
+            self.steps_done.append(axis)
+        log.info("step test complete: %s recorded", ", ".join(self.steps_done))
         self.done = True
         stop.set()
         return "done"

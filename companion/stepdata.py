@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 
 COLUMNS = ("t_s", "axis", "setpoint_m", "position_m")
 MIN_STEP_M = 0.05  # in a tlog, an axis counts as stepped when its setpoint jumps at least this much at once
+HOLD_BEFORE_S = 3.0  # in a tlog, an axis's record starts this long before its step (the steady hold)
 AXES = ("north", "east")
 
 
@@ -99,6 +100,13 @@ def read_tlog(path: str | Path, sysid: int | None = None) -> dict[str, AxisRecor
     axis counts as stepped when its setpoint jumps at once by at least
     ``MIN_STEP_M`` and a quarter of the largest jump in the record; the
     others are left out (nothing was stepped on them).
+
+    A record may hold one step per axis (``steptest --axis both``: north,
+    then east).  Each axis's record runs from ``HOLD_BEFORE_S`` before its
+    step (the steady hold, never before the previous step) up to the next
+    step on another axis, or to the end: so each axis sees only its own step,
+    as if it had been flown alone, and no coupling from the other step is
+    taken for its dynamics.
     """
     import os
 
@@ -142,21 +150,25 @@ def read_tlog(path: str | Path, sysid: int | None = None) -> dict[str, AxisRecor
     pt = np.array(pos_t)
     idx = np.searchsorted(st, pt, side="right") - 1
     valid = idx >= 0  # positions before the first setpoint have no setpoint in force
-    out = {}
     axes = (("north", np.array(sp_n)[order], np.array(pos_n)), ("east", np.array(sp_e)[order], np.array(pos_e)))
     biggest = max(float(np.max(np.abs(np.diff(sp)), initial=0.0)) for _, sp, _ in axes)
+    steps = []  # (time of the step, axis, setpoints, positions), in time order
     for axis, sp, pos in axes:
         jumps = np.abs(np.diff(sp))
         if jumps.size == 0 or jumps.max() < max(MIN_STEP_M, 0.25 * biggest):
             # not stepped: hold points re-read along the way (at the climb, at the
             # final hand-back to hold) move by millimetres to centimetres
             continue
-        step_t = st[int(np.argmax(jumps)) + 1]
-        # from 3 s before the step (the steady hold) to the end
-        keep = valid & (pt >= step_t - 3.0)
-        out[axis] = AxisRecord(pt[keep], sp[idx[keep]], pos[keep])
-    if not out:
+        steps.append((float(st[int(np.argmax(jumps)) + 1]), axis, sp, pos))
+    if not steps:
         raise DataError(f"{path}: no axis was stepped (the setpoint never changes)")
+    steps.sort(key=lambda s: s[0])
+    out = {}
+    for i, (step_t, axis, sp, pos) in enumerate(steps):
+        start = step_t - HOLD_BEFORE_S if i == 0 else max(step_t - HOLD_BEFORE_S, steps[i - 1][0])
+        end = steps[i + 1][0] if i + 1 < len(steps) else math.inf
+        keep = valid & (pt >= start) & (pt < end)
+        out[axis] = AxisRecord(pt[keep], sp[idx[keep]], pos[keep])
     return out
 
 

@@ -8,10 +8,11 @@ import tty
 import pytest
 import yaml
 
+from companion import autopilots, stepdata
 from companion.config import companion_yaml
 from companion.link import codec
 from companion.link.codec import M, Codec, Heartbeat, PositionTarget
-from tests.integration.harness import REPO, Peer, free_udp_ports, wait_for
+from tests.integration.harness import REPO, Peer, final_stats, free_udp_ports, wait_for
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -87,26 +88,70 @@ def test_encircles_then_sigterm_exits_0_and_leaves_the_vehicle_holding(procs, tm
     assert ("COMMAND_ACK", 1) in kinds
 
 
-def test_steptest_and_identify_recover_the_emulators_model(procs, tmp_path):
-    true = {"north": (1.6, 2.2, 2.0), "east": (0.9, 0.8, 0.8)}  # deliberately not the default model
+def emulator_with_model(tmp_path, true):
     sim_cfg = tmp_path / "sim.yaml"
     sim_cfg.write_text(yaml.safe_dump({"sim_vehicle": {"model": {
         ax: {"a1_per_s": a1, "a0_per_s2": a0, "b_per_s2": b} for ax, (a1, a0, b) in true.items()}}}))
+    return sim_cfg
+
+
+def identify(procs, tmp_path, *tlogs):
+    """``companion identify TLOG... -o model.yaml``: (the model mapping, the header lines)."""
+    out = tmp_path / "model.yaml"
+    idf = procs.spawn("identify", "-m", "companion", "identify", *map(str, tlogs), "-o", str(out))
+    assert idf.popen.wait(timeout=60) == 0, idf.log()
+    text = out.read_text()
+    return yaml.safe_load(text)["model"], [line for line in text.splitlines() if line.startswith("#")]
+
+
+def test_steptest_both_axes_in_one_flight_and_identify_recover_the_emulators_model(procs, tmp_path):
+    true = {"north": (1.6, 2.2, 2.0), "east": (0.9, 0.8, 0.8)}  # deliberately not the default model
     base = free_udp_ports(2)
     vport, bus_port = base, base + 1
-    procs.sim_vehicle(4, vport, "--config", str(sim_cfg), speedup=4.0)
+    v = procs.sim_vehicle(4, vport, "--config", str(emulator_with_model(tmp_path, true)), speedup=4.0)
     cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port)
-    tlogs = []
+    tlog = tmp_path / "step.tlog"
+    st = procs.spawn("steptest", "-m", "companion", "steptest", "--sysid", "4",  # --axis both is the default
+                     "--step-m", "1", "--tlog", str(tlog), "--config", str(cfg), "--after-s", "12")
+    assert st.popen.wait(timeout=120) == 0, st.log()
+    log = st.log()
+    assert "step: setpoint north +1 m" in log and "step: setpoint east +1 m" in log
+    assert "step test complete: north, east recorded" in log and "vehicle holding in AUTO.LOITER" in log
+    got, _ = identify(procs, tmp_path, tlog)
     for axis in ("north", "east"):
-        tlog = tmp_path / f"step-{axis}.tlog"
-        st = procs.spawn(f"steptest-{axis}", "-m", "companion", "steptest", "--sysid", "4", "--axis", axis,
-                         "--step-m", "1", "--tlog", str(tlog), "--config", str(cfg), "--after-s", "12")
-        assert st.popen.wait(timeout=90) == 0, st.log()
-        tlogs.append(str(tlog))
-    out = tmp_path / "model.yaml"
-    idf = procs.spawn("identify", "-m", "companion", "identify", *tlogs, "-o", str(out))
-    assert idf.popen.wait(timeout=60) == 0, idf.log()
-    got = yaml.safe_load(out.read_text())["model"]
+        for key, want in zip(("a1_per_s", "a0_per_s2", "b_per_s2"), true[axis]):
+            assert got[axis][key] == pytest.approx(want, rel=0.05), (axis, key, got[axis])
+    assert v.stop() == 0
+    vs = final_stats(v, "sim-vehicle")
+    assert [m for _, _, m, _ in vs["mode_requests"]].count(codec.PX4_MAIN_OFFBOARD) == 1  # one flight: OFFBOARD asked for once
+
+
+def test_steptest_both_axes_on_an_arducopter_one_flight_no_refusal(procs, tmp_path):
+    """ArduCopter leaves LOITER to the pilot: a second steptest run would (rightly) refuse the
+    copter its first run left in LOITER.  One run flies both axes: GUIDED once, LOITER at the end."""
+    true = {"north": (1.6, 2.2, 2.0), "east": (0.9, 0.8, 0.8)}
+    base = free_udp_ports(2)
+    vport, bus_port = base, base + 1
+    v = procs.sim_vehicle(7, vport, "--autopilot", "ardupilot", "--config", str(emulator_with_model(tmp_path, true)), speedup=4.0)
+    cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retry_interval_s=0.5)
+    tlog = tmp_path / "ardu-step.tlog"
+    st = procs.spawn("steptest-ardu", "-m", "companion", "steptest", "--sysid", "7", "--axis", "both",
+                     "--tlog", str(tlog), "--config", str(cfg), "--after-s", "12")
+    assert st.popen.wait(timeout=150) == 0, st.log()
+    log = st.log()
+    assert "autopilot profile ardupilot: control mode GUIDED" in log
+    assert "take off to 2 m: confirmed by altitude" in log
+    assert "step test complete: north, east recorded" in log and "vehicle holding in LOITER" in log
+    assert "-> refused" not in log and "-> pilot" not in log and "cannot go on" not in log
+    assert v.stop() == 0
+    vs = final_stats(v, "sim-vehicle")
+    # one engagement (GUIDED once), handed back to LOITER once at the end; nothing else asked
+    assert [m for _, _, m, _ in vs["mode_requests"]] == [autopilots.COPTER_GUIDED, autopilots.COPTER_LOITER]
+    assert vs["autopilot_events"]["takeoffs"] == 1
+    rec = stepdata.read_tlog(tlog)
+    assert set(rec) == {"north", "east"}  # both steps recorded in the one tlog
+    assert rec["north"].t_s[-1] < rec["east"].t_s[0] + stepdata.HOLD_BEFORE_S + 0.1  # each axis its own step
+    got, _ = identify(procs, tmp_path, tlog)
     for axis in ("north", "east"):
         for key, want in zip(("a1_per_s", "a0_per_s2", "b_per_s2"), true[axis]):
             assert got[axis][key] == pytest.approx(want, rel=0.05), (axis, key, got[axis])

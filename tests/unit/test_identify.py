@@ -7,7 +7,7 @@ import pytest
 from companion.config import load_model
 from companion.control.identify import IdentificationError, fit_axis
 from companion.control.model import AxisModel, HorizontalState, VehicleModel
-from companion.stepdata import AxisRecord, read_csv, write_csv
+from companion.stepdata import AxisRecord, read_csv, read_tlog, write_csv
 from sim_vehicle.dynamics import Disturbance, Plant
 from tests.conftest import CONFIGS
 
@@ -134,3 +134,64 @@ def test_csv_round_trip(tmp_path):
     write_csv(tmp_path / "d.csv", data)
     back = read_csv(tmp_path / "d.csv")
     assert np.allclose(back["east"].position_m, data["east"].position_m, atol=1e-6)
+
+
+# -- one tlog holding both steps (steptest --axis both) ---------------------------------
+
+
+def write_both_axes_tlog(path, model: VehicleModel, sysid=4, before_s=5.0, after_s=10.0, dt=0.02):
+    """What `companion steptest --axis both` records: setpoints sent (stamped with the vehicle time of
+    the position they answer) and positions received, north stepped, then east."""
+    from companion.link.codec import Codec
+    from companion.link.transport import TlogWriter
+
+    vehicle, daemon = Codec(sysid, 1), Codec(sysid, 191)
+    tlog = TlogWriter(path)
+    p = Plant(model, HorizontalState(0.5, -0.3, 0, 0))
+    sp = (0.5, -0.3)
+    t_north, t_east = 2.0 + before_s, 2.0 + before_s + after_s
+    k = 0
+    while (t := 2.0 + k * dt) < t_east + after_s:
+        ms = int(round(t * 1000))
+        st = p.state
+        tlog.write(vehicle.local_position(ms, st.north_m, st.east_m, -2.0, st.vn_m_s, st.ve_m_s, 0.0))
+        if abs(t - t_north) < dt / 2:
+            sp = (sp[0] + 1.0, sp[1])
+        if abs(t - t_east) < dt / 2:
+            sp = (sp[0], sp[1] + 1.0)
+        tlog.write(daemon.position_target(ms, sysid, 1, sp[0], sp[1], -2.0))
+        p.step(sp[0], sp[1], dt)
+        k += 1
+    tlog.close()
+    return t_north, t_east
+
+
+def test_one_tlog_with_both_steps_gives_each_axis_its_own_step(tmp_path):
+    path = tmp_path / "both.tlog"
+    model = VehicleModel(AxisModel(1.6, 2.2, 2.0), AxisModel(0.9, 0.8, 0.8))
+    t_north, t_east = write_both_axes_tlog(path, model)
+    rec = read_tlog(path)
+    assert set(rec) == {"north", "east"}
+    n, e = rec["north"], rec["east"]
+    # north: the steady hold before its step, up to (not into) the east step
+    assert n.t_s[0] == pytest.approx(t_north - 3.0, abs=0.021) and n.t_s[-1] < t_east
+    assert np.ptp(n.setpoint_m) == pytest.approx(1.0)
+    # east: from 3 s before its step (north already settled there) to the end
+    assert e.t_s[0] == pytest.approx(t_east - 3.0, abs=0.021) and e.t_s[-1] > t_east + 9.0
+    assert np.ptp(e.setpoint_m) == pytest.approx(1.0)
+    for axis, r in rec.items():
+        fit = fit_axis(r.t_s, r.setpoint_m, r.position_m)
+        assert rel_err(fit.model, model.axis(axis)) < 1e-6, (axis, fit)
+
+
+def test_identify_cli_fits_both_axes_from_one_tlog(tmp_path):
+    path, out = tmp_path / "both.tlog", tmp_path / "model.yaml"
+    model = VehicleModel(AxisModel(1.6, 2.2, 2.0), AxisModel(0.9, 0.8, 0.8))
+    write_both_axes_tlog(path, model)
+    r = run_cli("identify", str(path), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    got = load_model(out)
+    assert rel_err(got.north, model.north) < 1e-4 and rel_err(got.east, model.east) < 1e-4
+    # the same axis twice (the file given twice) is a usage error naming the file
+    r = run_cli("identify", str(path), str(path))
+    assert r.returncode == 2 and f"{path}: axis 'north' is also in an earlier file" in r.stderr
