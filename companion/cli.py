@@ -143,10 +143,22 @@ def _cmd_steptest(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _delay_summary(fit) -> str:
+    """The loop's delay of an axis fit (``companion.control.identify.AxisFit``), in one line."""
+    from companion.control.identify import DELAY_MATTERS_FIT_POINTS
+
+    dl, md = fit.delay, fit.delay.model
+    verdict = "matters" if fit.delay_matters else "negligible"
+    limit = ", the longest tried: it may be longer" if dl.at_limit else ""
+    return (f"loop delay {dl.delay_s:.3f} s ({dl.delay_samples} samples{limit}): fit {fit.fit_percent:.1f} % without it, "
+            f"{dl.fit_percent:.1f} % with it ({fit.delay_gain_points:+.2f} points: {verdict}, threshold {DELAY_MATTERS_FIT_POINTS:g}); "
+            f"fitted with it a1 = {md.a1_per_s:.4f}, a0 = {md.a0_per_s2:.4f}, b = {md.b_per_s2:.4f}")
+
+
 def _cmd_identify(args: argparse.Namespace) -> int:
     from companion import stepdata
     from companion.config import load_model, model_to_yaml
-    from companion.control.identify import IdentificationError, fit_axis
+    from companion.control.identify import DELAY_MATTERS_FIT_POINTS, MAX_DELAY_S, IdentificationError, fit_axis
     from companion.control.model import VehicleModel
 
     records: dict = {}
@@ -156,7 +168,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
                 raise _Usage(f"{path}: axis {axis!r} is also in an earlier file; give each axis once")
             records[axis] = rec
     base = load_model(args.base) if args.base else None
-    axes = {}
+    axes, notes = {}, []
     for name in stepdata.AXES:
         if name in records:
             rec = records[name]
@@ -171,18 +183,26 @@ def _cmd_identify(args: argparse.Namespace) -> int:
                 f"fit {fit.fit_percent:.1f} %, rms residual {fit.rms_residual_m:.4f} m, {fit.n_samples} samples at {fit.dt_s:.4f} s",
                 file=sys.stderr,
             )
+            print(f"{name}: {_delay_summary(fit)}", file=sys.stderr)
             axes[name] = m
+            notes.append(f"{name}: a1 {m.a1_per_s:.4f}, a0 {m.a0_per_s2:.4f}, b {m.b_per_s2:.4f}: fit {fit.fit_percent:.1f} % "
+                         f"(rms residual {fit.rms_residual_m:.4f} m, {fit.n_samples} samples at {fit.dt_s:.4f} s);")
+            notes.append(f"  {_delay_summary(fit)}.")
         elif base is not None:
             axes[name] = base.axis(name)
             print(f"{name}: no samples, kept from {args.base}", file=sys.stderr)
+            notes.append(f"{name}: no samples; kept from {args.base}.")
         else:
             raise _Usage(f"{' '.join(map(str, args.data))}: no samples for axis {name!r}; "
                          "record it too (steptest --axis both, or one file per axis), or pass --base MODEL.yaml to keep that axis")
     model = VehicleModel(north=axes["north"], east=axes["east"])
-    header = (
-        f"Identified by `companion identify {' '.join(map(str, args.data))}` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.\n"
-        "xddot = -a1*xdot - a0*x + b*Xd per axis (see configs/qball.yaml)."
-    )
+    header = "\n".join([
+        f"Identified by `companion identify {' '.join(map(str, args.data))}` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.",
+        "xddot = -a1*xdot - a0*x + b*Xd per axis (see configs/qball.yaml), fitted with no delay: the controller models none.",
+        f"Loop delay: the best tau in 0..{MAX_DELAY_S:g} s (at the sample period) of xddot = -a1*xdot - a0*x + b*Xd(t - tau);",
+        f"it matters when it raises the fit, 100*(1 - |residual|/|x - mean(x)|), by more than {DELAY_MATTERS_FIT_POINTS:g} percentage point.",
+        *notes,
+    ])
     text = model_to_yaml(model, header)
     if args.output:
         Path(args.output).write_text(text, encoding="utf-8")

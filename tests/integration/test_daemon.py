@@ -117,10 +117,13 @@ def test_steptest_both_axes_in_one_flight_and_identify_recover_the_emulators_mod
     log = st.log()
     assert "step: setpoint north +1 m" in log and "step: setpoint east +1 m" in log
     assert "step test complete: north, east recorded" in log and "vehicle holding in AUTO.LOITER" in log
-    got, _ = identify(procs, tmp_path, tlog)
+    got, header = identify(procs, tmp_path, tlog)
     for axis in ("north", "east"):
         for key, want in zip(("a1_per_s", "a0_per_s2", "b_per_s2"), true[axis]):
             assert got[axis][key] == pytest.approx(want, rel=0.05), (axis, key, got[axis])
+        # the emulator applies a setpoint at its next 10 ms physics step: no delay worth the name
+        delay = header[1 + next(i for i, line in enumerate(header) if line.startswith(f"# {axis}: a1 "))]
+        assert delay.startswith("#   loop delay ") and "negligible" in delay, header
     assert v.stop() == 0
     vs = final_stats(v, "sim-vehicle")
     assert [m for _, _, m, _ in vs["mode_requests"]].count(codec.PX4_MAIN_OFFBOARD) == 1  # one flight: OFFBOARD asked for once

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from companion.config import load_model
-from companion.control.identify import IdentificationError, fit_axis
+from companion.control.identify import DELAY_MATTERS_FIT_POINTS, IdentificationError, delayed, fit_axis, simulate_axis
 from companion.control.model import AxisModel, HorizontalState, VehicleModel
 from companion.stepdata import AxisRecord, read_csv, read_tlog, write_csv
 from sim_vehicle.dynamics import Disturbance, Plant
@@ -96,6 +96,11 @@ def test_identify_cli_writes_a_model_the_configs_accept(tmp_path):
     m = load_model(out)
     assert rel_err(m.north, TRUE.north) < 0.05 and rel_err(m.east, TRUE.east) < 0.05
     assert "fit" in r.stderr and "north" in r.stderr
+    header = [line for line in out.read_text().splitlines() if line.startswith("#")]
+    for axis in ("north", "east"):  # the delay per axis, in the file and on stderr
+        assert any(line.startswith(f"# {axis}: a1 ") for line in header), header
+        assert f"{axis}: loop delay " in r.stderr
+    assert sum("loop delay" in line and "negligible" in line for line in header) == 2, header  # the emulator has none
 
 
 def test_identify_one_axis_needs_a_base(tmp_path):
@@ -134,6 +139,94 @@ def test_csv_round_trip(tmp_path):
     write_csv(tmp_path / "d.csv", data)
     back = read_csv(tmp_path / "d.csv")
     assert np.allclose(back["east"].position_m, data["east"].position_m, atol=1e-6)
+
+
+# -- the loop's delay ---------------------------------------------------------------
+
+
+def delayed_step_test(model: AxisModel, seed: int, delay_s: float, dt=0.02, physics_s=0.005, duration=15.0,
+                      meas_noise_m=0.01, process_noise=0.05):
+    """A 1 m step at t = 1 s that reaches the plant ``delay_s`` late (physics finer than the samples)."""
+    rng = np.random.default_rng(seed)
+    p = Plant(VehicleModel(model, model), HorizontalState(0, 0, 0, 0), Disturbance(noise_std_m_s2=process_noise), seed=seed)
+    sub = int(round(dt / physics_s))
+    t = np.arange(int(round(duration / dt))) * dt
+    sp = np.where(t >= 1.0 - 1e-9, 1.0, 0.0)
+    x = []
+    for tk in t:
+        x.append(p.state.north_m + rng.normal(0, meas_noise_m) if meas_noise_m else p.state.north_m)
+        for j in range(sub):
+            u = 1.0 if tk + j * physics_s - delay_s >= 1.0 - 1e-9 else 0.0
+            p.step(u, 0.0, physics_s)
+    return t, sp, np.array(x)
+
+
+@pytest.mark.parametrize("delay_s", [0.1, 0.24, 0.3])
+@pytest.mark.parametrize("seed", range(3))
+def test_recovers_a_delay_within_one_sample_and_the_model_within_5_percent(delay_s, seed):
+    fit = fit_axis(*delayed_step_test(TRUE.north, seed, delay_s))
+    assert abs(fit.delay.delay_s - delay_s) <= fit.dt_s + 1e-9, fit.delay
+    assert rel_err(fit.delay.model, TRUE.north) < 0.05, fit.delay
+    assert fit.delay.fit_percent > fit.fit_percent
+    assert not fit.delay.at_limit
+    # the delay-free fit absorbs the delay in slower poles (what the controller gets)
+    assert fit.model.a0_per_s2 < fit.delay.model.a0_per_s2
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_no_delay_gives_a_delay_of_at_most_one_sample_that_does_not_matter(seed):
+    fit = fit_axis(*delayed_step_test(TRUE.north, seed, 0.0))
+    assert fit.delay.delay_samples <= 1, fit.delay
+    assert 0.0 <= fit.delay_gain_points < 0.1 and not fit.delay_matters
+    assert rel_err(fit.model, TRUE.north) < 0.05
+
+
+def test_a_long_delay_matters_a_short_one_does_not():
+    long_fit = fit_axis(*delayed_step_test(TRUE.north, 7, 0.3))
+    short_fit = fit_axis(*delayed_step_test(TRUE.north, 7, 0.04))
+    assert long_fit.delay_gain_points > DELAY_MATTERS_FIT_POINTS and long_fit.delay_matters
+    assert short_fit.delay_gain_points < DELAY_MATTERS_FIT_POINTS and not short_fit.delay_matters
+
+
+def test_clean_data_with_a_delay_on_the_grid_is_fitted_exactly():
+    model = AxisModel(2.0, 3.0, 2.5)
+    t = np.arange(0, 12, 0.05)
+    sp = np.where(t >= 1.0, 1.0, 0.0)
+    x = simulate_axis(model, 0.05, sp, 0.0, 0.0, delay_samples=3)
+    fit = fit_axis(t, sp, x)
+    assert fit.delay.delay_samples == 3 and fit.delay.delay_s == pytest.approx(0.15)
+    assert rel_err(fit.delay.model, model) < 1e-6
+    assert fit.delay.fit_percent > 99.999 and fit.delay_gain_points > 0
+
+
+def test_a_delay_beyond_the_range_is_flagged_and_zero_range_tries_none():
+    model = AxisModel(2.0, 3.0, 2.5)
+    t = np.arange(0, 12, 0.05)
+    sp = np.where(t >= 1.0, 1.0, 0.0)
+    x = simulate_axis(model, 0.05, sp, 0.0, 0.0, delay_samples=14)  # 0.7 s
+    assert fit_axis(t, sp, x).delay.at_limit  # 0.5 s, the longest tried
+    none = fit_axis(t, sp, x, max_delay_s=0.0)
+    assert none.delay.delay_samples == 0 and none.delay.model == none.model and none.delay_gain_points == 0.0
+    with pytest.raises(IdentificationError, match="max_delay_s"):
+        fit_axis(t, sp, x, max_delay_s=float("nan"))
+
+
+@pytest.mark.parametrize("delay", [0, 1, 5])
+def test_simulate_axis_is_the_zoh_recursion(delay):
+    """The transfer-function form (lfilter) against the state recursion it replaces."""
+    rng = np.random.default_rng(delay)
+    for _ in range(5):
+        model = AxisModel(*rng.uniform(0.2, 5.0, 3))
+        u = rng.normal(0, 1, 300)
+        x0, v0 = rng.normal(0, 2, 2)
+        d = model.discretize(0.02)
+        s, want = np.array([x0, v0]), []
+        ud = delayed(u, delay)
+        for k in range(u.size):
+            want.append(s[0])
+            s = d.ad @ s + d.bd * ud[k]
+        assert np.allclose(simulate_axis(model, 0.02, u, x0, v0, delay), want, atol=1e-9)
+    assert np.array_equal(delayed(np.array([1.0, 2.0, 3.0]), 2), [1.0, 1.0, 1.0])
 
 
 # -- one tlog holding both steps (steptest --axis both) ---------------------------------
@@ -182,6 +275,7 @@ def test_one_tlog_with_both_steps_gives_each_axis_its_own_step(tmp_path):
     for axis, r in rec.items():
         fit = fit_axis(r.t_s, r.setpoint_m, r.position_m)
         assert rel_err(fit.model, model.axis(axis)) < 1e-6, (axis, fit)
+        assert fit.delay.delay_samples == 0
 
 
 def test_identify_cli_fits_both_axes_from_one_tlog(tmp_path):
@@ -195,3 +289,23 @@ def test_identify_cli_fits_both_axes_from_one_tlog(tmp_path):
     # the same axis twice (the file given twice) is a usage error naming the file
     r = run_cli("identify", str(path), str(path))
     assert r.returncode == 2 and f"{path}: axis 'north' is also in an earlier file" in r.stderr
+
+
+def test_a_glitch_in_the_sample_clock_does_not_move_the_step():
+    """Samples 1 ms late from some point on (the emulator and the autopilots both do it): the grid
+    anchored at the first sample is then off the samples by 19 ms, and the step must go to the
+    grid point nearest to it, not to the next one (which read as a vehicle answering early)."""
+    model = AxisModel(0.9, 0.8, 0.8)
+    p = Plant(VehicleModel(model, model), HorizontalState(0, 0, 0, 0))
+    t_ms = [20 * k for k in range(50)] + [20 * k + 1 for k in range(50, 800)]  # 1 ms late from 1 s on
+    step_ms = t_ms[150]  # the setpoint changes at a sample, stamped with its time (as the daemon does)
+    ts, sps, xs, now = [], [], [], 0
+    for tk in t_ms:
+        while now < tk:
+            p.step(0.0, 1.0 if now >= step_ms else 0.0, 0.001)
+            now += 1
+        ts.append(tk / 1000)
+        sps.append(1.0 if tk >= step_ms else 0.0)
+        xs.append(p.state.east_m)
+    fit = fit_axis(np.array(ts), np.array(sps), np.array(xs))
+    assert rel_err(fit.model, model) < 0.005, fit.model
