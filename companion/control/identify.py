@@ -54,8 +54,8 @@ visibly wrong about when the vehicle answers and its a1, a0, b are bent to
 hide it: compare them with the delayed fit's, which ``companion identify``
 writes into the model file's header.
 
-Samples need not be uniform: they are resampled to the median sample
-period (position linearly, setpoint as held).  Pure: arrays in, numbers out.
+Samples need not be uniform: they are resampled to the sample period
+(the median over spans of 10 samples; position linearly, setpoint as held).  Pure: arrays in, numbers out.
 """
 
 from __future__ import annotations
@@ -76,6 +76,7 @@ class IdentificationError(ValueError):
 MAX_DELAY_S = 0.5  # the delays tried: 0 .. this, at the sample period
 DELAY_MATTERS_FIT_POINTS = 1.0  # a delay that raises the fit by more than this [percentage points] matters
 _LOG_PARAM_LIMIT = 10.0  # a1, a0, b are searched within e^-10 .. e^10
+_PERIOD_SPAN = 10  # the sample period is measured over this many samples (even: alternating stamps cancel)
 
 
 @dataclass(frozen=True)
@@ -110,7 +111,7 @@ class AxisFit:
 
 
 def resample(t_s: np.ndarray, setpoint_m: np.ndarray, position_m: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Uniform grid at the median sample period: (dt_s, setpoint held, position interpolated).
+    """Uniform grid at the sample period: (dt_s, setpoint held, position interpolated).
 
     A setpoint change is put on the grid point nearest to it: the grid starts at
     the first sample, and a glitch in the sample clock (a sample 1 ms late, as
@@ -125,7 +126,11 @@ def resample(t_s: np.ndarray, setpoint_m: np.ndarray, position_m: np.ndarray) ->
     t, u, x = t[keep], u[keep], x[keep]
     if t.size < 20:
         raise IdentificationError(f"need at least 20 samples with distinct times, got {t.size}")
-    dt = float(np.median(np.diff(t)))
+    # the period: the median over spans of ``k`` samples, over k.  PX4 stamps its 50 Hz stream
+    # 16, 24, 16, 24... ms apart, where the median of single intervals is 16 or 24 ms by one
+    # sample's majority; an even span sees the true 20 ms, and a rare gap still moves no median.
+    k = min(_PERIOD_SPAN, (t.size - 1) // 2 * 2)
+    dt = float(np.median(t[k:] - t[:-k])) / k
     grid = t[0] + dt * np.arange(int(math.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
     x_g = np.interp(grid, t, x)
     idx = np.searchsorted(t, grid + 0.5 * dt, side="right") - 1  # the setpoint in force half a period on: rounded

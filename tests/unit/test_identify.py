@@ -309,3 +309,22 @@ def test_a_glitch_in_the_sample_clock_does_not_move_the_step():
         xs.append(p.state.east_m)
     fit = fit_axis(np.array(ts), np.array(sps), np.array(xs))
     assert rel_err(fit.model, model) < 0.005, fit.model
+
+
+def test_alternating_sample_stamps_give_the_true_period():
+    """PX4 stamps its 50 Hz LOCAL_POSITION_NED 16, 24, 16, 24... ms apart: the period is 20 ms
+    (the median of single intervals was 16 or 24 ms, by one sample's majority)."""
+    model = AxisModel(1.8, 3.0, 3.0)
+    t_ms = np.cumsum([0] + [16 if k % 2 else 24 for k in range(899)])
+    p = Plant(VehicleModel(model, model), HorizontalState(0, 0, 0, 0))
+    xs, sps, now = [], [], 0
+    for tk in t_ms:
+        while now < tk:
+            p.step(1.0 if now >= t_ms[150] else 0.0, 0.0, 0.001)
+            now += 1
+        xs.append(p.state.north_m)
+        sps.append(1.0 if tk >= t_ms[150] else 0.0)
+    for n in (899, 900):  # either majority
+        fit = fit_axis(t_ms[:n] / 1000, np.array(sps[:n]), np.array(xs[:n]))
+        assert fit.dt_s == pytest.approx(0.020, abs=1e-4)
+        assert rel_err(fit.model, model) < 0.01, fit.model
