@@ -328,3 +328,10 @@ def test_alternating_sample_stamps_give_the_true_period():
         fit = fit_axis(t_ms[:n] / 1000, np.array(sps[:n]), np.array(xs[:n]))
         assert fit.dt_s == pytest.approx(0.020, abs=1e-4)
         assert rel_err(fit.model, model) < 0.01, fit.model
+
+
+@pytest.mark.parametrize("flag,value", [("--after-s", "0"), ("--before-s", "-1"), ("--after-s", "nan")])
+def test_steptest_usage_errors_exit_2_naming_the_flag(tmp_path, flag, value):
+    r = run_cli("steptest", "--sysid", "1", "--tlog", str(tmp_path / "s.tlog"), flag, value)
+    assert r.returncode == 2 and f"companion: {flag}: expected a number of seconds" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "s.tlog").exists()
