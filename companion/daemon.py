@@ -974,6 +974,14 @@ class StepTest(Daemon):  # flies no encirclement: never loads the control core
         self.axis, self.step_m, self.before_s, self.after_s = axis, step_m, before_s, after_s
         self.steps_done: list[str] = []  # the axes stepped and recorded for after_s, in order
         self.done = False
+        # What identify fits is the response to a position step: the position interface's
+        # setpoints, whatever the config flies otherwise.
+        self.interface = "position"
+
+    def _pick_profile(self) -> str:
+        why = super()._pick_profile()
+        self.interface = "position"
+        return why
 
     def _load_controller(self) -> None:
         pass
