@@ -376,7 +376,11 @@ class VehicleLinkSettings:
     reengage_delay_s: float = 10.0
     reengage_max: int = 3  # after_override: reengage takes the vehicle back at most this often, then hands off
     position_rate_hz: float = 50.0  # LOCAL_POSITION_NED requested with MAV_CMD_SET_MESSAGE_INTERVAL
-    stream_timeout_s: float = 3.0  # no LOCAL_POSITION_NED this long (wall) after asking: ask again, warn
+    stream_timeout_s: float = 3.0  # no LOCAL_POSITION_NED nor an ACK this long (wall) after asking: ask again, warn
+    # Accepted but no LOCAL_POSITION_NED yet (no EKF origin: normal after an ArduPilot boot): said
+    # every stream_wait_report_s (wall), a warning only after stream_wait_warn_s.
+    stream_wait_report_s: float = 15.0
+    stream_wait_warn_s: float = 120.0
     telemetry_timeout_s: float = 1.0  # engaged and no position this long (wall): stop commanding
     altitude_m: float = 2.0  # encirclement altitude above the local origin
     setpoint_rate_hz: float = 20.0  # SET_POSITION_TARGET_LOCAL_NED stream (vehicle clock)
@@ -448,6 +452,8 @@ RANGE_RULES.update(
         (VehicleLinkSettings, "reengage_max"): (1, True, 100, True),
         (VehicleLinkSettings, "position_rate_hz"): (1.0, True, 500.0, True),
         (VehicleLinkSettings, "stream_timeout_s"): POSITIVE,
+        (VehicleLinkSettings, "stream_wait_report_s"): POSITIVE,
+        (VehicleLinkSettings, "stream_wait_warn_s"): POSITIVE,
         (VehicleLinkSettings, "telemetry_timeout_s"): (0.05, True, 60.0, True),
         (TeamBusSettings, "port"): (1, True, 65535, True),
         (TeamBusSettings, "stale_after_s"): POSITIVE,

@@ -516,20 +516,57 @@ class Daemon:
             await self._hands_off(stop)
 
     async def _request_position_stream(self, stop: asyncio.Event) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED, re-sent (bounded) while it does not come."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED, then wait for the stream.
+
+        An autopilot that accepted the request (ACK) but sends nothing yet has no EKF origin:
+        ArduPilot sends no local position before (25-40 s after boot at speedup 1, after a GPS
+        fix).  That is a normal state, said once and then every ``stream_wait_report_s``; only
+        after ``stream_wait_warn_s`` without a position does it become a warning.  No answer at
+        all (or a refusal) is re-asked a bounded number of times, and then it is an error: the
+        request does not reach the autopilot, or the link is not its companion port.
+        """
         v = self.cfg.vehicle
         interval_us = round(1e6 / v.position_rate_hz)
-        for attempt in range(1, v.command_retries + 1):
-            self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us)
-            if await self._until(lambda: self.position is not None, stop, v.stream_timeout_s):
-                return
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        attempts, accepted_at, next_report, warned, gave_up = 0, None, 0.0, False, False
+        has_position = lambda: self.position is not None  # noqa: E731
+        while True:
             ack = self.acks.get(M.MAV_CMD_SET_MESSAGE_INTERVAL)
-            log.warning("no LOCAL_POSITION_NED %g s after asking (attempt %d/%d, ACK %s): no EKF origin yet, "
-                        "or the stream is not routed to this link", v.stream_timeout_s, attempt, v.command_retries,
-                        "none" if ack is None else _RESULT_NAMES.get(ack, str(ack)))
-            self.stats["position_stream_missing"] += 1
-        log.error("LOCAL_POSITION_NED never came; waiting for it, nothing engaged")
-        await self._until(lambda: self.position is not None, stop)
+            if accepted_at is None and ack == M.MAV_RESULT_ACCEPTED:
+                accepted_at = loop.time()
+                log.info("the autopilot accepted the LOCAL_POSITION_NED stream (%g Hz); waiting for its EKF to have an "
+                         "origin (no local position before it: ArduPilot needs a GPS fix, 25-40 s after boot)", v.position_rate_hz)
+                next_report = accepted_at + v.stream_wait_report_s
+            if accepted_at is None and not gave_up:
+                if attempts == v.command_retries:
+                    gave_up = True
+                    self.stats["position_stream_missing"] += 1
+                    log.error("no LOCAL_POSITION_NED and %s after %d requests: the request does not reach the autopilot, "
+                              "or this is not its companion link; nothing engaged, listening for positions",
+                              "no answer" if ack is None else f"ACK {_RESULT_NAMES.get(ack, str(ack))}", attempts)
+                else:
+                    if attempts:
+                        self.stats["position_stream_missing"] += 1
+                        log.warning("no LOCAL_POSITION_NED %g s after asking and %s (attempt %d/%d): asking again", v.stream_timeout_s,
+                                    "no answer" if ack is None else f"ACK {_RESULT_NAMES.get(ack, str(ack))}", attempts, v.command_retries)
+                    attempts += 1
+                    self.acks.pop(M.MAV_CMD_SET_MESSAGE_INTERVAL, None)
+                    self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us)
+            if await self._until(has_position, stop, v.stream_timeout_s):
+                if accepted_at is not None or attempts > 1:
+                    log.info("LOCAL_POSITION_NED arriving, %.1f s after the first request", loop.time() - t0)
+                return
+            now = loop.time()
+            if accepted_at is not None and now >= next_report:
+                waited = now - accepted_at
+                next_report = now + v.stream_wait_report_s
+                if waited >= v.stream_wait_warn_s and not warned:
+                    warned = True
+                    log.warning("still no LOCAL_POSITION_NED %.0f s after the autopilot accepted the stream: check its GPS fix "
+                                "and EKF (a vehicle indoors or without GPS never has an origin); nothing engaged", waited)
+                elif not warned:
+                    log.info("waiting for the EKF origin: no local position yet, %.0f s after the stream was accepted", waited)
 
     async def _resolve_target(self, stop: asyncio.Event) -> None:
         """A geodetic target: ask for GPS_GLOBAL_ORIGIN until it comes; the target is then known locally."""

@@ -184,25 +184,76 @@ def test_unknown_autopilot_gets_no_command_at_all(procs, tmp_path):
 
 
 def test_missing_position_stream_is_noticed_and_asked_for_again(procs, tmp_path):
-    """The test plays a flight controller that sends HEARTBEAT but no LOCAL_POSITION_NED (no EKF
-    origin yet): the daemon asks at its rate with SET_MESSAGE_INTERVAL, warns, asks again, a bounded
-    number of times, and engages nothing."""
+    """The test plays a flight controller that sends HEARTBEAT but no LOCAL_POSITION_NED and never
+    answers the stream request (it does not reach the autopilot): the daemon asks at its rate with
+    SET_MESSAGE_INTERVAL, warns, asks again, a bounded number of times, says it is an error, and
+    engages nothing."""
     base = free_udp_ports(2)
     vport, bus_port = base, base + 1
     cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, stream_timeout_s=0.5, command_retries=3,
                         position_rate_hz=40)
     d = procs.spawn("companion-8", "-m", "companion", "--sysid", "8", "--config", str(cfg))
-    got = play_flight_controller(d, 8, vport, M.MAV_AUTOPILOT_ARDUPILOTMEGA, lambda: "LOCAL_POSITION_NED never came" in d.log(),
+    got = play_flight_controller(d, 8, vport, M.MAV_AUTOPILOT_ARDUPILOTMEGA, lambda: "after 3 requests" in d.log(),
                                  positions=False)
     log = d.log()
-    assert "LOCAL_POSITION_NED never came; waiting for it, nothing engaged" in log
-    assert log.count("no LOCAL_POSITION_NED 0.5 s after asking") == 3
+    assert ("ERROR companion.daemon: no LOCAL_POSITION_NED and no answer after 3 requests: the request does not reach "
+            "the autopilot, or this is not its companion link; nothing engaged") in log
+    assert log.count("no LOCAL_POSITION_NED 0.5 s after asking and no answer (attempt") == 2
     assert d.stop() == 0
     commands = commands_in(got)
     asks = [c for c in commands if c.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
     assert len(asks) == 3 and all(c.params[:2] == (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 25_000) for c in asks)  # 40 Hz
     assert all(c.command == M.MAV_CMD_SET_MESSAGE_INTERVAL for c in commands)  # no mode, no arming
     assert final_stats(d, "companion")["stats"]["position_stream_missing"] == 3
+
+
+def test_waiting_for_the_ekf_origin_is_a_normal_state_not_an_error(procs, tmp_path):
+    """ArduPilot accepts the stream request but sends no LOCAL_POSITION_NED until its EKF has an
+    origin (25-40 s after boot on the real SITL).  The test plays such a flight controller: it ACKs
+    SET_MESSAGE_INTERVAL at once and starts positions 6 s later.  The daemon asks once, says what it
+    waits for (INFO, repeated), logs no warning or error, and engages once positions come."""
+    base = free_udp_ports(2)
+    vport, bus_port = base, base + 1
+    cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, stream_timeout_s=1.0, command_retries=3,
+                        stream_wait_report_s=2.0)
+    d = procs.spawn("companion-9", "-m", "companion", "--sysid", "9", "--config", str(cfg))
+    fc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fc.bind(("127.0.0.1", 0))
+    fc.settimeout(0.02)
+    me, rx = Codec(9, 1), Codec(255, 190)
+    got, positions_from, k = [], None, 0
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 40:
+            now = time.monotonic()
+            if k % 20 == 0:
+                fc.sendto(me.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 0, M.MAV_STATE_STANDBY), ("127.0.0.1", vport))
+            if positions_from is not None and now >= positions_from:
+                fc.sendto(me.local_position(k * 50, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), ("127.0.0.1", vport))
+            k += 1
+            try:
+                while True:
+                    for m in rx.decode(fc.recv(65536)):
+                        got.append((now, m))
+                        if isinstance(m, Command):
+                            fc.sendto(me.command_ack(m.command, M.MAV_RESULT_ACCEPTED, 9, 191), ("127.0.0.1", vport))
+                            if m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL and positions_from is None:
+                                positions_from = now + 6.0  # the EKF gets its origin
+            except socket.timeout:
+                pass
+            if any(isinstance(m, Command) and m.command == M.MAV_CMD_DO_SET_MODE for _, m in got):
+                break
+    finally:
+        fc.close()
+    log = d.log()
+    assert d.stop() == 0
+    asks = commands_in(got, M.MAV_CMD_SET_MESSAGE_INTERVAL)
+    assert len(asks) == 1, asks  # accepted: nothing to ask again
+    assert "the autopilot accepted the LOCAL_POSITION_NED stream (50 Hz); waiting for its EKF to have an origin" in log
+    assert log.count("waiting for the EKF origin: no local position yet") >= 2
+    assert "LOCAL_POSITION_NED arriving" in log
+    assert [c.params[:2] for c in commands_in(got, M.MAV_CMD_DO_SET_MODE)][0] == (1, autopilots.COPTER_GUIDED)
+    assert not [line for line in log.splitlines() if " WARNING " in line or " ERROR " in line], log
 
 
 def test_missing_gps_origin_is_asked_for_a_bounded_number_of_times(procs, tmp_path):
