@@ -11,7 +11,7 @@ OUT ?= out
 export OPENBLAS_NUM_THREADS := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo simulate test bench units setup clean
+.PHONY: demo simulate test sitl bench units setup clean
 
 setup: $(VENV)/.installed
 
@@ -29,7 +29,12 @@ simulate: setup
 	$(BIN)/companion simulate configs/scenarios/case2.yaml --plot $(OUT)/case2-sim.png --csv $(OUT)/case2-sim.csv
 
 test: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not sitl"
+
+# The real autopilots (ArduCopter SITL, PX4 SIH from ../shared/autopilots), each test in a network
+# namespace of its own; skipped, saying why, where the SITLs or namespaces are missing.
+sitl: setup
+	$(BIN)/python -m pytest -m sitl -v
 
 # systemd-analyze verify on both units; the exposure figure of companion@.service (target <= 2.5)
 units: setup

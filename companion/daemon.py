@@ -337,7 +337,9 @@ class Daemon:
         own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)
         tgt = self.mission.target
         p = None  # nothing true to share while a lat/lon target is not placed in our frame yet
-        if not tgt.geodetic or self._target_placed:
+        # Only a vehicle that encircles is a teammate: one climbing, waiting, or flown by its pilot
+        # would be spaced around as if it circled with the team.
+        if self.phase is Phase.ENCIRCLE and (not tgt.geodetic or self._target_placed):
             try:
                 p = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tgt.north_m, tgt.east_m,
                              min_radius_m=self.cfg.control.min_radius_m)

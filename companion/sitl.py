@@ -62,7 +62,8 @@ from companion.link.codec import M, Codec, GlobalPosition, Heartbeat, TrueState
 log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_AUTOPILOTS = REPO.parent / "shared" / "autopilots"
+# ../shared/autopilots beside the checkout; ENCIRCLE_AUTOPILOTS names another place (a clone elsewhere, CI).
+DEFAULT_AUTOPILOTS = Path(os.environ.get("ENCIRCLE_AUTOPILOTS") or REPO.parent / "shared" / "autopilots")
 KINDS = ("arducopter", "px4")
 LAUNCHER = {"arducopter": "arducopter-sitl", "px4": "px4-sih"}
 HOME_ALT_M = 488.0  # the launchers' default home altitude
@@ -485,47 +486,11 @@ class SitlRun:
         t_run = (wall - self.t_engaged_wall) * self.opts.clock_rate
         return {"t_run": t_run, "t_vehicle": tv, "north": n, "east": e, "vn": vn, "ve": ve}
 
-    def judge(self, source: str = "truth", window: tuple[float, float] | None = None) -> dict:
-        """Radius, rate (1 s slope) and gap errors over ``window`` (run seconds; default the last judge_s)."""
+    def judge(self, source: str = "truth", window: tuple[float, float] | None = None, sysids: list[int] | None = None) -> dict:
+        """Radius, rate and gap errors over ``window`` (run seconds; default the last judge_s)."""
         o, m = self.opts, self.cfg.mission
-        t0, t1 = window if window is not None else (o.duration_s - o.judge_s, o.duration_s)
-        out: dict = {"source": source, "window_s": [t0, t1], "vehicles": {}}
-        angles_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        for s in self.sysids:
-            ser = self.series(s, source)
-            keep = (ser["t_run"] >= t0) & (ser["t_run"] <= t1)
-            n, e = ser["north"][keep], ser["east"][keep]
-            if n.size < 10:
-                out["vehicles"][s] = {"samples": int(n.size)}
-                continue
-            r = np.hypot(n, e)
-            ang = np.unwrap(np.arctan2(e, n))
-            rate = window_slopes(ser["t_vehicle"][keep], ang, RATE_WINDOW_S)
-            out["vehicles"][s] = {
-                "samples": int(n.size),
-                "radius_err_max_m": float(np.max(np.abs(r - m.radius_m))),
-                "radius_err_mean_m": float(np.mean(np.abs(r - m.radius_m))),
-                "radius_mean_m": float(np.mean(r)),
-                "rate_err_max_rad_s": float(np.max(np.abs(rate - m.rate_rad_s))) if rate.size else math.nan,
-                "rate_err_rms_rad_s": float(np.sqrt(np.mean((rate - m.rate_rad_s) ** 2))) if rate.size else math.nan,
-                "rate_mean_rad_s": float(np.mean(rate)) if rate.size else math.nan,
-            }
-            angles_at[s] = (ser["t_run"][keep], ang)
-        if len(angles_at) == len(self.sysids) and len(self.sysids) > 1:
-            grid = np.arange(t0, t1, 0.1)
-            ang = {s: np.interp(grid, *angles_at[s]) for s in self.sysids}
-            gap_d = TWO_PI / len(self.sysids)
-            worst = {s: 0.0 for s in self.sysids}
-            for k in range(grid.size):
-                for mem, g in ring_gaps([Member(s, float(ang[s][k])) for s in self.sysids]):
-                    worst[mem.sysid] = max(worst[mem.sysid], abs(g - gap_d))
-            for s in self.sysids:
-                out["vehicles"][s]["gap_err_max_rad"] = worst[s]
-        v = out["vehicles"].values()
-        for key in ("radius_err_max_m", "rate_err_max_rad_s", "gap_err_max_rad"):
-            vals = [x[key] for x in v if key in x]
-            out[key] = max(vals) if len(vals) == len(self.sysids) else math.nan
-        return out
+        w = window if window is not None else (o.duration_s - o.judge_s, o.duration_s)
+        return judge({s: self.series(s, source) for s in (sysids or self.sysids)}, m.radius_m, m.rate_rad_s, w, source)
 
     def write_tracks(self, path: Path) -> None:
         with path.open("w") as fh:
@@ -535,6 +500,66 @@ class SitlRun:
                     ser = self.series(s, source)
                     for row in zip(ser["t_run"], ser["t_vehicle"], ser["north"], ser["east"], ser["vn"], ser["ve"]):
                         fh.write(f"{source},{s}," + ",".join(f"{v:.4f}" for v in row) + "\n")
+
+
+def judge(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s: float, window: tuple[float, float],
+          source: str = "truth") -> dict:
+    """Radius, rate and gap errors of a team over ``window`` of run time, from each vehicle's samples
+    (``t_run``, ``t_vehicle``, ``north``, ``east`` about the target, as ``SitlRun.series`` or
+    ``load_tracks`` give them).  The rate is the slope of the angle over 1 s of the vehicle's own
+    clock; the gaps are taken at common instants of run time, every 0.1 s."""
+    t0, t1 = window
+    out: dict = {"source": source, "window_s": [t0, t1], "vehicles": {}}
+    angles_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for s, ser in series.items():
+        keep = (ser["t_run"] >= t0) & (ser["t_run"] <= t1)
+        n, e = ser["north"][keep], ser["east"][keep]
+        if n.size < 10:
+            out["vehicles"][s] = {"samples": int(n.size)}
+            continue
+        r = np.hypot(n, e)
+        ang = np.unwrap(np.arctan2(e, n))
+        rate = window_slopes(ser["t_vehicle"][keep], ang, RATE_WINDOW_S)
+        out["vehicles"][s] = {
+            "samples": int(n.size),
+            "radius_err_max_m": float(np.max(np.abs(r - radius_m))),
+            "radius_err_mean_m": float(np.mean(np.abs(r - radius_m))),
+            "radius_mean_m": float(np.mean(r)),
+            "rate_err_max_rad_s": float(np.max(np.abs(rate - rate_rad_s))) if rate.size else math.nan,
+            "rate_err_rms_rad_s": float(np.sqrt(np.mean((rate - rate_rad_s) ** 2))) if rate.size else math.nan,
+            "rate_mean_rad_s": float(np.mean(rate)) if rate.size else math.nan,
+        }
+        angles_at[s] = (ser["t_run"][keep], ang)
+    if len(angles_at) == len(series) and len(series) > 1:
+        grid = np.arange(t0, t1, 0.1)
+        ang = {s: np.interp(grid, *angles_at[s]) for s in series}
+        gap_d = TWO_PI / len(series)
+        worst = {s: 0.0 for s in series}
+        for k in range(grid.size):
+            for mem, g in ring_gaps([Member(s, float(ang[s][k])) for s in series]):
+                worst[mem.sysid] = max(worst[mem.sysid], abs(g - gap_d))
+        for s in series:
+            out["vehicles"][s]["gap_err_max_rad"] = worst[s]
+    v = out["vehicles"].values()
+    for key in ("radius_err_max_m", "rate_err_max_rad_s", "gap_err_max_rad"):
+        vals = [x[key] for x in v if key in x]
+        out[key] = max(vals) if len(vals) == len(series) and vals else math.nan
+    return out
+
+
+def load_tracks(path: Path) -> dict[str, dict[int, dict[str, np.ndarray]]]:
+    """A ``tracks.csv`` back as {source: {sysid: series}} (the shape ``judge`` takes)."""
+    import csv
+
+    rows: dict[tuple[str, int], list] = defaultdict(list)
+    with Path(path).open() as fh:
+        for r in csv.DictReader(fh):
+            rows[(r["source"], int(r["sysid"]))].append([float(r[k]) for k in ("t_run_s", "t_vehicle_s", "north_m", "east_m", "vn_m_s", "ve_m_s")])
+    out: dict[str, dict[int, dict[str, np.ndarray]]] = defaultdict(dict)
+    for (source, s), vals in rows.items():
+        a = np.array(vals)
+        out[source][s] = {"t_run": a[:, 0], "t_vehicle": a[:, 1], "north": a[:, 2], "east": a[:, 3], "vn": a[:, 4], "ve": a[:, 5]}
+    return dict(out)
 
 
 def window_slopes(t_s: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray:

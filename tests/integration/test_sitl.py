@@ -1,0 +1,176 @@
+"""The real autopilots: three ArduCopter SITL and three PX4 SIH, flown from the ground by unchanged daemons.
+
+Each test runs ``companion sitl`` (``companion/sitl.py``) in a network namespace of its own
+(``--isolate``: ``unshare -n``, loopback up), so the autopilots' well-known ports never meet a demo,
+another test or a developer's SITL.  Homes are placed around the latitude/longitude target at the
+Case 2 starts (each vehicle its own EKF origin); the daemons use the ``configs/sitl/`` files and do
+everything themselves (streams, mode, arming, take-off, encircle).  The judge is a ground station:
+GLOBAL_POSITION_INT (the autopilot's estimate) and the simulator's true state (ArduCopter: SIMSTATE;
+PX4 SIH: HIL_STATE_QUATERNION on its display link).  Skipped, saying why, when
+``../shared/autopilots`` or network namespaces are missing.  ``make sitl`` runs them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion import sitl
+
+REPO = Path(__file__).resolve().parents[2]
+pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1200)]
+
+
+def _available(kind: str) -> None:
+    try:
+        sitl.launcher(sitl.DEFAULT_AUTOPILOTS, kind)
+    except sitl.SitlUnavailable as exc:
+        pytest.skip(str(exc))
+    r = subprocess.run(sitl.isolate_argv(["true"]), capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot make a network namespace here (unshare -n): {r.stderr.strip()}")
+
+
+def fly(tmp_path: Path, kind: str, *args: str, timeout_s: float = 900.0) -> tuple[dict, dict]:
+    """``companion sitl KIND ... --isolate``: its result.json and its tracks (``sitl.load_tracks``)."""
+    _available(kind)
+    log_dir = tmp_path / f"sitl-{kind}"
+    cmd = [sys.executable, "-m", "companion", "sitl", kind, "--log-dir", str(log_dir), "--isolate", *args]
+    env = dict(os.environ, SITL_WORKDIR=str(tmp_path / "work"))
+    r = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout_s)
+    print(r.stdout[-6000:], r.stderr[-3000:], sep="\n")
+    result_path = log_dir / "result.json"
+    assert result_path.exists(), f"companion sitl wrote no result (exit {r.returncode}):\n{r.stderr[-3000:]}"
+    result = json.loads(result_path.read_text())
+    assert r.returncode == 0 and result["ok"], f"the run failed (exit {r.returncode}):\n{r.stderr[-3000:]}"
+    return result, sitl.load_tracks(log_dir / "tracks.csv")
+
+
+def daemon_logs(tmp_path: Path, kind: str) -> dict[str, str]:
+    return {p.name: p.read_text(errors="replace") for p in sorted((tmp_path / f"sitl-{kind}").glob("companion-*.log"))}
+
+
+def assert_within(rep: dict, radius_m: float, rate_rad_s: float, gap_rad: float) -> None:
+    worst = (rep["radius_err_max_m"], rep["rate_err_max_rad_s"], rep["gap_err_max_rad"])
+    assert all(math.isfinite(v) for v in worst), rep
+    assert worst[0] <= radius_m and worst[1] <= rate_rad_s and worst[2] <= gap_rad, (
+        f"{rep['source']}: radius {worst[0]:.4f} m (<= {radius_m}), rate {worst[1]:.4f} rad/s (<= {rate_rad_s}), "
+        f"gap {worst[2]:.4f} rad (<= {gap_rad}) over {rep['window_s']}")
+
+
+def no_errors_logged(logs: dict[str, str]) -> None:
+    for name, text in logs.items():
+        bad = [line for line in text.splitlines() if " ERROR " in line or "Traceback" in line]
+        assert not bad, (name, bad[:5])
+
+
+def test_three_arducopter_sitl_from_the_ground_hold_the_circle(tmp_path):
+    """Speedup 4, 180 s after engagement, the last 80 s judged: within 5 cm, 0.01 rad/s, 0.05 rad."""
+    result, _ = fly(tmp_path, "arducopter", "--duration-s", "180", "--judge-s", "80", "--speedup", "4", "--first-instance", "0")
+    for source in ("ekf", "truth"):
+        assert_within(result[source], 0.05, 0.01, 0.05)
+    logs = daemon_logs(tmp_path, "arducopter")
+    no_errors_logged(logs)
+    for text in logs.values():
+        assert "autopilot profile ardupilot" in text and "trajectory setpoints" in text
+        assert "waiting for its EKF to have an origin" in text  # said as a normal state, not an error
+
+
+def test_three_px4_sih_from_the_ground_hold_the_circle(tmp_path):
+    """Real time, 180 s after engagement, the last 80 s judged (see the README for what bounds the
+    tuned SIH vehicle allows)."""
+    result, _ = fly(tmp_path, "px4", "--duration-s", "180", "--judge-s", "80", "--first-instance", "0")
+    assert_within(result["ekf"], PX4_BOUNDS[0], PX4_BOUNDS[1], PX4_BOUNDS[2])
+    assert_within(result["truth"], *PX4_BOUNDS)
+    logs = daemon_logs(tmp_path, "px4")
+    no_errors_logged(logs)
+    for text in logs.values():
+        assert "autopilot profile px4" in text and "trajectory setpoints" in text
+
+
+PX4_BOUNDS = (0.5, 0.25, 0.35)
+
+
+def _first_heartbeat_in_mode(tlog: Path, sysid: int, custom_mode: int) -> float | None:
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(tlog), dialect="common")
+    while (msg := m.recv_match(type="HEARTBEAT")) is not None:
+        if msg.get_srcSystem() == sysid and msg.autopilot == 3 and msg.custom_mode == custom_mode:
+            return msg._timestamp
+    return None
+
+
+def _setpoints(tlog: Path) -> list[tuple[float, float, float]]:
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(tlog), dialect="common")
+    out = []
+    while (msg := m.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        out.append((msg._timestamp, msg.x, msg.y))
+    return out
+
+
+def _positions(tlog: Path) -> list[tuple[float, float, float]]:
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(tlog), dialect="common")
+    out = []
+    while (msg := m.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        out.append((msg._timestamp, msg.x, msg.y))
+    return out
+
+
+def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
+    """On three ArduCopter SITL (speedup 4), all times run seconds:
+
+    * 40: daemon 2 is SIGKILLed.  Its copter stays in GUIDED at its last target (ArduCopter never
+      times out a position target); 1 and 3 re-spread to pi.
+    * 70: daemon 2 is started again: it re-attaches (no arming, no take-off), its first setpoint
+      at the vehicle, and the three re-spread to 2pi/3.
+    * 110: the pilot selects LOITER on vehicle 1: daemon 1 stops its setpoints and hands off; the
+      copter stays in LOITER; 2 and 3 re-spread to pi without it.
+    """
+    result, tracks = fly(tmp_path, "arducopter", "--duration-s", "150", "--judge-s", "10", "--speedup", "4",
+                         "--first-instance", "0", "--event", "40:kill:2", "--event", "70:start:2", "--event", "110:mode:1:LOITER")
+    truth, ekf = tracks["truth"], tracks["ekf"]
+    r = lambda sysids, w: sitl.judge({s: ekf[s] for s in sysids}, 2.0, 0.15, w, "ekf")  # noqa: E731
+    # the killed daemon's copter: still GUIDED, airborne, near where it was
+    modes2 = result["mode_changes_run_s"]["2"]
+    assert [m for t, m, _ in modes2 if 0 <= t <= 110] == [], modes2  # no mode change while its daemon was dead
+    s2 = ekf[2]
+    at_kill = [(n, e) for t, n, e in zip(s2["t_run"], s2["north"], s2["east"]) if 40 <= t <= 41][0]
+    drift = max(math.hypot(n - at_kill[0], e - at_kill[1]) for t, n, e in zip(s2["t_run"], s2["north"], s2["east"]) if 41 <= t <= 70)
+    assert drift < 1.5, drift  # it flies its last target's feed-forward out for GUID_TIMEOUT, then holds
+    assert r([1, 3], (62, 70))["gap_err_max_rad"] < 0.1  # 1 and 3 alone: pi apart
+    # the restart re-attaches
+    logs = daemon_logs(tmp_path, "arducopter")
+    second = logs["companion-2.log"].split("vehicle link")[-1]
+    assert "re-attaching: vehicle already in GUIDED, armed, airborne" in second
+    assert "arm (attempt" not in second and "take off" not in second
+    tlog2 = tmp_path / "sitl-arducopter" / "companion-2-2.tlog"
+    sps, pos = _setpoints(tlog2), _positions(tlog2)
+    first = sps[0]
+    near = min(pos, key=lambda p: abs(p[0] - first[0]))
+    assert math.hypot(first[1] - near[1], first[2] - near[2]) < 0.1
+    assert max(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip(sps, sps[1:])) < 0.2
+    assert r([1, 2, 3], (100, 110))["gap_err_max_rad"] < 0.1  # three again
+    # the pilot's LOITER on vehicle 1
+    assert "vehicle left GUIDED (LOITER): not fighting the pilot, hands off" in logs["companion-1.log"]
+    tlog1 = tmp_path / "sitl-arducopter" / "companion-1-1.tlog"
+    seen = _first_heartbeat_in_mode(tlog1, 1, 5)
+    assert seen is not None
+    assert not [t for t, _, _ in _setpoints(tlog1) if t > seen + 0.25]  # nothing after the daemon saw LOITER
+    assert {m for t, m, _ in result["mode_changes_run_s"]["1"] if 110 <= t <= 150} == {"LOITER"}  # and it stays there
+    assert r([2, 3], (140, 150))["gap_err_max_rad"] < 0.1  # 2 and 3 without it: pi apart
+    assert all(v["radius_err_max_m"] < 0.1 for s, v in r([2, 3], (140, 150))["vehicles"].items())
+    assert truth  # the simulator's truth was heard too
