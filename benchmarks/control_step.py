@@ -1,4 +1,5 @@
-"""Time one full control step (polar + formation + LMPC + FL), fast path vs cvxpy.
+"""Time one full control step (polar + formation + LMPC + FL), fast path vs cvxpy; and the
+trajectory interface's step (offset estimate + formation + LMPC on the reference).
 
 The inputs are the states and shares of a real closed-loop run (Case 2 and
 the 6-vehicle scenario), replayed in order per vehicle so warm starting is
@@ -9,7 +10,7 @@ settings, so the disturbance observer is on and both MPCs get its estimate.
     python benchmarks/control_step.py [--steps N]
 
 Last line: JSON with fast_step_us_median, fast_step_us_p99,
-cvxpy_step_us_median, speedup, max_abs_diff.
+cvxpy_step_us_median, speedup, max_abs_diff, trajectory_step_us_median, trajectory_step_us_p99.
 """
 
 from __future__ import annotations
@@ -68,11 +69,24 @@ def time_controllers(sc, steps, mpc_factory):
     return times, outs
 
 
+def time_trajectory(sc, steps):
+    from companion.control.trajectory import TrajectoryController
+
+    ctrls = {v.sysid: TrajectoryController(v.sysid, sc.mission, sc.control) for v in sc.vehicles}
+    times = np.empty(len(steps))
+    clock = time.perf_counter_ns
+    for i, (s, own, mates, t) in enumerate(steps):
+        t0 = clock()
+        ctrls[s].step(own, mates, t)
+        times[i] = (clock() - t0) / 1000.0
+    return times
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2400, help="steps per scenario (>= 2000 in all)")
     args = ap.parse_args()
-    all_fast, all_ref, worst = [], [], 0.0
+    all_fast, all_ref, all_traj, worst = [], [], [], 0.0
     print(f"python {platform.python_version()} on {platform.machine()}, {os.cpu_count()} cores")
     for name in ("case2", "hex6"):
         sc, steps = recorded_steps(name, 120.0)
@@ -80,13 +94,17 @@ def main() -> None:
         time_controllers(sc, steps[:200], None)  # warm up imports and caches
         fast_t, fast_u = time_controllers(sc, steps, None)
         ref_t, ref_u = time_controllers(sc, steps, ReferenceMpc)
+        time_trajectory(sc, steps[:200])
+        traj_t = time_trajectory(sc, steps)
+        all_traj.append(traj_t)
         diff = float(np.max(np.abs(fast_u - ref_u)))
         worst = max(worst, diff)
         all_fast.append(fast_t)
         all_ref.append(ref_t)
         print(
             f"{name}: {len(steps)} steps  fast median {np.median(fast_t):.1f} us p99 {np.percentile(fast_t, 99):.1f} us  "
-            f"cvxpy median {np.median(ref_t):.1f} us  max |du| {diff:.2e}"
+            f"cvxpy median {np.median(ref_t):.1f} us  max |du| {diff:.2e}  "
+            f"trajectory median {np.median(traj_t):.1f} us p99 {np.percentile(traj_t, 99):.1f} us"
         )
     fast = np.concatenate(all_fast)
     ref = np.concatenate(all_ref)
@@ -96,6 +114,8 @@ def main() -> None:
         "cvxpy_step_us_median": round(float(np.median(ref)), 2),
         "speedup": round(float(np.median(ref) / np.median(fast)), 1),
         "max_abs_diff": float(f"{worst:.3e}"),
+        "trajectory_step_us_median": round(float(np.median(np.concatenate(all_traj))), 2),
+        "trajectory_step_us_p99": round(float(np.percentile(np.concatenate(all_traj), 99)), 2),
         "steps": int(fast.size),
     }
     print(json.dumps(result))

@@ -132,41 +132,61 @@ class OffsetEstimator:
 
     def __init__(self, time_constant_s: float, fixed_time_constant_s: float, max_offset_m: float, dt_s: float) -> None:
         s2 = self.SIGMA_M**2
-        self._q = np.array([s2 * dt_s / fixed_time_constant_s**2] * 2 + [s2 * dt_s / time_constant_s**2] * 2)
+        self._q = (s2 * dt_s / fixed_time_constant_s**2,) * 2 + (s2 * dt_s / time_constant_s**2,) * 2
         self._r = s2
         self.max_offset_m = max_offset_m
         self.reset()
 
     def reset(self) -> None:
-        self.x = np.zeros(4)
-        self.p = np.diag([self.SIGMA_M**2] * 4)  # no offset known: small, so nothing jumps at a start
+        self.x = [0.0, 0.0, 0.0, 0.0]
+        # no offset known: a small prior, so nothing jumps at a start (lists: 4x4 in plain Python
+        # is several times faster than numpy at this size, and this runs every control step)
+        self.p = [[self.SIGMA_M**2 if i == j else 0.0 for j in range(4)] for i in range(4)]
 
     @property
     def fixed_m(self) -> tuple[float, float]:
-        return float(self.x[0]), float(self.x[1])
+        return self.x[0], self.x[1]
 
     @property
     def turning_m(self) -> tuple[float, float]:
-        return float(self.x[2]), float(self.x[3])
+        return self.x[2], self.x[3]
 
     def update(self, err_north_m: float, err_east_m: float, angle_rad: float, elapsed_s: float) -> None:
+        """One Kalman step with the measured offset (north, east) of a vehicle whose reference is at ``angle_rad``.
+
+        H = [[1, 0, cos, -sin], [0, 1, sin, cos]]; written out, P kept symmetric.
+        """
         c, s = math.cos(angle_rad), math.sin(angle_rad)
-        h = np.array([[1.0, 0.0, c, -s], [0.0, 1.0, s, c]])
-        p = self.p
-        p[np.diag_indices(4)] += self._q * max(elapsed_s, 0.0)
-        ph = p @ h.T
-        gain = ph @ np.linalg.inv(h @ ph + self._r * np.eye(2))
-        self.x += gain @ (np.array([err_north_m, err_east_m]) - h @ self.x)
-        self.p = p - gain @ ph.T
-        for part in (slice(0, 2), slice(2, 4)):  # each part's length clamped
-            n = float(np.hypot(*self.x[part]))
+        p, x, q = self.p, self.x, self._q
+        dt = max(elapsed_s, 0.0)
+        for i in range(4):
+            p[i][i] += q[i] * dt
+        ph1 = [row[0] + c * row[2] - s * row[3] for row in p]  # P H^T, first column
+        ph2 = [row[1] + s * row[2] + c * row[3] for row in p]  # second column
+        s11 = ph1[0] + c * ph1[2] - s * ph1[3] + self._r
+        s12 = ph2[0] + c * ph2[2] - s * ph2[3]
+        s22 = ph2[1] + s * ph2[2] + c * ph2[3] + self._r
+        det = s11 * s22 - s12 * s12
+        k1 = [(a * s22 - b * s12) / det for a, b in zip(ph1, ph2)]
+        k2 = [(b * s11 - a * s12) / det for a, b in zip(ph1, ph2)]
+        y1 = err_north_m - (x[0] + c * x[2] - s * x[3])
+        y2 = err_east_m - (x[1] + s * x[2] + c * x[3])
+        for i in range(4):
+            x[i] += k1[i] * y1 + k2[i] * y2
+            row = p[i]
+            for j in range(4):
+                row[j] -= k1[i] * ph1[j] + k2[i] * ph2[j]
+        for a, b in ((0, 1), (2, 3)):  # each part's length clamped
+            n = math.hypot(x[a], x[b])
             if n > self.max_offset_m:
-                self.x[part] *= self.max_offset_m / n
+                f = self.max_offset_m / n
+                x[a] *= f
+                x[b] *= f
 
     def offset_at(self, angle_rad: float) -> tuple[float, float]:
         """The estimated (north, east) offset of a vehicle whose reference is at ``angle_rad``."""
         c, s = math.cos(angle_rad), math.sin(angle_rad)
-        cn, ce, dr, dt = (float(v) for v in self.x)
+        cn, ce, dr, dt = self.x
         return cn + c * dr - s * dt, ce + s * dr + c * dt
 
 
