@@ -15,9 +15,11 @@ PX4 rules (as PX4 behaves for an offboard companion):
   the vehicle fails over to AUTO.LOITER, holding where it is.
 * Setpoints move the vehicle only in OFFBOARD; in hold it keeps the position
   captured when it entered hold.
-* SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, position or
-  position + velocity (feed-forward); other type_mask combinations are
-  counted and ignored.
+* SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED: position (0x0DF8),
+  position + velocity (0x0DC0) or position + velocity + acceleration (0x0C00),
+  velocity and acceleration as feed-forward (PX4's offboard documentation);
+  yaw bits are free. Other type_mask combinations (velocity or acceleration
+  alone, the force bit) are counted and ignored.
 
 ArduCopter rules (``ArduCopterAutopilot``, as ArduCopter 4.x behaves for a companion):
 
@@ -28,11 +30,20 @@ ArduCopter rules (``ArduCopterAutopilot``, as ArduCopter 4.x behaves for a compa
 * Arming is refused ("PreArm: Need Position Estimate", MAV_RESULT_FAILED)
   until ``arm_ready_s``, even though positions already flow; armed and still on the ground for
   ``disarm_delay_s`` it disarms itself (DISARM_DELAY).
+* The same three SET_POSITION_TARGET_LOCAL_NED combinations. The force bit
+  (512) is free while the acceleration is ignored (0x0FF8 is 0x0DF8); with an
+  acceleration it is refused ("force inputs are not supported",
+  ``setpoint_force_refused``) and, as ArduCopter re-initialises GUIDED then,
+  the copter stops and holds where it is.
 * GUIDED: MAV_CMD_NAV_TAKEOFF(param7 = altitude) while armed on the ground;
   position targets move the vehicle only once it is airborne and in GUIDED,
   and they never time out (GUID_TIMEOUT covers velocity/acceleration only).
 * RTL flies back over the origin and lands; LAND lands where it is; LOITER
   holds where it entered.
+
+The feed-forward a target carries (``Target3D``: velocity and acceleration, 0
+where the type_mask ignores it) is what the plant gets: the Qball plant
+uses the velocity only (as damping), the cascaded plant both.
 """
 
 from __future__ import annotations
@@ -48,9 +59,13 @@ LOITER = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
 POSCTL = codec.px4_custom_mode(codec.PX4_MAIN_POSCTL)
 LAND = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LAND)
 
-# Position bits must be used, acceleration/force ignored; yaw bits are free.
+# Position bits must be used; velocity, then acceleration, may be added as feed-forward; yaw bits are free.
 _YAW_BITS = codec.IGNORE_YAW | codec.IGNORE_YAW_RATE
-_SUPPORTED_MASKS = {codec.TYPE_MASK_POSITION & ~_YAW_BITS, codec.TYPE_MASK_POSITION_VELOCITY & ~_YAW_BITS}
+_SUPPORTED_MASKS = {
+    codec.TYPE_MASK_POSITION & ~_YAW_BITS,
+    codec.TYPE_MASK_POSITION_VELOCITY & ~_YAW_BITS,
+    codec.TYPE_MASK_POSITION_VELOCITY_ACCEL & ~_YAW_BITS,
+}
 
 
 @dataclass(frozen=True)
@@ -65,8 +80,10 @@ class Target3D:
     north_m: float
     east_m: float
     down_m: float
-    vn_m_s: float = 0.0
+    vn_m_s: float = 0.0  # velocity feed-forward (0: none)
     ve_m_s: float = 0.0
+    an_m_s2: float = 0.0  # acceleration feed-forward (0: none)
+    ae_m_s2: float = 0.0
 
 
 class EmulatedAutopilot:
@@ -107,8 +124,14 @@ class EmulatedAutopilot:
 
     @staticmethod
     def _target_of(sp: PositionTarget) -> Target3D:
+        """The target a usable setpoint sets: feed-forward the type_mask ignores is 0."""
         use_vel = not (sp.type_mask & codec.IGNORE_VX)
-        return Target3D(sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s if use_vel else 0.0, sp.ve_m_s if use_vel else 0.0)
+        use_acc = not (sp.type_mask & codec.IGNORE_AX)
+        return Target3D(
+            sp.north_m, sp.east_m, sp.down_m,
+            sp.vn_m_s if use_vel else 0.0, sp.ve_m_s if use_vel else 0.0,
+            sp.an_m_s2 if use_acc else 0.0, sp.ae_m_s2 if use_acc else 0.0,
+        )
 
     def request_mode(self, t_s: float, base_mode: float, custom_main: float, custom_sub: float, position: Target3D) -> int:
         """MAV_CMD_DO_SET_MODE -> MAV_RESULT (logged raw first)."""
@@ -186,7 +209,7 @@ class Px4Autopilot(EmulatedAutopilot):
 
     # -- inputs --------------------------------------------------------------
 
-    def on_setpoint(self, t_s: float, sp: PositionTarget) -> bool:
+    def on_setpoint(self, t_s: float, sp: PositionTarget, position: Target3D | None = None) -> bool:
         if not self._setpoint_usable(sp):
             return False
         gap_ok = self._last_setpoint_s is not None and t_s - self._last_setpoint_s <= 1.0 / self.rules.min_stream_rate_hz
@@ -268,7 +291,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
     streams_by_default = False
     initial_mode = COPTER_STABILIZE
     land_mode = COPTER_LAND
-    # ArduCopter takes position-only targets with or without the force bit (0x0DF8, 0x0FF8).
+    # ArduCopter takes the same targets with or without the force bit (e.g. 0x0DF8 and 0x0FF8).
     supported_masks = _SUPPORTED_MASKS
     yaw_bits = _YAW_BITS | codec.FORCE_SETPOINT
 
@@ -289,11 +312,18 @@ class ArduCopterAutopilot(EmulatedAutopilot):
     def in_control_mode(self) -> bool:
         return self.custom_mode == COPTER_GUIDED
 
-    def on_setpoint(self, t_s: float, sp: PositionTarget) -> bool:
+    def on_setpoint(self, t_s: float, sp: PositionTarget, position: Target3D | None = None) -> bool:
+        """``position``: where the copter believes it is (a refused force setpoint stops it there)."""
         if not self._setpoint_usable(sp):
             return False
         if self.custom_mode != COPTER_GUIDED or not self.armed:
             self.events["setpoint_not_guided"] += 1
+            return False
+        if sp.type_mask & codec.FORCE_SETPOINT and not sp.type_mask & codec.IGNORE_ACCEL:
+            # GCS_Mavlink: "Force inputs are not supported" -> mode_guided.init(true): stop here
+            self.events["setpoint_force_refused"] += 1
+            if position is not None and self.airborne_guided:
+                self.offboard_target = Target3D(position.north_m, position.east_m, position.down_m)
             return False
         if not self.airborne_guided:
             self.events["setpoint_before_takeoff"] += 1  # a GUIDED copter on the ground needs NAV_TAKEOFF
