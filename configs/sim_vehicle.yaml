@@ -1,8 +1,10 @@
 # The emulated vehicle (`sim-vehicle`): a PX4-like MAVLink endpoint around the
-# Qball model.  Times and rates are on the emulator's clock (--speedup K runs
-# it K times faster than wall time).
+# Qball model, or around a cascaded PX4/ArduCopter-like position controller.
+# Times and rates are on the emulator's clock (--speedup K runs it K times
+# faster than wall time).
 sim_vehicle:
-  model: qball.yaml                       # the airframe (path relative to this file)
+  model: qball.yaml                       # the airframe (path relative to this file); the qball plant's
+  plant: qball                            # qball | cascaded (--plant); see sim_vehicle/dynamics.py
   offboard_remote: "127.0.0.1:{offboard_port}"   # like PX4 SITL: 14540 + sysid - 1
   gcs_remote: "127.0.0.1:14550"           # ground-station stream; null turns it off
   physics_rate_hz: 100
@@ -34,3 +36,44 @@ sim_vehicle:
     # keys (all default 0 = clean): loss_pct, latency_ms, jitter_ms, duplicate_pct, reorder_pct,
     # reorder_hold_ms (100), blackouts: [{start_s, end_s}], seed; ms and s of emulator time.
     # CLI: --faults K=V,... (both directions), --uplink-faults / --downlink-faults (one direction).
+  # The cascaded plant (plant: cascaded; sim_vehicle/cascaded.py): position P -> velocity PID
+  # -> acceleration, with limits, a first-order attitude lag, and an estimate that wanders
+  # from the truth. Its offboard link reports the estimate, its GCS link the truth.
+  # Defaults: ArduCopter 4.x's parameters where it has one (named), the rest fitted to
+  # ArduCopter SITL flying a 2 m circle at 0.15 rad/s open loop (last 60 s, true position):
+  #   SITL, position+velocity+acceleration: radius 1.95-2.06 m, |along-track| 2.8 cm mean,
+  #     4.2 cm mean error; EKF - truth: position 1.8 cm rms per axis (1.2 cm std, tau ~7 s,
+  #     around a 1.3 cm offset), velocity a near-constant 1.7 cm/s per axis, white < 0.5 mm/s.
+  #   SITL, position only: 30-32 cm behind along the track (v / PSC_POSXY_P = 0.30 m).
+  #   These defaults, 10 seeds: radius 1.95-2.04 m (seed extremes 1.90 / 2.07), |along-track|
+  #     2.1 cm mean (1.3-3.0), 3.1 cm mean error; position only 31 cm behind.
+  cascaded:
+    position_p_per_s: 1.0                 # PSC_POSXY_P
+    position_accel_m_s2: 2.5              # WPNAV_ACCEL: sqrt law beyond accel/Kp^2 (2.5 m) of the target; 0: linear
+    max_speed_m_s: 10.0                   # WPNAV_SPEED: velocity setpoint limit
+    velocity_p_per_s: 2.0                 # PSC_VELXY_P
+    velocity_i_per_s2: 1.0                # PSC_VELXY_I
+    velocity_d: 0.5                       # PSC_VELXY_D (on d(velocity error)/dt, dimensionless)
+    velocity_i_max_m_s2: 10.0             # PSC_VELXY_IMAX (1000 cm/s^2)
+    velocity_error_filter_hz: 5.0         # PSC_VELXY_FLTE; 0: none
+    velocity_d_filter_hz: 5.0             # PSC_VELXY_FLTD; 0: none
+    max_accel_m_s2: 5.66                  # ANGLE_MAX 30 deg: g tan(30 deg)
+    max_jerk_m_s3: 0.0                    # rate limit on the commanded acceleration; 0: none (it acts in the loop,
+                                          # not as ArduCopter's input shaping: big steps overshoot with it)
+    attitude_time_constant_s: 0.15        # attitude + rate loops as a first-order lag (ATC_INPUT_TC 0.15 s)
+    setpoint_latency_s: 0.02              # a setpoint takes effect this much later
+    extrapolate_target: true              # ArduCopter GUIDED advances a target by its velocity/acceleration; false: hold (PX4)
+    control_rate_hz: 100.0
+    estimator:                            # estimate - truth, per horizontal axis
+      position_gm_std_m: 0.02             # Gauss-Markov (first-order) part
+      position_gm_tau_s: 10.0
+      position_white_std_m: 0.003         # white, per control period
+      velocity_white_std_m_s: 0.002
+      velocity_gm_std_m_s: 0.017          # Gauss-Markov: a slowly varying velocity bias
+      velocity_gm_tau_s: 60.0
+  # A PX4-SIH-like set (the launcher's tuning: MPC_XY_P 1.5, MPC_XY_VEL_P_ACC 3.0, _I_ACC 1.5,
+  # _D_ACC 0.2 default; MPC_TILTMAX_AIR 45 deg; no error filter, no sqrt law, no extrapolation),
+  # see README "The cascaded plant" for what it flies like:
+  #   cascaded: {position_p_per_s: 1.5, position_accel_m_s2: 0.0, max_speed_m_s: 12.0,
+  #              velocity_p_per_s: 3.0, velocity_i_per_s2: 1.5, velocity_d: 0.2, velocity_error_filter_hz: 0.0,
+  #              max_accel_m_s2: 9.8, extrapolate_target: false, ...estimator: see README}

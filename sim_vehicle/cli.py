@@ -2,11 +2,13 @@
 
     sim-vehicle --sysid N [--config PATH] [--start NORTH_M,EAST_M] [--speedup K] [--seed S]
                 [--offboard HOST:PORT] [--gcs HOST:PORT|off] [--world FILE] [--signing-key PATH]
-                [--autopilot px4|ardupilot] [--origin LAT,LON[,ALT]] [--model MODEL.yaml] [--wind N,E[,GUST_STD]]
-                [--faults K=V,...] [--uplink-faults K=V,...] [--downlink-faults K=V,...]
+                [--autopilot px4|ardupilot] [--plant qball|cascaded] [--origin LAT,LON[,ALT]] [--model MODEL.yaml]
+                [--wind N,E[,GUST_STD]] [--faults K=V,...] [--uplink-faults K=V,...] [--downlink-faults K=V,...]
     sim-vehicle --step-response [--config PATH] [--step-m 1] [--csv PATH]
 
-The first runs one emulated Qball as a PX4- or ArduCopter-like MAVLink vehicle until
+The first runs one emulated vehicle (the Qball model, or with ``--plant cascaded`` a
+PX4/ArduCopter-like cascaded position controller flying on a noisy estimate) as a
+PX4- or ArduCopter-like MAVLink vehicle until
 SIGINT/SIGTERM (exit 0; a final stats line goes to stderr).  The second
 prints the configured model's step response per axis (the numbers
 documented in ``configs/qball.yaml``) and can write it as a step-test CSV.
@@ -98,17 +100,21 @@ def main(argv: list[str] | None = None) -> int:
     from companion.link.signing import load_key
     from sim_vehicle.config import load_sim_vehicle
 
-    p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated Qball-X4 speaking MAVLink like PX4 or ArduCopter.")
+    p = argparse.ArgumentParser(prog="sim-vehicle", description="Emulated quadrotor (Qball-X4 model or a cascaded position controller) speaking MAVLink like PX4 or ArduCopter.")
     p.add_argument("--sysid", type=int, help="MAVLink system id (1-255)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="sim-vehicle YAML (default: configs/sim_vehicle.yaml)")
     p.add_argument("--start", default="0,0", help="start position NORTH_M,EAST_M in the local frame (default 0,0; write --start=-1,2 for negatives)")
     p.add_argument("--speedup", type=float, default=1.0, help="emulator clock rate relative to wall time")
-    p.add_argument("--seed", type=int, default=0, help="seed of the disturbance noise")
+    p.add_argument("--seed", type=int, default=0, help="seed of the disturbance and estimator noise")
     p.add_argument("--offboard", default=None, help="offboard endpoint HOST:PORT (default from the config: 127.0.0.1:14540+N-1)")
     p.add_argument("--gcs", default=None, help="ground-station endpoint HOST:PORT, or 'off'")
     p.add_argument("--world", default=None, help="shared world-clock file: emulators of one swarm keep one clock (see server.WorldClock)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
                    help="personality on the wire (default from the config: px4)")
+    p.add_argument("--plant", choices=("qball", "cascaded"), default=None,
+                   help="horizontal plant (default from the config: qball): the Qball model, or a cascaded PX4/ArduCopter-like "
+                        "position controller on a noisy estimate (sim_vehicle.cascaded; its offboard link then carries the "
+                        "estimate, the GCS link the truth)")
     p.add_argument("--origin", default=None, help="EKF origin LAT_DEG,LON_DEG[,ALT_M] of the local frame (default from the config)")
     faults_help = ("loss_pct, latency_ms, jitter_ms, duplicate_pct, reorder_pct, reorder_hold_ms, seed, blackout=START_S:END_S "
                    "(repeatable); times in emulator time; 'none' for a clean link")
@@ -167,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
                 gust_std_m_s2=w[2] if len(w) == 3 else settings.disturbance.gust_std_m_s2))
         if args.autopilot is not None:
             settings = dataclasses.replace(settings, autopilot=args.autopilot)
+        if args.plant is not None:
+            settings = dataclasses.replace(settings, plant=args.plant)
         if args.origin is not None:
             try:
                 vals = [float(v) for v in args.origin.split(",")]

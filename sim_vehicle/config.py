@@ -23,6 +23,7 @@ from companion.config import (
 from companion.control.model import VehicleModel
 from companion.link.impair import VehicleLinkFaults
 from sim_vehicle.autopilot import ArduCopterRules, OffboardRules
+from sim_vehicle.cascaded import CASCADED_RANGE_RULES, CascadedSettings
 from sim_vehicle.dynamics import AltitudeModel, Disturbance
 from companion.geo import GeoPoint
 from sim_vehicle.server import SimVehicleSettings
@@ -43,6 +44,8 @@ class _SimVehicleFile:
     ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
     origin: GeoPoint = field(default_factory=GeoPoint)
     faults: VehicleLinkFaults = field(default_factory=VehicleLinkFaults)
+    plant: Literal["qball", "cascaded"] = "qball"
+    cascaded: CascadedSettings = field(default_factory=CascadedSettings)
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,7 @@ RANGE_RULES.update(
         (ArduCopterRules, "takeoff_tolerance_m"): POSITIVE,
     }
 )
+RANGE_RULES.update(CASCADED_RANGE_RULES)
 
 
 def load_sim_vehicle(path: str | Path) -> SimVehicleConfig:
@@ -87,5 +91,7 @@ def load_sim_vehicle(path: str | Path) -> SimVehicleConfig:
         ardupilot=raw.ardupilot,
         origin=raw.origin,
         faults=raw.faults,
+        plant=raw.plant,
+        cascaded=raw.cascaded,
     )
     return SimVehicleConfig(model, settings, raw.offboard_remote, raw.gcs_remote, str(path))

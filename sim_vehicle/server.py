@@ -14,6 +14,17 @@ HOME_POSITION, on request), so vehicles of one swarm can have different EKF
 origins, as GPS vehicles do.  The personality (``autopilot``: px4 or
 ardupilot, see ``sim_vehicle.autopilot``) decides what the wire says and
 accepts; the ArduPilot one streams nothing but HEARTBEAT until asked.
+
+Estimate and truth (``plant``, see ``sim_vehicle.dynamics``):
+
+* ``qball`` (default): there is no estimator; both links carry the true state.
+* ``cascaded``: the autopilot flies on an estimate that wanders from the truth
+  (``sim_vehicle.cascaded``). The **offboard link**'s LOCAL_POSITION_NED
+  carries the *estimate*, as a real EKF would send it to a companion; the
+  **GCS link** carries the *true* state, so a judge listening there
+  (``companion swarm``, the tests) sees where the vehicle really is. The
+  autopilot's own decisions (the hold position it captures, RTL's "over the
+  origin") use the estimate too. Altitude is the same on both links.
 """
 
 from __future__ import annotations
@@ -39,6 +50,7 @@ from companion.link import codec
 from companion.link.codec import M, Codec, Command, Heartbeat, PositionTarget
 from companion.link.impair import Impairer, VehicleLinkFaults
 from sim_vehicle.autopilot import ArduCopterRules, OffboardRules, Target3D, make_autopilot
+from sim_vehicle.cascaded import CascadedSettings
 from sim_vehicle.dynamics import AltitudeModel, Disturbance, EmulatedVehicle
 
 log = logging.getLogger(__name__)
@@ -57,6 +69,8 @@ class SimVehicleSettings:
     ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
     origin: GeoPoint = field(default_factory=GeoPoint)  # of the local frame (EKF origin)
     faults: VehicleLinkFaults = field(default_factory=VehicleLinkFaults)  # offboard link only, emulator time
+    plant: str = "qball"  # qball | cascaded (sim_vehicle.dynamics)
+    cascaded: CascadedSettings = field(default_factory=CascadedSettings)  # with plant: cascaded
 
 
 class WorldClock:
@@ -137,7 +151,8 @@ class SimVehicleServer:
         self.settings = settings
         self.endpoints = endpoints
         self.speedup = speedup
-        self.vehicle = EmulatedVehicle(model, start, settings.altitude, settings.disturbance, seed)
+        self.vehicle = EmulatedVehicle(model, start, settings.altitude, settings.disturbance, seed,
+                                       plant=settings.plant, cascaded=settings.cascaded)
         self.autopilot = make_autopilot(settings.autopilot, settings.offboard, settings.ardupilot)
         # signing_key: MAVLink 2 signing on the offboard link (as an autopilot with a key set:
         # it signs what it sends there and accepts only frames signed with that key).
@@ -176,7 +191,8 @@ class SimVehicleServer:
         return int(self.t_s * 1000.0)
 
     def _position3d(self) -> Target3D:
-        st = self.vehicle.state
+        """Where the autopilot believes the vehicle is (its estimate; the truth for the qball plant)."""
+        st = self.vehicle.estimate
         return Target3D(st.north_m, st.east_m, self.vehicle.down_m)
 
     # -- I/O ----------------------------------------------------------------
@@ -230,12 +246,14 @@ class SimVehicleServer:
         if sp.target_system not in (0, self.sysid):
             self.stats["setpoint_wrong_target"] += 1
             return
-        if not all(math.isfinite(v) for v in (sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s, sp.ve_m_s)):
+        accel = (sp.an_m_s2, sp.ae_m_s2) if not sp.type_mask & codec.IGNORE_ACCEL else ()
+        if not all(math.isfinite(v) for v in (sp.north_m, sp.east_m, sp.down_m, sp.vn_m_s, sp.ve_m_s, *accel)):
             self.stats["setpoint_non_finite"] += 1
             return
-        taken = self.autopilot.on_setpoint(self.t_s, sp)
+        here = self._position3d()
+        taken = self.autopilot.on_setpoint(self.t_s, sp, here)
         if taken:
-            st = self.vehicle.state
+            st = here
             self.max_setpoint_offset_m = max(self.max_setpoint_offset_m, math.hypot(sp.north_m - st.north_m, sp.east_m - st.east_m))
         if not self.autopilot.in_control_mode:
             self._last_sp_t = None
@@ -294,7 +312,7 @@ class SimVehicleServer:
             elif msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
                 self._send(link, cd.gps_global_origin(o.lat_deg, o.lon_deg, o.alt_m), addr)
             else:
-                self._send(link, self._position_bytes(cd), addr)
+                self._send(link, self._position_bytes(cd, link), addr)
         elif msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
             self._send(link, self._heartbeat_bytes(cd), addr)
         else:
@@ -318,8 +336,10 @@ class SimVehicleServer:
         status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
         return cd.heartbeat(M.MAV_TYPE_QUADROTOR, ap.autopilot_id, ap.base_mode, ap.custom_mode, status)
 
-    def _position_bytes(self, cd: Codec) -> bytes:
-        st, v = self.vehicle.state, self.vehicle
+    def _position_bytes(self, cd: Codec, link: str) -> bytes:
+        """LOCAL_POSITION_NED for ``link``: the truth to the GCS, the autopilot's estimate to the companion."""
+        v = self.vehicle
+        st = v.state if link == "gcs" else v.estimate
         return cd.local_position(self.time_boot_ms, st.north_m, st.east_m, v.down_m, st.vn_m_s, st.ve_m_s, v.vd_m_s)
 
     # -- main loop ----------------------------------------------------------
@@ -328,7 +348,8 @@ class SimVehicleServer:
         """Advance physics and autopilot by one physics step (pure w.r.t. the clock)."""
         self.autopilot.tick(self.t_s, self._position3d(), self.vehicle.landed)
         tgt = self.autopilot.target()
-        self.vehicle.step(dt_s, None if tgt is None else (tgt.north_m, tgt.east_m, tgt.down_m, tgt.vn_m_s, tgt.ve_m_s))
+        self.vehicle.step(dt_s, None if tgt is None else
+                          (tgt.north_m, tgt.east_m, tgt.down_m, tgt.vn_m_s, tgt.ve_m_s, tgt.an_m_s2, tgt.ae_m_s2))
         self.t_s += dt_s
 
     async def run(self, stop: asyncio.Event) -> None:
@@ -372,7 +393,8 @@ class SimVehicleServer:
                     nxt = self._next_pos_s + self.position_interval_s
                     self._next_pos_s = max(nxt, self.t_s) if math.isfinite(nxt) else math.inf
                     if self.autopilot.has_position_estimate(self.t_s):  # LOCAL_POSITION_NED needs an EKF origin
-                        self._broadcast(self._position_bytes)
+                        for name in self._transports:
+                            self._send(name, self._position_bytes(self.codecs[name], name))
             wake = min(self._next_pos_s, next_hb, self.t_s + dt)
             delay = wall0 + wake / self.speedup - loop.time()
             if self.world is not None:
@@ -399,6 +421,8 @@ class SimVehicleServer:
             "autopilot": self.settings.autopilot,
             "model": dataclasses.asdict(self.vehicle.model) if dataclasses.is_dataclass(getattr(self.vehicle, "model", None)) else None,
             "disturbance": dataclasses.asdict(self.settings.disturbance),
+            "plant": self.settings.plant,
+            "cascaded": dataclasses.asdict(self.settings.cascaded) if self.settings.plant == "cascaded" else None,
             "mode_log": [(round(t, 2), m) for t, m in self.autopilot.mode_log],
             "mode_requests": [(round(t, 2), b, m, sub) for t, b, m, sub in self.autopilot.mode_requests],
             "autopilot_events": dict(self.autopilot.events),
