@@ -26,6 +26,7 @@ from companion.control.model import VehicleModel
 from companion.control.settings import ControllerSettings, Mission, Target
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults, VehicleLinkFaults
+from sim_vehicle.cascaded import CASCADED_RANGE_RULES, CascadedSettings
 from sim_vehicle.dynamics import Disturbance
 
 RANGE_RULES.update(
@@ -35,6 +36,7 @@ RANGE_RULES.update(
         (Disturbance, "noise_std_m_s2"): NONNEG,
     }
 )
+RANGE_RULES.update(CASCADED_RANGE_RULES)
 
 
 
@@ -75,6 +77,7 @@ class Offset:
 
 
 Autopilot = Literal["px4", "ardupilot"]
+PlantKind = Literal["qball", "cascaded"]
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,11 @@ class _ScenarioFile:
     swarm_requirements: Requirements = field(default_factory=lambda: NETWORKED_REQUIREMENTS)
     autopilot: Autopilot = "px4"  # what the emulated vehicles speak (companion swarm)
     origin: GeoPoint = field(default_factory=GeoPoint)  # geodetic origin of the common frame
+    # The emulated vehicles' horizontal plant (companion swarm; simulate always flies the
+    # Qball model): qball, or cascaded (a PX4/ArduCopter-like position controller on a noisy
+    # estimate), with `cascaded:` overriding any of sim_vehicle.cascaded.CascadedSettings.
+    plant: PlantKind = "qball"
+    cascaded: CascadedSettings = field(default_factory=CascadedSettings)
 
 
 @dataclass(frozen=True)
@@ -172,6 +180,8 @@ class Scenario:
     source: str
     autopilot: Autopilot = "px4"
     origin: GeoPoint = field(default_factory=GeoPoint)
+    plant: PlantKind = "qball"  # companion swarm only
+    cascaded: CascadedSettings = field(default_factory=CascadedSettings)
 
     def autopilot_of(self, v: VehicleSpec) -> str:
         return v.autopilot or self.autopilot
@@ -232,6 +242,8 @@ def load_scenario(path: str | Path) -> Scenario:
         source=str(path),
         autopilot=raw.autopilot,
         origin=raw.origin,
+        plant=raw.plant,
+        cascaded=raw.cascaded,
     )
 
 

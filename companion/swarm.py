@@ -15,6 +15,9 @@ then lasts the scenario's duration.
 
 Autopilots: each emulator speaks PX4 or ArduCopter (scenario ``autopilot``,
 per vehicle ``vehicles[i].autopilot``, or ``--autopilot px4|ardupilot|mixed``).
+Plant: the scenario's ``plant`` (qball, or cascaded with its ``cascaded:``
+settings) goes to every emulator. With the cascaded plant the daemons see the
+autopilot's estimate; the judge listens to the GCS stream, the truth.
 Frames: a vehicle with an ``origin_offset`` has its own EKF origin; the swarm
 moves its positions into the common frame before judging.
 """
@@ -224,6 +227,8 @@ def write_configs(sc: Scenario, opts: SwarmOptions, gcs_port: int) -> tuple[dict
             "model": _plain(sc.plant_model),
             "gcs_remote": f"127.0.0.1:{gcs_port}",
             "disturbance": _plain(sc.disturbance),
+            "plant": sc.plant,
+            **({"cascaded": _plain(sc.cascaded)} if sc.plant == "cascaded" else {}),
         }
     }
     spath = opts.log_dir / "sim_vehicle.yaml"
@@ -268,7 +273,7 @@ class Swarm:
                 f"--start={ln!r},{le!r}", "--speedup", repr(o.speedup), "--seed", str(sc.seed * 1000 + idx),
                 "--offboard", f"127.0.0.1:{port}", "--gcs", f"{gcs_host}:{self.gcs_port}",
                 *(("--world", str(world)) if world is not None else ()),
-                "--autopilot", kinds[v.sysid], f"--origin={org.lat_deg!r},{org.lon_deg!r},{org.alt_m!r}",
+                "--autopilot", kinds[v.sysid], "--plant", sc.plant, f"--origin={org.lat_deg!r},{org.lon_deg!r},{org.alt_m!r}",
                 *self._fault_flags(v.sysid),
             ]))
         for v in sc.vehicles:
