@@ -70,6 +70,12 @@ CASES = [
     ("negative duplicate", set_in("faults.team_bus.duplicate_pct", -1), "faults.team_bus.duplicate_pct", ">= 0 and <= 100"),
     ("blackout backwards", set_in("faults.team_bus.blackouts", [{"start_s": 5, "end_s": 1}]), "faults.team_bus.blackouts[0]", "end_s must be after start_s"),
     ("blackout as a pair", set_in("faults.team_bus.blackouts", [[1, 2]]), "faults.team_bus.blackouts[0]", "expected a mapping"),
+    ("unknown plant", set_in("plant", "rigid"), "plant", "expected one of 'qball', 'cascaded'"),
+    ("cascaded typo", set_in("cascaded.velocity_p", 2.0), "cascaded.velocity_p", "unknown key (expected one of: attitude_time_constant_s"),
+    ("cascaded zero accel", set_in("cascaded.max_accel_m_s2", 0.0), "cascaded.max_accel_m_s2", "expected a number > 0 and <= 50"),
+    ("cascaded negative noise", set_in("cascaded.estimator.position_gm_std_m", -0.01), "cascaded.estimator.position_gm_std_m",
+     "expected a number >= 0"),
+    ("cascaded switch not a bool", set_in("cascaded.extrapolate_target", 1), "cascaded.extrapolate_target", "expected true or false"),
 ]
 
 
@@ -271,6 +277,72 @@ def test_sim_vehicle_wind_and_model_flags_reach_the_emulator(tmp_path):
     assert st["disturbance"]["constant_north_m_s2"] == 0.1 and st["disturbance"]["constant_east_m_s2"] == -0.2
     assert st["disturbance"]["gust_std_m_s2"] == 0.05
     assert st["model"]["north"]["a1_per_s"] == 1.5 and st["model"]["east"]["b_per_s2"] == 1.4
+
+
+def write_sim_vehicle(tmp_path: Path, mutate) -> Path:
+    data = yaml.safe_load((CONFIGS / "sim_vehicle.yaml").read_text())
+    data["sim_vehicle"]["model"] = str(CONFIGS / "qball.yaml")
+    mutate(data["sim_vehicle"])
+    p = tmp_path / "sim.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def test_sim_vehicle_yaml_documents_the_cascaded_defaults_and_keeps_the_qball_plant():
+    from sim_vehicle.cascaded import CascadedSettings
+    from sim_vehicle.config import load_sim_vehicle
+
+    settings = load_sim_vehicle(CONFIGS / "sim_vehicle.yaml").settings
+    assert settings.plant == "qball"  # the default plant does not change
+    assert settings.cascaded == CascadedSettings()
+
+
+@pytest.mark.parametrize("key,value,expect", [
+    ("plant", "px4", "expected one of 'qball', 'cascaded'"),
+    ("cascaded.position_p_per_s", 0, "expected a number > 0 and <= 20"),
+    ("cascaded.estimator.velocity_gm_tau_s", 0.0, "expected a number > 0"),
+    ("cascaded.estimator.sigma", 1.0, "unknown key (expected one of: position_gm_std_m"),
+    ("cascaded.setpoint_latency_s", "20ms", "expected a finite number >= 0 and <= 2"),
+])
+def test_sim_vehicle_cascaded_config_errors_name_file_and_key(tmp_path, key, value, expect):
+    from sim_vehicle.config import load_sim_vehicle
+
+    p = write_sim_vehicle(tmp_path, set_in(key, value))
+    with pytest.raises(ConfigError) as info:
+        load_sim_vehicle(p)
+    assert (info.value.file, info.value.key) == (str(p), "sim_vehicle." + key)
+    assert expect in info.value.message
+
+
+def test_sim_vehicle_cascaded_section_and_plant_flag(tmp_path):
+    from sim_vehicle.config import load_sim_vehicle
+
+    p = write_sim_vehicle(tmp_path, lambda d: d.update(plant="cascaded", cascaded={"velocity_d": 0.2, "estimator": {"position_gm_std_m": 0.05}}))
+    s = load_sim_vehicle(p).settings
+    assert s.plant == "cascaded" and s.cascaded.velocity_d == 0.2 and s.cascaded.estimator.position_gm_std_m == 0.05
+    assert s.cascaded.velocity_p_per_s == 2.0  # the rest keeps its defaults
+    r = subprocess.run([sys.executable, "-m", "sim_vehicle", "--sysid", "1", "--gcs", "off", "--plant", "rigid"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--plant: invalid choice: 'rigid'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_scenario_plant_reaches_every_emulator(tmp_path):
+    from sim_vehicle.config import load_sim_vehicle
+    from companion.swarm import Swarm, SwarmOptions, write_configs
+
+    default = load_scenario(SCENARIOS / "case2.yaml")
+    assert default.plant == "qball"
+    p = write_scenario(tmp_path, lambda d: d.update(plant="cascaded", cascaded={"max_speed_m_s": 4.0, "estimator": {"velocity_gm_std_m_s": 0.0}}))
+    sc = load_scenario(p)
+    assert sc.plant == "cascaded" and sc.cascaded.max_speed_m_s == 4.0 and sc.cascaded.estimator.velocity_gm_std_m_s == 0.0
+    for scenario, kind in ((default, "qball"), (sc, "cascaded")):
+        opts = SwarmOptions(log_dir=tmp_path / kind)
+        cpaths, spath = write_configs(scenario, opts, 14550)
+        settings = load_sim_vehicle(spath).settings
+        assert settings.plant == kind and settings.cascaded == scenario.cascaded
+        for sysid, name, argv in Swarm(scenario, opts).commands(cpaths, spath, world=None):
+            if name.startswith("sim-vehicle"):
+                assert argv[argv.index("--plant") + 1] == kind
 
 
 def test_swarm_writes_loadable_daemon_configs_with_its_bus_address(tmp_path):
