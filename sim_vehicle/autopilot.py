@@ -122,11 +122,11 @@ class EmulatedAutopilot:
             return False
         return True
 
-    @staticmethod
-    def _target_of(sp: PositionTarget) -> Target3D:
-        """The target a usable setpoint sets: feed-forward the type_mask ignores is 0."""
+    def _target_of(self, sp: PositionTarget) -> Target3D:
+        """The target a usable setpoint sets: feed-forward the type_mask ignores is 0 (counted by kind)."""
         use_vel = not (sp.type_mask & codec.IGNORE_VX)
         use_acc = not (sp.type_mask & codec.IGNORE_AX)
+        self.events["setpoints_with_acceleration" if use_acc else "setpoints_with_velocity" if use_vel else "setpoints_position_only"] += 1
         return Target3D(
             sp.north_m, sp.east_m, sp.down_m,
             sp.vn_m_s if use_vel else 0.0, sp.ve_m_s if use_vel else 0.0,

@@ -426,6 +426,7 @@ class SimVehicleServer:
             "mode_log": [(round(t, 2), m) for t, m in self.autopilot.mode_log],
             "mode_requests": [(round(t, 2), b, m, sub) for t, b, m, sub in self.autopilot.mode_requests],
             "autopilot_events": dict(self.autopilot.events),
+            "last_offboard_target": None if self.autopilot.offboard_target is None else dataclasses.asdict(self.autopilot.offboard_target),
             "stats": dict(self.stats),
             "max_setpoint_gap_s": round(self.max_setpoint_gap_s, 4),
             "max_setpoint_offset_m": round(self.max_setpoint_offset_m, 4),
