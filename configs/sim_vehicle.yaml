@@ -71,9 +71,12 @@ sim_vehicle:
       velocity_white_std_m_s: 0.002
       velocity_gm_std_m_s: 0.017          # Gauss-Markov: a slowly varying velocity bias
       velocity_gm_tau_s: 60.0
-  # A PX4-SIH-like set (the launcher's tuning: MPC_XY_P 1.5, MPC_XY_VEL_P_ACC 3.0, _I_ACC 1.5,
-  # _D_ACC 0.2 default; MPC_TILTMAX_AIR 45 deg; no error filter, no sqrt law, no extrapolation),
-  # see README "The cascaded plant" for what it flies like:
-  #   cascaded: {position_p_per_s: 1.5, position_accel_m_s2: 0.0, max_speed_m_s: 12.0,
-  #              velocity_p_per_s: 3.0, velocity_i_per_s2: 1.5, velocity_d: 0.2, velocity_error_filter_hz: 0.0,
-  #              max_accel_m_s2: 9.8, extrapolate_target: false, ...estimator: see README}
+  # A PX4-SIH-like set (PX4's gains as the px4-sih launcher tunes them: MPC_XY_P 1.5,
+  # MPC_XY_VEL_P_ACC 3.0, _I_ACC 1.5, _D_ACC 0.2 (default); MPC_TILTMAX_AIR 45 deg; no error filter,
+  # no sqrt law, no target extrapolation; SIH's far noisier estimate). On the circle above, 8 seeds:
+  # radius 1.79-2.16 m, 0.107 m mean error (PX4 SIH, measured: 1.78-2.21 m, 0.10 m).
+  #   cascaded: {position_p_per_s: 1.5, position_accel_m_s2: 0.0, max_speed_m_s: 12.0, velocity_p_per_s: 3.0,
+  #              velocity_i_per_s2: 1.5, velocity_d: 0.2, velocity_error_filter_hz: 0.0, max_accel_m_s2: 9.8,
+  #              extrapolate_target: false,
+  #              estimator: {position_gm_std_m: 0.08, position_gm_tau_s: 6.0, position_white_std_m: 0.005,
+  #                          velocity_white_std_m_s: 0.01, velocity_gm_std_m_s: 0.05, velocity_gm_tau_s: 1.0}}

@@ -369,3 +369,18 @@ def test_swarm_writes_loadable_daemon_configs_with_its_bus_address(tmp_path):
                 assert a[a.index("--gcs") + 1] == f"127.0.0.1:{sw.gcs_port}" and b[b.index("--gcs") + 1] == f"10.77.3.254:{sw.gcs_port}"
             else:
                 assert a == b
+
+
+def test_the_documented_px4_sih_like_set_loads():
+    """README's PX4-SIH-like `cascaded:` set (also in configs/sim_vehicle.yaml's comments) is valid."""
+    from companion.config import build
+    from sim_vehicle.cascaded import CascadedSettings
+
+    readme = (CONFIGS.parent / "README.md").read_text()
+    block = readme.split("PX4-SIH-like set", 1)[1].split("```yaml", 1)[1].split("```", 1)[0]
+    s = build(CascadedSettings, yaml.safe_load(block)["cascaded"], "README.md", "cascaded")
+    assert (s.position_p_per_s, s.velocity_p_per_s, s.extrapolate_target) == (1.5, 3.0, False)
+    commented = (CONFIGS / "sim_vehicle.yaml").read_text().split("A PX4-SIH-like set", 1)[1]
+    lines = [ln.strip()[1:].strip() for ln in commented.splitlines() if ln.strip().startswith("#")]
+    text = "\n".join(ln for ln in lines if ln.startswith(("cascaded:", "velocity", "extrapolate", "estimator", "max_", "position")))
+    assert build(CascadedSettings, yaml.safe_load(text)["cascaded"], "sim_vehicle.yaml", "cascaded") == s
