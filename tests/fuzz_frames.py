@@ -272,7 +272,9 @@ class HostileFrames:
         vals = [self.rng.choice((self._f(), 1e38, -1e38)) for _ in range(6)]
         if self.rng.random() < 0.5:
             return Hostile("bad_frame", self._setpoint(src, sysid, vals, frame=self.rng.choice((0, 5, 8, 12, 255)), v1=v1))
-        return Hostile("bad_frame", self._setpoint(src, sysid, vals, mask=self.rng.choice((0, 0x0FFF, 0b110111000111, 0xFFFF)), v1=v1))
+        # (not 0: nothing ignored is position + velocity + acceleration + yaw, which both autopilots fly;
+        # 0x0007 is velocity + acceleration without a position, which the emulator does not)
+        return Hostile("bad_frame", self._setpoint(src, sysid, vals, mask=self.rng.choice((0x0007, 0x0FFF, 0b110111000111, 0xFFFF)), v1=v1))
 
     # -- corruption of any frame -------------------------------------------------------
 
