@@ -63,6 +63,7 @@ sim_vehicle:
     attitude_time_constant_s: 0.15        # attitude + rate loops as a first-order lag (ATC_INPUT_TC 0.15 s)
     setpoint_latency_s: 0.02              # a setpoint takes effect this much later
     extrapolate_target: true              # ArduCopter GUIDED advances a target by its velocity/acceleration; false: hold (PX4)
+    feedforward_timeout_s: 3.0            # GUID_TIMEOUT: a target this old loses its velocity/acceleration and stops; 0: never
     control_rate_hz: 100.0
     estimator:                            # estimate - truth, per horizontal axis
       position_gm_std_m: 0.02             # Gauss-Markov (first-order) part

@@ -36,9 +36,12 @@ Setpoints take effect ``setpoint_latency_s`` after they are given (a
 companion link's and the autopilot's own delay). With ``extrapolate_target``
 (ArduCopter's GUIDED: ``input_pos_vel_accel_xy`` advances the target by its own
 velocity and acceleration every loop) a target moves on kinematically until
-the next one comes; without it (PX4's offboard) it is held. Feed-forward that a
-type_mask ignores is simply zero (``HorizontalTarget``'s defaults), so a
-position-only target is held either way.
+the next one comes; without it (PX4's offboard) it is held. A target older than
+``feedforward_timeout_s`` (ArduCopter's GUID_TIMEOUT) loses its velocity and
+acceleration: it stops where it got to, so a companion that dies does not send
+the vehicle off along its last velocity. Feed-forward that a type_mask ignores
+is simply zero (``HorizontalTarget``'s defaults), so a position-only target is
+held either way.
 
 All randomness comes from generators spawned from one seed (one for the
 disturbance, one for the estimator), so a run is reproducible from its seed
@@ -97,6 +100,7 @@ class CascadedSettings:
     attitude_time_constant_s: float = 0.15  # attitude + rate loops as a first-order lag; 0: none [s]
     setpoint_latency_s: float = 0.02  # a setpoint takes effect this much later [s]
     extrapolate_target: bool = True  # advance a target by its velocity/acceleration until the next (ArduCopter); false: hold (PX4)
+    feedforward_timeout_s: float = 3.0  # a target this old loses its feed-forward and stops (GUID_TIMEOUT); 0: never [s]
     control_rate_hz: float = 100.0  # the controller's rate: a step of dt_s runs ceil(dt_s * rate) periods [Hz]
     estimator: EstimatorNoise = field(default_factory=EstimatorNoise)
 
@@ -123,6 +127,7 @@ CASCADED_RANGE_RULES: dict[tuple[type, str], tuple[float | None, bool, float | N
     (CascadedSettings, "max_jerk_m_s3"): _NONNEG,
     (CascadedSettings, "attitude_time_constant_s"): (0.0, True, 2.0, True),
     (CascadedSettings, "setpoint_latency_s"): (0.0, True, 2.0, True),
+    (CascadedSettings, "feedforward_timeout_s"): (0.0, True, 3600.0, True),
     (CascadedSettings, "control_rate_hz"): (1.0, True, 10000.0, True),
     (EstimatorNoise, "position_gm_std_m"): _NONNEG,
     (EstimatorNoise, "position_gm_tau_s"): _POS,
@@ -305,16 +310,18 @@ class CascadedPlant:
             self._queue.popleft()
         since, tgt = self._queue[0]
         age = self.t_s - since
-        if not self.settings.extrapolate_target or age <= 0.0:
+        if age <= 0.0:
             return tgt
-        return HorizontalTarget(
-            tgt.north_m + tgt.vn_m_s * age + 0.5 * tgt.an_m_s2 * age * age,
-            tgt.east_m + tgt.ve_m_s * age + 0.5 * tgt.ae_m_s2 * age * age,
-            tgt.vn_m_s + tgt.an_m_s2 * age,
-            tgt.ve_m_s + tgt.ae_m_s2 * age,
-            tgt.an_m_s2,
-            tgt.ae_m_s2,
-        )
+        timeout = self.settings.feedforward_timeout_s
+        expired = timeout > 0.0 and age > timeout
+        if not self.settings.extrapolate_target:
+            return HorizontalTarget(tgt.north_m, tgt.east_m) if expired else tgt
+        a = min(age, timeout) if timeout > 0.0 else age
+        north = tgt.north_m + tgt.vn_m_s * a + 0.5 * tgt.an_m_s2 * a * a
+        east = tgt.east_m + tgt.ve_m_s * a + 0.5 * tgt.ae_m_s2 * a * a
+        if expired:  # stopped where the extrapolation got to
+            return HorizontalTarget(north, east)
+        return HorizontalTarget(north, east, tgt.vn_m_s + tgt.an_m_s2 * a, tgt.ve_m_s + tgt.ae_m_s2 * a, tgt.an_m_s2, tgt.ae_m_s2)
 
     def step(self, target: HorizontalTarget, dt_s: float) -> HorizontalState:
         """Advance by ``dt_s`` tracking ``target``; return the new true state."""

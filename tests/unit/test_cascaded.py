@@ -240,12 +240,27 @@ def test_extrapolation_moves_a_target_on_between_setpoints_hold_does_not():
     for extrapolate in (True, False):
         p = CascadedPlant(dataclasses.replace(CLEAN, extrapolate_target=extrapolate, setpoint_latency_s=0.0),
                           HorizontalState(0.0, 0.0, 1.0, 0.0))
-        for _ in range(300):  # the same target for 3 s
+        for _ in range(250):  # the same target for 2.5 s (within the 3 s feed-forward timeout)
             p.step(tgt, 0.01)
         ends[extrapolate] = p.state
-    assert ends[True].north_m == pytest.approx(3.0, abs=0.05) and ends[True].vn_m_s == pytest.approx(1.0, abs=0.02)
+    assert ends[True].north_m == pytest.approx(2.5, abs=0.05) and ends[True].vn_m_s == pytest.approx(1.0, abs=0.02)
     # held: the position loop pulls back against the feed-forward until Kp * offset = v_ff (1 m)
     assert ends[False].north_m == pytest.approx(1.0 / CLEAN.position_p_per_s, abs=0.15) and abs(ends[False].vn_m_s) < 0.1
+
+
+def test_a_stale_target_loses_its_feed_forward_and_the_vehicle_stops():
+    # a companion that died after a pos+vel+acc target: ArduCopter's GUID_TIMEOUT (3 s) zeroes
+    # the velocity and acceleration; the target stops where the extrapolation got to
+    tgt = HorizontalTarget(0.0, 0.0, 1.0, 0.0, 0.2, 0.0)
+    p = CascadedPlant(dataclasses.replace(CLEAN, setpoint_latency_s=0.0), HorizontalState(0.0, 0.0, 1.0, 0.0))
+    for _ in range(1500):  # 15 s of the same target
+        p.step(tgt, 0.01)
+    stop_m = 1.0 * 3.0 + 0.5 * 0.2 * 3.0**2  # 3.9 m
+    assert p.state.north_m == pytest.approx(stop_m, abs=0.02) and speed((p.state.vn_m_s, p.state.ve_m_s)) < 0.01
+    never = CascadedPlant(dataclasses.replace(CLEAN, setpoint_latency_s=0.0, feedforward_timeout_s=0.0), HorizontalState(0.0, 0.0, 1.0, 0.0))
+    for _ in range(1500):
+        never.step(tgt, 0.01)
+    assert never.state.north_m > 30.0  # without the timeout it would fly on, accelerating
 
 
 def test_non_finite_target_is_refused():
