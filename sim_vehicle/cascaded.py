@@ -59,9 +59,6 @@ import numpy as np
 from companion.control.model import HorizontalState
 from sim_vehicle.disturbance import Disturbance, DisturbanceProcess, gauss_markov_step
 
-GRAVITY_M_S2 = 9.80665
-
-
 @dataclass(frozen=True)
 class EstimatorNoise:
     """How far the autopilot's estimate is from the truth, per horizontal axis."""
@@ -81,9 +78,9 @@ class CascadedSettings:
     ``PSC_POSXY_P`` 1.0, ``PSC_VELXY_P`` 2.0, ``_I`` 1.0, ``_D`` 0.5, ``_IMAX``
     1000 cm/s^2, ``_FLTE``/``_FLTD`` 5 Hz; position correction at
     ``WPNAV_ACCEL`` 250 cm/s^2 and ``WPNAV_SPEED`` 1000 cm/s; lean angle
-    ``ANGLE_MAX`` 30 deg (g tan 30 deg = 5.66 m/s^2). The attitude lag, the
-    latency and the estimator noise are fitted to ArduCopter SITL (see
-    ``configs/sim_vehicle.yaml``).
+    ``ANGLE_MAX`` 30 deg (g tan 30 deg = 5.66 m/s^2); the attitude lag is
+    ``ATC_INPUT_TC``, the latency a guess for a serial link, and the estimator
+    error is fitted to ArduCopter SITL (figures in ``configs/sim_vehicle.yaml``).
     """
 
     position_p_per_s: float = 1.0  # Kp of the position loop [1/s]
@@ -103,10 +100,6 @@ class CascadedSettings:
     feedforward_timeout_s: float = 3.0  # a target this old loses its feed-forward and stops (GUID_TIMEOUT); 0: never [s]
     control_rate_hz: float = 100.0  # the controller's rate: a step of dt_s runs ceil(dt_s * rate) periods [Hz]
     estimator: EstimatorNoise = field(default_factory=EstimatorNoise)
-
-    @property
-    def max_tilt_deg(self) -> float:
-        return math.degrees(math.atan(self.max_accel_m_s2 / GRAVITY_M_S2))
 
 
 # Valid ranges for the config loader (companion.config.RANGE_RULES form: min, min
