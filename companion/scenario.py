@@ -159,6 +159,10 @@ class _ScenarioFile:
     # estimate), with `cascaded:` overriding any of sim_vehicle.cascaded.CascadedSettings.
     plant: PlantKind = "qball"
     cascaded: CascadedSettings = field(default_factory=CascadedSettings)
+    # What the daemons send (vehicle.interface, companion swarm): position (the paper's FL path),
+    # trajectory (position + velocity + acceleration), or default: the one that fits the plant
+    # (position for the Qball model, trajectory for the cascaded autopilot).
+    interface: Literal["position", "trajectory"] | None = None
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,7 @@ class Scenario:
     origin: GeoPoint = field(default_factory=GeoPoint)
     plant: PlantKind = "qball"  # companion swarm only
     cascaded: CascadedSettings = field(default_factory=CascadedSettings)
+    interface: str = "position"  # the daemons' vehicle.interface (companion swarm)
 
     def autopilot_of(self, v: VehicleSpec) -> str:
         return v.autopilot or self.autopilot
@@ -244,6 +249,7 @@ def load_scenario(path: str | Path) -> Scenario:
         origin=raw.origin,
         plant=raw.plant,
         cascaded=raw.cascaded,
+        interface=raw.interface or ("position" if raw.plant == "qball" else "trajectory"),
     )
 
 

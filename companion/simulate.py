@@ -12,6 +12,14 @@ Per control step ``k`` (t = k*dt):
 2. every controller computes a setpoint from its own state and the shares
    it can see (those at least ``share_delay_s`` old);
 3. every plant advances by dt with its setpoint held.
+
+The scenario's ``plant`` and ``interface`` choose what flies: the Qball model
+(``sim_vehicle.dynamics.Plant``, true state measured) or the cascaded autopilot
+(``sim_vehicle.cascaded.CascadedPlant``, its noisy estimate measured, its truth
+recorded); position setpoints (the paper's FL path) or the trajectory interface,
+whose reference is sampled ``STREAM_PER_STEP`` times per control period as the
+daemon's setpoint stream does.  What a trajectory controller shares is its
+estimate of where its vehicle is (``ControlOutput.share``), as in the daemon.
 """
 
 from __future__ import annotations
@@ -24,11 +32,14 @@ import numpy as np
 
 from companion.scenario import Scenario
 from companion.control.feedback_lin import accel_for_setpoint
-from companion.control.controller import ControlOutput, EncirclementController, Mpc, TeammateReport
+from companion.control.controller import ControlOutput, EncirclementController, Mpc, TeammateReport, make_controller
 from companion.control.model import HorizontalState
 from companion.control.mpc import MpcSettings
 from companion.control.polar import SingularPolarState, to_polar
+from sim_vehicle.cascaded import CascadedPlant, HorizontalTarget
 from sim_vehicle.dynamics import Disturbance, Plant
+
+STREAM_PER_STEP = 2  # setpoints per control period on the trajectory interface (the daemon's 20 Hz at 0.1 s)
 
 
 @dataclass
@@ -59,18 +70,19 @@ def run(
     mission = scenario.mission
     sysids = [v.sysid for v in scenario.vehicles]
 
-    plants: dict[int, Plant] = {}
-    controllers: dict[int, EncirclementController] = {}
+    cascaded = scenario.plant == "cascaded"
+    plants: dict[int, Plant | CascadedPlant] = {}
+    controllers: dict = {}
     for idx, v in enumerate(scenario.vehicles):
         north, east = v.start.position(mission.target)
-        plants[v.sysid] = Plant(
-            scenario.plant_model,
-            HorizontalState(north, east, v.start.vn_m_s, v.start.ve_m_s),
-            dist,
-            seed=scenario.seed * 1000 + idx,
-        )
+        start = HorizontalState(north, east, v.start.vn_m_s, v.start.ve_m_s)
+        seed = scenario.seed * 1000 + idx
+        plants[v.sysid] = CascadedPlant(scenario.cascaded, start, dist, seed=seed) if cascaded else Plant(scenario.plant_model, start, dist, seed=seed)
         mpc: Mpc | None = mpc_factory(scenario.control.mpc) if mpc_factory else None
-        controllers[v.sysid] = EncirclementController(v.sysid, mission, scenario.model, scenario.control, mpc)
+        if scenario.interface == "position":
+            controllers[v.sysid] = EncirclementController(v.sysid, mission, scenario.model, scenario.control, mpc)
+        else:
+            controllers[v.sysid] = make_controller(scenario.interface, v.sysid, mission, scenario.model, scenario.control)
 
     states = {s: np.empty((n_steps + 1, 4)) for s in sysids}
     inputs = {s: np.empty((n_steps, 2)) for s in sysids}
@@ -82,29 +94,31 @@ def run(
     shared_history: deque[dict[int, TeammateReport]] = deque(maxlen=lag_steps + 1)
     min_r = scenario.control.min_radius_m
 
+    measured_shares = scenario.interface == "position"  # the trajectory interface shares its own estimate, after its step
     for k in range(n_steps):
         t = k * dt
         now: dict[int, HorizontalState] = {}
-        shares: dict[int, TeammateReport] = {}
         for s in sysids:
-            st = plants[s].state
-            now[s] = st
+            st = plants[s].state  # the truth is recorded; a cascaded autopilot's controller reads its estimate
+            now[s] = plants[s].estimate if cascaded else st
             states[s][k] = (st.north_m, st.east_m, st.vn_m_s, st.ve_m_s)
-            try:
-                p = to_polar(st.north_m, st.east_m, st.vn_m_s, st.ve_m_s,
-                             mission.target.north_m, mission.target.east_m, min_radius_m=min_r)
-            except SingularPolarState:
-                continue  # nothing meaningful to share this step
-            shares[s] = TeammateReport(s, p.angle_rad, p.rate_rad_s, p.radius_m, t)
-        shared_history.append(shares)
-        visible = shared_history[0]
+        if measured_shares:
+            shared_history.append({s: TeammateReport(s, *sh, t) for s in sysids if (sh := _measured_share(now[s], mission, min_r))})
+        visible = shared_history[0] if shared_history else {}
+        after: dict[int, TeammateReport] = {}
         for s in sysids:
             out: ControlOutput = controllers[s].step(now[s], [r for o, r in visible.items() if o != s], t)
             inputs[s][k] = (out.u_radial_m_s2, out.u_angular_rad_s2)
             setpoints[s][k] = (out.setpoint_north_m, out.setpoint_east_m)
             accel[s][k] = _commanded_accel(scenario, now[s], out)
             modes[s][out.mode] = modes[s].get(out.mode, 0) + 1
-            plants[s].step(out.setpoint_north_m, out.setpoint_east_m, dt)
+            if not measured_shares:
+                share = out.share if out.share is not None else _measured_share(now[s], mission, min_r)
+                if share is not None:
+                    after[s] = TeammateReport(s, *share, t)
+            _fly(scenario, plants[s], out, t, dt)
+        if not measured_shares:
+            shared_history.append(after)  # seen by the next step: a control period old, as over the bus
     for s in sysids:
         st = plants[s].state
         states[s][n_steps] = (st.north_m, st.east_m, st.vn_m_s, st.ve_m_s)
@@ -113,8 +127,39 @@ def run(
     return SimResult(scenario, np.arange(n_steps + 1) * dt, states, inputs, setpoints, accel, modes, events)
 
 
+def _measured_share(st: HorizontalState, mission, min_r: float) -> tuple[float, float, float] | None:
+    try:
+        p = to_polar(st.north_m, st.east_m, st.vn_m_s, st.ve_m_s, mission.target.north_m, mission.target.east_m, min_radius_m=min_r)
+    except SingularPolarState:
+        return None  # nothing meaningful to share this step
+    return p.angle_rad, p.rate_rad_s, p.radius_m
+
+
+def _fly(scenario: Scenario, plant, out: ControlOutput, t: float, dt: float) -> None:
+    """Advance one vehicle by a control period with what its controller sent."""
+    seg = out.trajectory
+    if seg is None:  # a position setpoint, held
+        if isinstance(plant, CascadedPlant):
+            plant.step(HorizontalTarget(out.setpoint_north_m, out.setpoint_east_m), dt)
+        else:
+            plant.step(out.setpoint_north_m, out.setpoint_east_m, dt)
+        return
+    h = dt / STREAM_PER_STEP
+    for j in range(STREAM_PER_STEP):  # the stream samples the reference
+        r = seg.at(t + j * h)
+        if isinstance(plant, CascadedPlant):
+            plant.step(HorizontalTarget(r.north_m, r.east_m, r.vn_m_s, r.ve_m_s, r.an_m_s2, r.ae_m_s2), h)
+        else:  # the Qball takes position, and velocity as damping (sim_vehicle.dynamics.EmulatedVehicle)
+            m = scenario.plant_model
+            plant.step(r.north_m + m.north.a1_per_s * r.vn_m_s / m.north.b_per_s2,
+                       r.east_m + m.east.a1_per_s * r.ve_m_s / m.east.b_per_s2, h)
+
+
 def _commanded_accel(scenario: Scenario, st: HorizontalState, out: ControlOutput) -> float:
-    """|Cartesian acceleration| the controller's model predicts for this setpoint, now."""
+    """|Cartesian acceleration| commanded: the trajectory's, or what the controller's model predicts for this setpoint."""
+    if out.trajectory is not None:
+        r = out.trajectory.at(out.trajectory.t0_s)
+        return math.hypot(r.an_m_s2, r.ae_m_s2)
     return math.hypot(*accel_for_setpoint(
         scenario.model, st.north_m, st.east_m, st.vn_m_s, st.ve_m_s, out.setpoint_north_m, out.setpoint_east_m,
     ))

@@ -7,6 +7,7 @@ import time
 import pytest
 
 from companion import autopilots
+from companion.link import codec
 from companion.link.codec import M, Codec, Command, PositionTarget
 from tests.integration.harness import Peer, final_stats, free_udp_ports, wait_for
 from tests.integration.test_daemon import daemon_config
@@ -66,14 +67,17 @@ def commands_in(got, command=None) -> list:
     return [m for _, m in got if isinstance(m, Command) and (command is None or m.command == command)]
 
 
-def test_guided_arm_retries_takeoff_encircle_then_loiter_override_stops_setpoints(procs, tmp_path):
+@pytest.mark.parametrize("interface", ["auto", "position"])
+def test_guided_arm_retries_takeoff_encircle_then_loiter_override_stops_setpoints(procs, tmp_path, interface):
+    """auto is the trajectory interface for ArduCopter (position + velocity + acceleration, 0x0C00);
+    position is the paper's FL path with ArduCopter's position-only mask (0x0FF8)."""
     base = free_udp_ports(3)
     vport, gcs_port, bus_port = base, base + 1, base + 2
     gcs = Peer(gcs_port)
     tlog = tmp_path / "ardu.tlog"
     try:
         v = procs.sim_vehicle(4, vport, "--autopilot", "ardupilot", "--start=2.0,0.0", gcs_port=gcs_port, speedup=2.0)
-        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retry_interval_s=0.5)
+        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retry_interval_s=0.5, interface=interface)
         d = procs.spawn("companion-4", "-m", "companion", "--sysid", "4", "--config", str(cfg), "--tlog", str(tlog))
         wait_for(lambda: "phase climb -> encircle" in d.log(), 60, "the daemon to engage an ArduCopter", watch=(v, d))
         log = d.log()
@@ -97,7 +101,8 @@ def test_guided_arm_retries_takeoff_encircle_then_loiter_override_stops_setpoint
     finally:
         gcs.close()
     sent = setpoint_times(tlog)
-    assert sent and all(mask == autopilots.ARDUCOPTER.type_mask for _, mask in sent)  # 0x0FF8
+    expected = autopilots.ARDUCOPTER.type_mask if interface == "position" else codec.TYPE_MASK_POSITION_VELOCITY_ACCEL
+    assert sent and all(mask == expected for _, mask in sent)  # 0x0FF8 / 0x0C00, never mixed
     assert sent[-1][0] < t_yield + 0.1  # nothing sent after the pilot took over
     vs = final_stats(v, "sim-vehicle")
     # every mode the daemon asked for was an ArduCopter mode: GUIDED; never PX4's OFFBOARD (6 = RTL here)

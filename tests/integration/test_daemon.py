@@ -195,7 +195,9 @@ def test_serial_link_over_a_real_pty(procs, tmp_path):
         assert hb and all(m.mav_type == M.MAV_TYPE_ONBOARD_CONTROLLER and m.compid == 191 for m in hb)
         assert not rx.rx_errors, rx.rx_errors
         assert sp and sp[0].target_system == 9 and (sp[0].north_m, sp[0].east_m) == pytest.approx((1.0, 1.0))
-        assert sp[0].type_mask == codec.TYPE_MASK_POSITION and sp[0].frame == codec.MAV_FRAME_LOCAL_NED
+        # PX4's default interface is the trajectory one: a hold is position + zero velocity and acceleration
+        assert sp[0].type_mask == codec.TYPE_MASK_POSITION_VELOCITY_ACCEL and sp[0].frame == codec.MAV_FRAME_LOCAL_NED
+        assert (sp[0].vn_m_s, sp[0].ve_m_s, sp[0].an_m_s2, sp[0].ae_m_s2) == (0.0, 0.0, 0.0, 0.0)
         assert d.stop() == 0
         assert "vehicle mode" not in d.log()  # the camera's custom_mode 0 was never taken as a mode change
         assert '"heartbeat_not_autopilot": ' in d.log()

@@ -156,7 +156,9 @@ def test_hostile_datagrams_break_nothing_and_the_formation_converges(procs, tmp_
     for s, st in dstats.items():
         assert st["stats"].get("setpoint_non_finite", 0) == 0 and st["stats"].get("control_errors", 0) == 0, st
         assert st["stats"].get("telemetry_lost", 0) == 0 and st["stats"].get("overrides", 0) == 0, st
-        assert not st["controller_events"], st  # the solver never failed: nothing absurd reached it
+        # the solver never failed and the reference never had to restart: nothing absurd reached it
+        # (the trajectory interface's one reference_start is its engagement)
+        assert st["controller_events"] in ({}, {"reference_start": 1}), st
 
     # -- what was sent shows up, by reason, where it was sent.  Loopback UDP loses nothing but
     # what a full receive buffer drops (floods), so: counter + kernel drops >= what was sent.
