@@ -380,7 +380,7 @@ class Daemon:
         elapsed_ms = self.vehicle_time_ms - t_ms
         if not 0 <= elapsed_ms <= self.dt_ms:
             return n, e
-        step = self.cfg.vehicle.max_setpoint_speed_m_s * max(elapsed_ms, self.stream_ms) / 1000.0
+        step = self.cfg.vehicle.max_setpoint_speed_m_s * elapsed_ms / 1000.0
         d = math.hypot(n - pn, e - pe)
         if d > step:
             self.stats["setpoint_slew_limited"] += 1

@@ -4,7 +4,7 @@
 # faster than wall time).
 sim_vehicle:
   model: qball.yaml                       # the airframe (path relative to this file); the qball plant's
-  plant: qball                            # qball | cascaded (--plant); see sim_vehicle/dynamics.py
+  plant: cascaded                         # cascaded (like PX4/ArduCopter, the default) | qball (the paper's Qball-X4) (--plant)
   offboard_remote: "127.0.0.1:{offboard_port}"   # like PX4 SITL: 14540 + sysid - 1
   gcs_remote: "127.0.0.1:14550"           # ground-station stream; null turns it off
   physics_rate_hz: 100

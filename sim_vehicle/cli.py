@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
                    help="personality on the wire (default from the config: px4)")
     p.add_argument("--plant", choices=("qball", "cascaded"), default=None,
-                   help="horizontal plant (default from the config: qball): the Qball model, or a cascaded PX4/ArduCopter-like "
+                   help="horizontal plant (default from the config: cascaded): the Qball model, or a cascaded PX4/ArduCopter-like "
                         "position controller on a noisy estimate (sim_vehicle.cascaded; its offboard link then carries the "
                         "estimate, the GCS link the truth)")
     p.add_argument("--origin", default=None, help="EKF origin LAT_DEG,LON_DEG[,ALT_M] of the local frame (default from the config)")

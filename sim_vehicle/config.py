@@ -44,7 +44,7 @@ class _SimVehicleFile:
     ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
     origin: GeoPoint = field(default_factory=GeoPoint)
     faults: VehicleLinkFaults = field(default_factory=VehicleLinkFaults)
-    plant: Literal["qball", "cascaded"] = "qball"
+    plant: Literal["qball", "cascaded"] = "cascaded"
     cascaded: CascadedSettings = field(default_factory=CascadedSettings)
 
 

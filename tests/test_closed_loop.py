@@ -151,3 +151,19 @@ def test_without_the_observer_the_same_run_keeps_an_offset(plant):
     last_orbit = series.t_s >= sc.duration_s - 2 * np.pi / sc.mission.rate_rad_s  # the last 42 s
     for row in np.abs(series.radius_m[:, last_orbit] - sc.mission.radius_m):
         assert row.max() > 3 * sc.requirements.radius_tol_m  # still there at the end: not a transient
+
+
+def test_on_vehicles_like_the_real_stacks_the_trajectory_interface_meets_what_the_position_path_misses():
+    """case2-cascaded: the cascaded autopilot (PX4/ArduCopter-like loops, limits, latency, a noisy
+    estimate).  The trajectory interface meets the scenario's bounds on the truth; the paper's
+    position interface on the same vehicles misses them (it inverts a model they do not follow)."""
+    sc = load_scenario(SCENARIOS / "case2-cascaded.yaml")
+    assert (sc.plant, sc.interface) == ("cascaded", "trajectory")
+    res = simulate.run(sc)
+    _, rep = judge(sc, res, sc.requirements)
+    assert_bounds(rep, sc.requirements)
+    assert all(ev == {"reference_start": 1} for ev in res.events.values()), res.events
+    position = dataclasses.replace(sc, interface="position")
+    _, rep_p = judge(position, simulate.run(position), sc.requirements)
+    assert not rep_p.passed
+    assert max(v.max_rate_error_rad_s for v in rep_p.vehicles) > 3 * max(v.max_rate_error_rad_s for v in rep.vehicles)

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 from companion import autopilots
 from companion.config import load_companion
-from companion.control.controller import EncirclementController
+from companion.control.controller import make_controller
 from companion.daemon import Daemon, Phase
 from companion.link import codec
 from companion.link.codec import (
@@ -152,7 +152,7 @@ class RecordingLink:
 class Flight:
     """A daemon encircling (OFFBOARD, armed), fed a genuine vehicle and two genuine teammates."""
 
-    def __init__(self) -> None:
+    def __init__(self, interface: str = "position") -> None:
         self.d = d = Daemon(SYSID, CFG)
         d.link, d.bus = RecordingLink(d), RecordingLink()
         self.fc = Codec(SYSID, 1)
@@ -160,7 +160,8 @@ class Flight:
         hb = Heartbeat(SYSID, 1, M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 129, codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD), 4)
         d.heartbeat = hb
         d.profile, _ = autopilots.profile_for(hb.autopilot, hb.mav_type)
-        d.controller = EncirclementController(SYSID, d.mission, CFG.model, CFG.control)
+        d.interface = interface
+        d.controller = make_controller(interface, SYSID, d.mission, CFG.model, CFG.control)
         d.phase = Phase.ENCIRCLE
         self.controller_inputs = 0
         step = d.controller.step
@@ -205,8 +206,9 @@ class Flight:
         assert not self.bad_inputs and not self.d.stats["control_errors"]
 
 
-def test_hostile_datagrams_never_reach_the_controller_nor_move_a_setpoint(caplog):
-    f, g = Flight(), HostileFrames(2024)
+@pytest.mark.parametrize("interface", ["position", "trajectory"])
+def test_hostile_datagrams_never_reach_the_controller_nor_move_a_setpoint(caplog, interface):
+    f, g = Flight(interface), HostileFrames(2024)
     d = f.d
     sent = Counter()
     for k in range(1500):
@@ -224,7 +226,9 @@ def test_hostile_datagrams_never_reach_the_controller_nor_move_a_setpoint(caplog
         assert {r.sysid for r in fresh} == {2, 3} and all(r.radius_m == 2.0 and r.rate_rad_s == pytest.approx(0.15) for r in fresh)
     assert f.controller_inputs == 300 and d.stats["setpoints_sent"] == 600  # 30 s at 10 Hz and 20 Hz
     assert d.stats["setpoint_clipped"] == 0 and d.stats["setpoint_non_finite"] == 0
-    assert d.last_output.mode == "mpc" and not d.controller.events  # the solver never failed
+    assert d.last_output.mode == "mpc"
+    # the solver never failed, and the trajectory's reference never had to restart (its one start is the engagement)
+    assert dict(d.controller.events) == ({} if interface == "position" else {"reference_start": 1})
     # every hostile category was counted somewhere, by name, and the status line shows it
     rx, team = d.codec.rx_errors, d.team.dropped
     for key in ("truncated", "bad_crc", "bad_data", "unknown_message", "non_finite", "position_out_of_range", "origin_out_of_range"):
@@ -243,8 +247,9 @@ def test_hostile_datagrams_never_reach_the_controller_nor_move_a_setpoint(caplog
     assert not any(r.getMessage().startswith(FORGED_LOG_LINE) or "\n" in r.getMessage() for r in caplog.records)
 
 
-def test_any_position_of_our_vehicle_is_sane_at_the_controller_and_the_setpoint_stays_near():
-    f = Flight()
+@pytest.mark.parametrize("interface", ["position", "trajectory"])
+def test_any_position_of_our_vehicle_is_sane_at_the_controller_and_the_setpoint_stays_near(interface):
+    f = Flight(interface)
     f.tick()
 
     @settings(max_examples=1500)

@@ -90,7 +90,7 @@ def test_encircles_then_sigterm_exits_0_and_leaves_the_vehicle_holding(procs, tm
 
 def emulator_with_model(tmp_path, true):
     sim_cfg = tmp_path / "sim.yaml"
-    sim_cfg.write_text(yaml.safe_dump({"sim_vehicle": {"model": {
+    sim_cfg.write_text(yaml.safe_dump({"sim_vehicle": {"plant": "qball", "model": {  # the plant identify must recover
         ax: {"a1_per_s": a1, "a0_per_s2": a0, "b_per_s2": b} for ax, (a1, a0, b) in true.items()}}}))
     return sim_cfg
 

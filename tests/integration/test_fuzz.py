@@ -89,7 +89,9 @@ def test_hostile_datagrams_break_nothing_and_the_formation_converges(procs, tmp_
         wait_for(lambda: "relay ready" in relay.log() and "fuzzer ready" in fz.log(), 60, "the relay and the fuzzer", watch=(relay, fz))
         world = tmp_path / "world.clock"
         sim_cfg = tmp_path / "sim_vehicle.yaml"
-        sim_cfg.write_text(f"sim_vehicle:\n  model: {REPO / 'configs' / 'qball.yaml'}\n  offboard: {{loss_timeout_s: {LOSS_TIMEOUT_S}}}\n")
+        # Case 2 as the paper flies it: the Qball plant and the position interface (sc.plant, sc.interface)
+        sim_cfg.write_text(f"sim_vehicle:\n  model: {REPO / 'configs' / 'qball.yaml'}\n  plant: {sc.plant}\n"
+                           f"  offboard: {{loss_timeout_s: {LOSS_TIMEOUT_S}}}\n")
         vehicles, daemons = {}, {}
         for idx, v in enumerate(sc.vehicles):
             n, e = v.start.position(m.target)
@@ -100,7 +102,7 @@ def test_hostile_datagrams_break_nothing_and_the_formation_converges(procs, tmp_
             cfg = tmp_path / f"companion-{s}.yaml"
             cfg.write_text(companion_yaml(f"udpin:127.0.0.1:{dport[s]}", bus_port, model=str(REPO / "configs" / "qball.yaml"),
                                           control=str(REPO / "configs" / "control.yaml"), mission=mission, status_interval_s=1.0,
-                                          max_setpoint_offset_m=LIMIT_M))
+                                          max_setpoint_offset_m=LIMIT_M, interface=sc.interface))
             daemons[s] = procs.spawn(f"companion-{s}", "-m", "companion", "--sysid", str(s), "--config", str(cfg))
         everyone = (relay, fz, *vehicles.values(), *daemons.values())
         wait_for(lambda: all("phase climb -> encircle" in d.log() for d in daemons.values()), 90, "all three daemons to engage", watch=everyone)

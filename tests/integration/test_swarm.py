@@ -56,6 +56,23 @@ def judge(name, t, states, scale=1.0):
 
 
 @pytest.mark.timeout(400)
+def test_case2_on_emulated_cascaded_autopilots_with_the_trajectory_interface(procs, tmp_path):
+    """The emulators fly like the real stacks (sim_vehicle/cascaded.py, a noisy estimate; the GCS
+    stream, and so the judge, sees the truth); the daemons send position + velocity + acceleration."""
+    t, states, log = run_swarm(procs, tmp_path, "case2-cascaded", speedup=4.0)
+    sc = load_scenario(SCENARIOS / "case2-cascaded.yaml")
+    req = sc.swarm_requirements
+    series = report.team_series(t, states, sc.mission)
+    late = t >= req.after_s
+    assert np.max(np.abs(series.radius_m[:, late] - 2.0)) <= req.radius_tol_m
+    assert np.max(np.abs(series.rate_rad_s[:, late] - 0.15)) <= req.rate_tol_rad_s
+    assert np.max(np.abs(series.gap_ahead_rad[:, late] - 2 * math.pi / 3)) <= req.gap_tol_rad
+    assert "requirements MET" in log
+    for p in sorted((tmp_path / "logs").glob("companion-*.log")):
+        assert "trajectory setpoints" in p.read_text()
+
+
+@pytest.mark.timeout(400)
 @pytest.mark.parametrize("name", ["case1", "case2", "case2-mismatch"])
 def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
     t, states, log = run_swarm(procs, tmp_path, name, speedup=4.0)

@@ -140,8 +140,10 @@ def test_a_killed_daemon_its_team_respreads_and_its_restart_rejoins_without_a_ju
         log2 = d2.log()
         assert "vehicle armed and airborne in AUTO.LOITER: taking it back" in log2
         assert "arm (attempt" not in log2
-        after_loss = team.daemons[1].log()[team.daemons[1].log().index("teammate 2 lost"):]
-        t_join = float(re.search(r"teammate 2 joined at t ([0-9.]+) s", after_loss).group(1))
+        since_loss = lambda: team.daemons[1].log()[team.daemons[1].log().index("teammate 2 lost"):]  # noqa: E731
+        # a vehicle shares its angle once it encircles: its first share reaches daemon 1 a moment later
+        wait_for(lambda: "teammate 2 joined at t" in since_loss(), 10, "daemon 1 to hear 2 again", watch=(d2,))
+        t_join = float(re.search(r"teammate 2 joined at t ([0-9.]+) s", since_loss()).group(1))
         t_spread = team.wait_spread((1, 2, 3), 30, "the three to re-spread after the restart", clock=1)
         assert t_spread - t_join <= 30.0
         for s in (1, 2, 3):
@@ -152,7 +154,9 @@ def test_a_killed_daemon_its_team_respreads_and_its_restart_rejoins_without_a_ju
     # the vehicle was, and at most max_setpoint_speed_m_s x 0.1 s (0.2 m) from one to the next.
     jumps = setpoint_steps(tmp_path / "companion-2-restarted.tlog", count=200)
     assert jumps["first_offset_m"] <= 0.05 and jumps["max_step_m"] <= 0.2 + 1e-3, jumps
-    assert final_stats(team.daemons[2], "companion")["stats"]["setpoint_slew_limited"] > 0  # the guard did act
+    # The trajectory interface (PX4's default) starts its reference at the vehicle: the hand-over is smooth
+    # by construction, the slew guard never had to act (tests/test_guards.py shows it acting on the position path).
+    assert final_stats(team.daemons[2], "companion")["stats"].get("setpoint_slew_limited", 0) == 0
 
 
 def test_a_killed_vehicle_its_team_respreads_and_a_newcomer_is_absorbed(procs, tmp_path):

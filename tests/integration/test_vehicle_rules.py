@@ -20,7 +20,7 @@ def test_offboard_needs_a_setpoint_stream_and_fails_over_when_it_stops(procs):
     port = free_udp_ports(1)
     peer = Peer(port)
     try:
-        v = procs.sim_vehicle(SYSID, port, "--start=1.0,-1.0")
+        v = procs.sim_vehicle(SYSID, port, "--start=1.0,-1.0", "--plant", "qball")  # exact positions: the rules, not an estimator
         wait_for(lambda: peer.get(SYSID).heartbeat is not None and peer.get(SYSID).position is not None, 20, "vehicle telemetry", watch=(v,))
         assert peer.mode(SYSID) == "AUTO.LOITER" and not peer.armed(SYSID)
         pos = peer.get(SYSID).position
