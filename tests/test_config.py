@@ -288,12 +288,13 @@ def write_sim_vehicle(tmp_path: Path, mutate) -> Path:
     return p
 
 
-def test_sim_vehicle_yaml_documents_the_cascaded_defaults_and_keeps_the_qball_plant():
+def test_sim_vehicle_yaml_documents_the_cascaded_defaults_and_flies_the_cascaded_plant():
     from sim_vehicle.cascaded import CascadedSettings
-    from sim_vehicle.config import load_sim_vehicle
+    from sim_vehicle.config import _SimVehicleFile, load_sim_vehicle
 
     settings = load_sim_vehicle(CONFIGS / "sim_vehicle.yaml").settings
-    assert settings.plant == "qball"  # the default plant does not change
+    # like the real stacks by default, in the file and in the code (the paper's scenarios say qball)
+    assert settings.plant == "cascaded" == _SimVehicleFile.plant
     assert settings.cascaded == CascadedSettings()
 
 
