@@ -535,15 +535,18 @@ def judge(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s:
         ang = {s: np.interp(grid, *angles_at[s]) for s in series}
         gap_d = TWO_PI / len(series)
         worst = {s: 0.0 for s in series}
+        total = {s: 0.0 for s in series}
         for k in range(grid.size):
             for mem, g in ring_gaps([Member(s, float(ang[s][k])) for s in series]):
                 worst[mem.sysid] = max(worst[mem.sysid], abs(g - gap_d))
+                total[mem.sysid] += abs(g - gap_d)
         for s in series:
             out["vehicles"][s]["gap_err_max_rad"] = worst[s]
+            out["vehicles"][s]["gap_err_mean_rad"] = total[s] / max(grid.size, 1)
     v = out["vehicles"].values()
-    for key in ("radius_err_max_m", "rate_err_max_rad_s", "gap_err_max_rad"):
+    for key in ("radius_err_max_m", "rate_err_max_rad_s", "gap_err_max_rad", "radius_err_mean_m", "rate_err_rms_rad_s", "gap_err_mean_rad"):
         vals = [x[key] for x in v if key in x]
-        out[key] = max(vals) if len(vals) == len(series) and vals else math.nan
+        out[key] = max(vals) if len(vals) == len(series) and vals else math.nan  # the worst vehicle
     return out
 
 
@@ -603,13 +606,14 @@ def mode_params(autopilot: int, mode: str) -> tuple[float, float, float]:
 
 def format_report(rep: dict, mission_rate: float) -> str:
     lines = [f"{rep['source']}, run {rep['window_s'][0]:g}-{rep['window_s'][1]:g} s:",
-             "sysid  r err max  r err mean  rate err max  rate err rms  rate mean  gap err max  samples"]
+             "sysid  r err max  r err mean  rate err max  rate err rms  rate mean  gap err max  gap err mean  samples"]
     for s, v in rep["vehicles"].items():
         if "radius_err_max_m" not in v:
             lines.append(f"{s:5d}  (only {v['samples']} samples)")
             continue
         lines.append(f"{s:5d}  {v['radius_err_max_m']:9.4f}  {v['radius_err_mean_m']:10.4f}  {v['rate_err_max_rad_s']:12.4f}  "
-                     f"{v['rate_err_rms_rad_s']:12.4f}  {v['rate_mean_rad_s']:9.4f}  {v.get('gap_err_max_rad', math.nan):11.4f}  {v['samples']:7d}")
+                     f"{v['rate_err_rms_rad_s']:12.4f}  {v['rate_mean_rad_s']:9.4f}  {v.get('gap_err_max_rad', math.nan):11.4f}  "
+                     f"{v.get('gap_err_mean_rad', math.nan):12.4f}  {v['samples']:7d}")
     lines.append(f"worst: radius {rep['radius_err_max_m']:.4f} m, rate {rep['rate_err_max_rad_s']:.4f} rad/s, gap {rep['gap_err_max_rad']:.4f} rad")
     return "\n".join(lines)
 

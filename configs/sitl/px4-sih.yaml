@@ -1,9 +1,13 @@
-# The daemon against PX4 SITL with SIH (../shared/autopilots/px4-sih), one instance per
-# vehicle: `companion --sysid N --config configs/sitl/px4-sih.yaml`, N = instance + 1.
-# PX4 instance i sends its onboard (offboard API) link to UDP 127.0.0.1:14540+i from 14580+i.
+# The daemon against PX4 SITL with SIH (../shared/autopilots/px4-sih), one instance per vehicle:
+# `companion --sysid N --config configs/sitl/px4-sih.yaml`, N = instance + 1.
+# PX4 instance i sends its onboard (offboard API) link to UDP 127.0.0.1:14540+i from 14580+i;
+# `companion sitl px4` starts a team of them with this file (README, "Flying the real autopilots").
 vehicle:
   url: "udpin:127.0.0.1:{offboard_port}"
   autopilot: px4
+  # position + velocity + acceleration of the MPC's reference; PX4's own loops track it
+  # (README, "Setpoint interfaces").  `position` would fly the paper's FL path with `model:` below.
+  interface: trajectory
   altitude_m: 2.0
 team:
   name: encircle
@@ -13,5 +17,8 @@ mission:
   target: {lat_deg: 47.397742, lon_deg: 8.545594}   # the launchers' default home
   radius_m: 2.0
   rate_rad_s: 0.15
-model: ../qball.yaml
+# Used by `interface: position` only (the trajectory interface plans on the kinematic model):
+# identified on this very SITL by `companion steptest --axis both` + `companion identify`; the
+# file says how.
+model: px4-sih-model.yaml
 control: ../control.yaml

@@ -82,19 +82,28 @@ def test_three_arducopter_sitl_from_the_ground_hold_the_circle(tmp_path):
         assert "waiting for its EKF to have an origin" in text  # said as a normal state, not an error
 
 
+# PX4 SIH (the launcher's tuning) does not track a perfect circle closer than this by itself: one
+# vehicle fed the exact 2 m, 0.15 rad/s circle as position + velocity + acceleration strays up to
+# 0.46 m and 0.22 rad/s in truth (0.08 m mean), from SIH's deliberately noisy IMU.  Over five
+# three-vehicle runs the team reached 0.34-0.46 m, 0.16-0.22 rad/s, 0.23-0.33 rad (worst), and
+# 0.06-0.11 m mean radius error, 0.05-0.07 rad/s rms rate error.  The issue's 0.25 m / 0.03 rad/s /
+# 0.10 rad are below the vehicle's own floor (README, "Flying the real autopilots").
+PX4_WORST = (0.6, 0.3, 0.45)  # radius m, rate rad/s, gap rad: the worst instant of the worst vehicle
+PX4_TYPICAL = (0.15, 0.09, 0.15)  # mean radius error m, rms rate error rad/s, mean gap error rad
+
+
 def test_three_px4_sih_from_the_ground_hold_the_circle(tmp_path):
-    """Real time, 180 s after engagement, the last 80 s judged (see the README for what bounds the
-    tuned SIH vehicle allows)."""
+    """Real time, 180 s after engagement, the last 80 s judged, within what the vehicle itself allows."""
     result, _ = fly(tmp_path, "px4", "--duration-s", "180", "--judge-s", "80", "--first-instance", "0")
-    assert_within(result["ekf"], PX4_BOUNDS[0], PX4_BOUNDS[1], PX4_BOUNDS[2])
-    assert_within(result["truth"], *PX4_BOUNDS)
+    for source in ("ekf", "truth"):
+        rep = result[source]
+        assert_within(rep, *PX4_WORST)
+        typical = (rep["radius_err_mean_m"], rep["rate_err_rms_rad_s"], rep["gap_err_mean_rad"])
+        assert all(v <= b for v, b in zip(typical, PX4_TYPICAL)), (source, typical, PX4_TYPICAL)
     logs = daemon_logs(tmp_path, "px4")
     no_errors_logged(logs)
     for text in logs.values():
         assert "autopilot profile px4" in text and "trajectory setpoints" in text
-
-
-PX4_BOUNDS = (0.5, 0.25, 0.35)
 
 
 def _first_heartbeat_in_mode(tlog: Path, sysid: int, custom_mode: int) -> float | None:
