@@ -183,3 +183,33 @@ def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     assert r([2, 3], (140, 150))["gap_err_max_rad"] < 0.1  # 2 and 3 without it: pi apart
     assert all(v["radius_err_max_m"] < 0.1 for s, v in r([2, 3], (140, 150))["vehicles"].items())
     assert truth  # the simulator's truth was heard too
+
+
+def test_arducopter_sitl_steptest_flies_both_axes_in_one_flight_and_identify_fits_them(tmp_path):
+    """`companion steptest --axis both` on a real ArduCopter SITL (speedup 4): one flight, north then
+    east, no refusal (a second run used to find the copter in LOITER, the pilot's mode), and
+    `companion identify` fits both axes from the one tlog, reporting the loop's delay."""
+    _available("arducopter")
+    import shlex
+
+    cfg = tmp_path / "steptest.yaml"
+    cfg.write_text(f'vehicle: {{url: "udpin:127.0.0.1:{{offboard_port}}", altitude_m: 2.0}}\n'
+                   f"model: {REPO / 'configs' / 'qball.yaml'}\ncontrol: {REPO / 'configs' / 'control.yaml'}\n")
+    tlog, model = tmp_path / "step.tlog", tmp_path / "model.yaml"
+    launch = shlex.join([str(sitl.launcher(sitl.DEFAULT_AUTOPILOTS, "arducopter")), "0", "--speedup", "4", "--wipe"])
+    step = shlex.join([sys.executable, "-m", "companion", "steptest", "--sysid", "1", "--axis", "both", "--tlog", str(tlog),
+                       "--config", str(cfg)])
+    script = (f"{launch} > {tmp_path}/sitl.log 2>&1 & sitl=$!; {step} > {tmp_path}/steptest.log 2>&1; rc=$?; "
+              f"kill $sitl; wait $sitl; exit $rc")
+    env = dict(os.environ, SITL_WORKDIR=str(tmp_path / "work"))
+    r = subprocess.run(sitl.isolate_argv(["bash", "-c", script]), cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    log = (tmp_path / "steptest.log").read_text(errors="replace")
+    assert r.returncode == 0, log[-3000:]
+    assert "step test complete: north, east recorded" in log
+    assert log.count("request GUIDED (attempt 1/") == 1 and "refus" not in log.lower()
+    idf = subprocess.run([sys.executable, "-m", "companion", "identify", str(tlog), "-o", str(model)], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert idf.returncode == 0, idf.stderr
+    fits = [float(x) for x in __import__("re").findall(r"fit ([0-9.]+) %", idf.stderr)]
+    assert len(fits) >= 2 and min(fits) > 85.0, idf.stderr
+    assert "delay" in idf.stderr and model.exists()
