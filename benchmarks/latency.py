@@ -67,7 +67,7 @@ from companion.config import companion_yaml  # noqa: E402
 
 from companion.link import codec  # noqa: E402
 from companion.link.codec import M, Codec, Command, PositionTarget, TeamShare  # noqa: E402
-from companion.swarm import _pdeathsig  # noqa: E402
+from companion import processes  # noqa: E402
 
 TARGET_P99_MS = 2.0  # added by the daemon
 STREAM_STEP_MS = 50  # = 1 / setpoint_rate_hz (20 Hz)
@@ -186,15 +186,11 @@ def main() -> int:
     daemon_rc = None
     stats_line = None
     lat, no_resp, echo_rtt, value_changed = [], 0, [], []
-    logf = log_path.open("wb")
     try:
-        daemon = subprocess.Popen(
-            [sys.executable, "-m", "companion", "--sysid", str(args.sysid), "--config", str(cpath)],
-            stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig, cwd=REPO,
-        )
+        daemon = processes.spawn([sys.executable, "-m", "companion", "--sysid", str(args.sysid), "--config", str(cpath)],
+                                 log_path, env=env, cwd=REPO)
         procs.append(daemon)
-        echo = subprocess.Popen([sys.executable, "-c", ECHO_SERVER], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                env=env, preexec_fn=_pdeathsig)
+        echo = processes.spawn([sys.executable, "-c", ECHO_SERVER], None, env=env, stdout=subprocess.PIPE)
         procs.append(echo)
         echo_addr = ("127.0.0.1", int(echo.stdout.readline()))
         esock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -335,16 +331,7 @@ def main() -> int:
         args.keep_log = True
         raise
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        logf.close()
-        for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        processes.stop(procs, timeout_s=5.0)
         for line in log_path.read_text(errors="replace").splitlines() if log_path.exists() else []:
             if line.startswith("companion stats "):
                 stats_line = json.loads(line[len("companion stats "):])

@@ -23,13 +23,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import os
 import re
 import signal
 import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,6 +36,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from companion import processes  # noqa: E402
 from companion.config import companion_yaml  # noqa: E402
 from companion.stepdata import setpoint_steps  # noqa: E402
 
@@ -74,11 +72,8 @@ def main() -> int:
     cfg = tmp / "companion.yaml"
     cfg.write_text(companion_yaml(f"udpin:127.0.0.1:{vport}", bus, model=str(REPO / "configs/qball.yaml"),
                                   control=str(REPO / "configs/control.yaml")))
-    env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
-
     def spawn(name, *argv):
-        logf = (tmp / f"{name}.log").open("wb")
-        return subprocess.Popen([sys.executable, *argv], cwd=REPO, stdout=logf, stderr=subprocess.STDOUT, env=env)
+        return processes.spawn([sys.executable, *argv], tmp / f"{name}.log", cwd=REPO)
 
     vehicle = spawn("vehicle", "-m", "sim_vehicle", "--sysid", "1", "--offboard", f"127.0.0.1:{vport}", "--gcs", "off",
                     "--autopilot", args.autopilot, "--start=2.0,0.0")

@@ -78,7 +78,7 @@ sys.path.insert(0, str(REPO))
 
 from companion.config import companion_yaml  # noqa: E402
 
-from companion.swarm import _pdeathsig  # noqa: E402
+from companion import processes  # noqa: E402
 
 TARGETS = {"missed_deadline_share_max": 0.01, "rss_mb_max": 80.0, "first_setpoint_s_max": 2.0, "at_n": 20}
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -198,9 +198,7 @@ class Fleet:
 
     def spawn(self, name: str, kind: str, argv: list[str]) -> Proc:
         log = self.work / f"{name}.log"
-        with log.open("wb") as f:
-            p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=f, stderr=subprocess.STDOUT, env=self.env,
-                                 preexec_fn=_pdeathsig, cwd=REPO)
+        p = processes.spawn(argv, log, env=self.env, cwd=REPO)
         pr = Proc(name, kind, p, log, time.time())
         self.procs.append(pr)
         return pr
@@ -465,7 +463,7 @@ def child_env(mode: str, root: Path) -> tuple[dict, str]:
     env["PYTHONPYCACHEPREFIX"] = str(cache)
     t = time.monotonic()
     subprocess.run([sys.executable, "-c", "import companion.cli, companion.daemon, sim_vehicle.cli, sim_vehicle.server"],
-                   env=env, cwd=REPO, check=True, preexec_fn=_pdeathsig)
+                   env=env, cwd=REPO, check=True, preexec_fn=processes.die_with_parent)
     return env, (f"children run with PYTHONDONTWRITEBYTECODE removed and PYTHONPYCACHEPREFIX={cache} "
                  f"(as a deployed daemon with .pyc files; cache warmed in {time.monotonic() - t:.2f} s)")
 

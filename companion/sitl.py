@@ -43,7 +43,6 @@ import math
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -53,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion import autopilots
+from companion import autopilots, processes
 from companion.config import load_companion
 from companion.control.formation import TWO_PI, Member, ring_gaps
 from companion.geo import GeoPoint
@@ -181,13 +180,8 @@ class SitlRun:
 
     # -- processes ------------------------------------------------------------
 
-    def _spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None, cwd: Path | None = None) -> subprocess.Popen:
-        from companion.swarm import _pdeathsig
-
-        logf = (self.opts.log_dir / f"{name}.log").open("ab")
-        full_env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1", **(env or {}))
-        return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=full_env,
-                                cwd=cwd, preexec_fn=_pdeathsig)
+    def _spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
+        return processes.spawn(argv, self.opts.log_dir / f"{name}.log", env=env, append=True)  # a restarted daemon appends
 
     def start_sitls(self) -> None:
         o = self.opts
@@ -218,16 +212,7 @@ class SitlRun:
     def stop(self) -> None:
         """SIGTERM the daemons (they hand the vehicles to hold), then the autopilots."""
         for group in (self.daemon_procs, self.sitl_procs):
-            for p in group.values():
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-            deadline = time.monotonic() + 10.0
-            for p in group.values():
-                try:
-                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            processes.stop(group.values())
 
     def dead(self) -> list[str]:
         out = [f"{self.opts.kind}-{s} (exit {p.returncode})" for s, p in self.sitl_procs.items() if p.poll() is not None]

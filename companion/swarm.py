@@ -25,12 +25,10 @@ moves its positions into the common frame before judging.
 from __future__ import annotations
 
 import asyncio
-import ctypes
 import dataclasses
 import json
 import logging
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -42,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from companion import autopilots, report
+from companion import autopilots, processes, report
 from companion.config import TeamBusSettings, companion_yaml, offboard_port
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults
@@ -132,14 +130,6 @@ class _Gcs(asyncio.DatagramProtocol):
         tb, x = tb[order], x[order]
         keep = np.concatenate([[True], np.diff(tb) > 0])
         return tb[keep], x[keep]
-
-
-def _pdeathsig() -> None:
-    """Children die with the swarm, even if it is killed with SIGKILL (Linux)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
 
 
 def _plain(obj):
@@ -250,10 +240,7 @@ class Swarm:
         self.n = n
 
     def _spawn(self, name: str, argv: list[str]) -> None:
-        logf = (self.opts.log_dir / f"{name}.log").open("wb")
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
-        self.procs.append((name, p))
+        self.procs.append((name, processes.spawn(argv, self.opts.log_dir / f"{name}.log")))
 
     def commands(self, cpaths: dict[int, Path], spath: Path, world: Path | None, gcs_host: str = "127.0.0.1") -> list[tuple[int, str, list[str]]]:
         """(sysid, process name, argv) of every emulator, then every daemon.
@@ -299,17 +286,7 @@ class Swarm:
     def stop(self) -> None:
         """SIGTERM the daemons first (they hand the vehicles to hold), then the vehicles."""
         for group in ("companion", "sim-vehicle"):
-            procs = [p for name, p in self.procs if name.startswith(group)]
-            for p in procs:
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-            deadline = time.monotonic() + 10.0
-            for p in procs:
-                try:
-                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            processes.stop(p for name, p in self.procs if name.startswith(group))
 
     def dead(self) -> list[str]:
         return [f"{name} (exit {p.returncode})" for name, p in self.procs if p.poll() is not None]

@@ -19,7 +19,7 @@ from typing import Callable
 from companion import autopilots
 from companion.link import codec
 from companion.link.codec import Codec, CommandAck, Heartbeat, LocalPosition
-from companion.swarm import _pdeathsig
+from companion import processes
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -87,9 +87,7 @@ class Procs:
         """``python args...``; ``wrap`` goes in front of it (e.g. ``ip netns exec NS``, which
         execs the interpreter: the pid stays the Python process's)."""
         log_path = self.tmp / f"{name}.log"
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1", **(env or {}))
-        p = subprocess.Popen([*wrap, sys.executable, *args], cwd=REPO, stdin=subprocess.DEVNULL,
-                             stdout=log_path.open("wb"), stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
+        p = processes.spawn([*wrap, sys.executable, *args], log_path, env=env, cwd=REPO)
         proc = Proc(name, p, log_path)
         self.all.append(proc)
         return proc

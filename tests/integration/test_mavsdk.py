@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import os
 import signal
 import socket
 import subprocess
@@ -30,7 +29,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, OffboardResult, PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
-from companion.swarm import _pdeathsig  # noqa: E402
+from companion import processes  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -56,12 +55,9 @@ class SimVehicle:
 
     def __init__(self, port: int, log_path: Path) -> None:
         self.port, self.log_path = port, log_path
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
         argv = [sys.executable, "-m", "sim_vehicle", "--sysid", str(SYSID), "--offboard", f"127.0.0.1:{port}",
                 "--gcs", "off", "--speedup", "1", f"--start={START_N},{START_E}"]
-        with log_path.open("wb") as log:
-            self.popen = subprocess.Popen(argv, cwd=REPO, stdin=subprocess.DEVNULL, stdout=log,
-                                          stderr=subprocess.STDOUT, env=env, preexec_fn=_pdeathsig)
+        self.popen = processes.spawn(argv, log_path, cwd=REPO)
 
     def stop(self, timeout_s: float = 15.0) -> int:
         if self.popen.poll() is None:
