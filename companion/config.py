@@ -6,6 +6,8 @@ Every mistake raises ``ConfigError`` whose message names the file, the key
     configs/scenarios/case2.yaml: control.mpc.horizon: expected an integer >= 1, got -3
 
 Unknown keys are rejected (a typo never silently falls back to a default).
+A field's valid range is its annotation (``companion.bounds``: ``Positive``,
+``Annotated[int, Range(ge=1, le=100)]``), read here when the field is built.
 Files may reference other files by path (``model: ../qball.yaml``); paths
 are relative to the file that names them.
 
@@ -26,94 +28,20 @@ import math
 import types
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import Annotated, Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
 from companion.control.model import AxisModel, VehicleModel
-from companion.control.settings import (
-    ControllerSettings,
-    DisturbanceObserverSettings,
-    Mission,
-    MpcLimits,
-    MpcSettings,
-    MpcWeights,
-    SolverSettings,
-    Target,
-    TrajectorySettings,
-)
-from companion.geo import GeoPoint
-from companion.link.impair import Blackout, LinkFaults, TeamBusFaults
-
-
-class ConfigError(Exception):
-    """A configuration mistake; ``str()`` is the message to show the user."""
-
-    def __init__(self, file: str | Path, key: str, message: str) -> None:
-        self.file, self.key, self.message = str(file), key, message
-        where = f"{self.file}: {key}: " if key else f"{self.file}: "
-        super().__init__(where + message)
+from companion.bounds import Positive, Range
+from companion.control.settings import ControllerSettings, Mission
+from companion.errors import ConfigError  # noqa: F401 (re-exported: the loaders' error)
+from companion.link.impair import LinkFaults, TeamBusFaults
 
 
 # ---------------------------------------------------------------------------
 # Generic builder
 # ---------------------------------------------------------------------------
-
-# Range rules per (dataclass, field): (min, min_inclusive, max, max_inclusive).
-_Rule = tuple[float | None, bool, float | None, bool]
-POSITIVE: _Rule = (0.0, False, None, False)
-NONNEG: _Rule = (0.0, True, None, False)
-RANGE_RULES: dict[tuple[type, str], _Rule] = {
-    (AxisModel, "a1_per_s"): POSITIVE,
-    (AxisModel, "a0_per_s2"): POSITIVE,
-    (AxisModel, "b_per_s2"): POSITIVE,
-    (MpcSettings, "dt_s"): (0.0, False, 1.0, True),
-    (MpcSettings, "horizon"): (1, True, 100, True),
-    (MpcSettings, "control_horizon"): (1, True, 100, True),
-    (MpcLimits, "u_radial_m_s2"): POSITIVE,
-    (MpcLimits, "u_angular_rad_s2"): POSITIVE,
-    (MpcLimits, "radial_speed_m_s"): POSITIVE,
-    (SolverSettings, "eps_abs"): POSITIVE,
-    (SolverSettings, "eps_rel"): NONNEG,
-    (SolverSettings, "max_iter"): (1, True, None, False),
-    (ControllerSettings, "formation_gain"): NONNEG,
-    (ControllerSettings, "min_radius_m"): POSITIVE,
-    (ControllerSettings, "max_extrapolation_s"): NONNEG,
-    (DisturbanceObserverSettings, "time_constant_s"): POSITIVE,
-    (DisturbanceObserverSettings, "max_m_s2"): NONNEG,
-    (DisturbanceObserverSettings, "max_gap_s"): POSITIVE,
-    (TrajectorySettings, "offset_time_constant_s"): POSITIVE,
-    (TrajectorySettings, "fixed_offset_time_constant_s"): POSITIVE,
-    (TrajectorySettings, "max_offset_m"): NONNEG,
-    (TrajectorySettings, "reset_error_m"): POSITIVE,
-    (TrajectorySettings, "lead_s"): (0.0, True, 1.0, True),
-    (TrajectorySettings, "max_gap_s"): POSITIVE,
-    (Mission, "radius_m"): POSITIVE,
-    (Target, "lat_deg"): (-90.0, True, 90.0, True),
-    (Target, "lon_deg"): (-180.0, True, 180.0, True),
-    (GeoPoint, "lat_deg"): (-90.0, True, 90.0, True),
-    (GeoPoint, "lon_deg"): (-180.0, True, 180.0, True),
-    (Blackout, "start_s"): NONNEG,
-    (Blackout, "end_s"): NONNEG,
-}
-PERCENT: _Rule = (0.0, True, 100.0, True)
-for _name in ("loss_pct", "duplicate_pct", "reorder_pct"):
-    RANGE_RULES[(LinkFaults, _name)] = PERCENT
-for _name in ("latency_ms", "jitter_ms", "reorder_hold_ms"):
-    RANGE_RULES[(LinkFaults, _name)] = NONNEG
-for _name in MpcWeights.__dataclass_fields__:
-    RANGE_RULES[(MpcWeights, _name)] = NONNEG
-
-
-def _describe_rule(kind: str, rule: _Rule) -> str:
-    lo, lo_inc, hi, hi_inc = rule
-    parts = []
-    if lo is not None:
-        parts.append(f"{'>=' if lo_inc else '>'} {lo:g}")
-    if hi is not None:
-        parts.append(f"{'<=' if hi_inc else '<'} {hi:g}")
-    return f"{kind} " + " and ".join(parts)
-
 
 def _type_name(tp: Any) -> str:
     if tp is float:
@@ -141,7 +69,7 @@ def build(cls: type, data: Any, file: str | Path, key: str = "") -> Any:
     if not isinstance(data, dict):
         raise ConfigError(file, key or "(top level)", f"expected a mapping, got {_got(data)}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    hints = get_type_hints(cls)
+    hints = get_type_hints(cls, include_extras=True)
     unknown = [k for k in data if k not in fields]
     if unknown:
         k = unknown[0]
@@ -153,9 +81,9 @@ def build(cls: type, data: Any, file: str | Path, key: str = "") -> Any:
         sub = _join(key, name)
         if name not in data:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(file, sub, f"missing required key ({_type_name(hints[name])})")
+                raise ConfigError(file, sub, f"missing required key ({_type_name(_bare(hints[name]))})")
             continue
-        kwargs[name] = _value(hints[name], data[name], file, sub, RANGE_RULES.get((cls, name)))
+        kwargs[name] = _value(hints[name], data[name], file, sub, None)
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:
@@ -166,7 +94,15 @@ def _join(key: str, name: str) -> str:
     return f"{key}.{name}" if key else name
 
 
-def _value(tp: Any, value: Any, file: str | Path, key: str, rule: _Rule | None) -> Any:
+def _bare(tp: Any) -> Any:
+    """The type under ``Annotated[...]`` (its bounds stripped)."""
+    return get_args(tp)[0] if get_origin(tp) is Annotated else tp
+
+
+def _value(tp: Any, value: Any, file: str | Path, key: str, rule: Range | None) -> Any:
+    if get_origin(tp) is Annotated:  # Annotated[float, Range(...)]: the field's bounds (companion.bounds)
+        base, *meta = get_args(tp)
+        return _value(base, value, file, key, next((m for m in meta if isinstance(m, Range)), rule))
     if tp is Any:  # resolved later by the caller (e.g. a path or an inline section)
         return value
     origin = get_origin(tp)
@@ -194,12 +130,12 @@ def _value(tp: Any, value: Any, file: str | Path, key: str, rule: _Rule | None) 
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(file, key, f"expected {_describe_rule('an integer', rule) if rule else 'an integer'}, got {_got(value)}")
+            raise ConfigError(file, key, f"expected {rule.describe('an integer') if rule else 'an integer'}, got {_got(value)}")
         _check_range(value, file, key, rule, "an integer")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(file, key, f"expected {_describe_rule('a finite number', rule) if rule else 'a finite number'}, got {_got(value)}")
+            raise ConfigError(file, key, f"expected {rule.describe('a finite number') if rule else 'a finite number'}, got {_got(value)}")
         _check_range(float(value), file, key, rule, "a number")
         return float(value)
     if tp is str:
@@ -209,15 +145,9 @@ def _value(tp: Any, value: Any, file: str | Path, key: str, rule: _Rule | None) 
     raise TypeError(f"config type {tp!r} at {key} not supported")  # programming error
 
 
-def _check_range(value: float, file: str | Path, key: str, rule: _Rule | None, kind: str) -> None:
-    if rule is None:
-        return
-    lo, lo_inc, hi, hi_inc = rule
-    bad = (lo is not None and (value < lo or (value == lo and not lo_inc))) or (
-        hi is not None and (value > hi or (value == hi and not hi_inc))
-    )
-    if bad:
-        raise ConfigError(file, key, f"expected {_describe_rule(kind, rule)}, got {_got(value)}")
+def _check_range(value: float, file: str | Path, key: str, rule: Range | None, kind: str) -> None:
+    if rule is not None and not rule.contains(value):
+        raise ConfigError(file, key, f"expected {rule.describe(kind)}, got {_got(value)}")
 
 
 # ---------------------------------------------------------------------------
@@ -373,25 +303,25 @@ class VehicleLinkSettings:
     # and fly again when the pilot selects the control mode; reengage: request it again after
     # reengage_delay_s.
     after_override: Literal["hands_off", "wait_pilot", "reengage"] = "hands_off"
-    reengage_delay_s: float = 10.0
-    reengage_max: int = 3  # after_override: reengage takes the vehicle back at most this often, then hands off
-    position_rate_hz: float = 50.0  # LOCAL_POSITION_NED requested with MAV_CMD_SET_MESSAGE_INTERVAL
-    stream_timeout_s: float = 3.0  # no LOCAL_POSITION_NED nor an ACK this long (wall) after asking: ask again, warn
+    reengage_delay_s: Annotated[float, Range(ge=1.0, le=3600.0)] = 10.0
+    reengage_max: Annotated[int, Range(ge=1, le=100)] = 3  # after_override: reengage takes the vehicle back at most this often, then hands off
+    position_rate_hz: Annotated[float, Range(ge=1.0, le=500.0)] = 50.0  # LOCAL_POSITION_NED requested with MAV_CMD_SET_MESSAGE_INTERVAL
+    stream_timeout_s: Positive = 3.0  # no LOCAL_POSITION_NED nor an ACK this long (wall) after asking: ask again, warn
     # Accepted but no LOCAL_POSITION_NED yet (no EKF origin: normal after an ArduPilot boot): said
     # every stream_wait_report_s (wall), a warning only after stream_wait_warn_s.
-    stream_wait_report_s: float = 15.0
-    stream_wait_warn_s: float = 120.0
-    telemetry_timeout_s: float = 1.0  # engaged and no position this long (wall): stop commanding
-    altitude_m: float = 2.0  # encirclement altitude above the local origin
-    setpoint_rate_hz: float = 20.0  # SET_POSITION_TARGET_LOCAL_NED stream (vehicle clock)
-    heartbeat_rate_hz: float = 1.0
-    prestream_s: float = 1.5  # hold setpoints streamed before asking for OFFBOARD (PX4 needs ~1 s)
-    command_retries: int = 10  # per command (mode change, arming), each confirmed from HEARTBEAT
-    command_retry_interval_s: float = 1.0
-    climb_tolerance_m: float = 0.15
-    climb_timeout_s: float = 30.0  # vehicle time
-    max_setpoint_offset_m: float = 5.0  # a setpoint farther than this from the vehicle is clipped and counted
-    max_setpoint_speed_m_s: float = 2.0  # the setpoint moves at most this fast (smooth hand-overs; counted)
+    stream_wait_report_s: Positive = 15.0
+    stream_wait_warn_s: Positive = 120.0
+    telemetry_timeout_s: Annotated[float, Range(ge=0.05, le=60.0)] = 1.0  # engaged and no position this long (wall): stop commanding
+    altitude_m: Annotated[float, Range(gt=0.0, le=500.0)] = 2.0  # encirclement altitude above the local origin
+    setpoint_rate_hz: Annotated[float, Range(ge=2.5, le=200.0)] = 20.0  # SET_POSITION_TARGET_LOCAL_NED stream (vehicle clock)
+    heartbeat_rate_hz: Annotated[float, Range(ge=0.2, le=50.0)] = 1.0
+    prestream_s: Annotated[float, Range(ge=1.0, le=60.0)] = 1.5  # hold setpoints streamed before asking for OFFBOARD (PX4 needs ~1 s)
+    command_retries: Annotated[int, Range(ge=1, le=1000)] = 10  # per command (mode change, arming), each confirmed from HEARTBEAT
+    command_retry_interval_s: Annotated[float, Range(ge=0.05, le=60.0)] = 1.0
+    climb_tolerance_m: Positive = 0.15
+    climb_timeout_s: Positive = 30.0  # vehicle time
+    max_setpoint_offset_m: Positive = 5.0  # a setpoint farther than this from the vehicle is clipped and counted
+    max_setpoint_speed_m_s: Positive = 2.0  # the setpoint moves at most this fast (smooth hand-overs; counted)
     # MAVLink 2 signing on the vehicle link: a 32-byte key file (mode 0600), the same key
     # as the flight controller's; null: the link is not signed.  Relative to this file.
     signing_key_file: str | None = None
@@ -401,9 +331,9 @@ class VehicleLinkSettings:
 class TeamBusSettings:
     name: str = "encircle"  # DEBUG_VECT name; <= 10 ASCII characters
     broadcast_address: str = "127.255.255.255"  # one host; on a mesh: the subnet broadcast address
-    port: int = 14660
+    port: Annotated[int, Range(ge=1, le=65535)] = 14660
     bind_address: str = "0.0.0.0"
-    stale_after_s: float = 1.0  # a teammate unheard this long leaves N
+    stale_after_s: Positive = 1.0  # a teammate unheard this long leaves N
     # Test/bench knob: impair the bus (tx before the socket, rx before decoding).  Latency,
     # jitter and hold in wall ms (the daemon does not know an emulator's speedup); blackouts
     # on the vehicle clock (s since the vehicle booted).  See companion/link/impair.py.
@@ -420,7 +350,7 @@ class _CompanionFile:
     mission: Mission = field(default_factory=Mission)
     model: Any = None
     control: Any = None
-    status_interval_s: float = 5.0
+    status_interval_s: Positive = 5.0
 
 
 @dataclass(frozen=True)
@@ -434,32 +364,6 @@ class CompanionConfig:
     source: str
     team_key: bytes | None = field(default=None, repr=False)  # from team.signing_key_file
     vehicle_key: bytes | None = field(default=None, repr=False)  # from vehicle.signing_key_file
-
-
-RANGE_RULES.update(
-    {
-        (VehicleLinkSettings, "altitude_m"): (0.0, False, 500.0, True),
-        (VehicleLinkSettings, "setpoint_rate_hz"): (2.5, True, 200.0, True),
-        (VehicleLinkSettings, "heartbeat_rate_hz"): (0.2, True, 50.0, True),
-        (VehicleLinkSettings, "prestream_s"): (1.0, True, 60.0, True),
-        (VehicleLinkSettings, "command_retries"): (1, True, 1000, True),
-        (VehicleLinkSettings, "command_retry_interval_s"): (0.05, True, 60.0, True),
-        (VehicleLinkSettings, "climb_tolerance_m"): POSITIVE,
-        (VehicleLinkSettings, "climb_timeout_s"): POSITIVE,
-        (VehicleLinkSettings, "max_setpoint_offset_m"): POSITIVE,
-        (VehicleLinkSettings, "max_setpoint_speed_m_s"): POSITIVE,
-        (VehicleLinkSettings, "reengage_delay_s"): (1.0, True, 3600.0, True),
-        (VehicleLinkSettings, "reengage_max"): (1, True, 100, True),
-        (VehicleLinkSettings, "position_rate_hz"): (1.0, True, 500.0, True),
-        (VehicleLinkSettings, "stream_timeout_s"): POSITIVE,
-        (VehicleLinkSettings, "stream_wait_report_s"): POSITIVE,
-        (VehicleLinkSettings, "stream_wait_warn_s"): POSITIVE,
-        (VehicleLinkSettings, "telemetry_timeout_s"): (0.05, True, 60.0, True),
-        (TeamBusSettings, "port"): (1, True, 65535, True),
-        (TeamBusSettings, "stale_after_s"): POSITIVE,
-        (_CompanionFile, "status_interval_s"): POSITIVE,
-    }
-)
 
 
 def load_companion(path: str | Path) -> CompanionConfig:

@@ -34,7 +34,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Annotated, Callable
+
+from companion.bounds import Range
 
 WGS84_A_M = 6378137.0
 WGS84_E2 = 6.69437999014e-3
@@ -124,8 +126,8 @@ PROJECTIONS = {
 class GeoPoint:
     """A geodetic point, e.g. the EKF origin of a local frame (default: PX4 SITL's home)."""
 
-    lat_deg: float = 47.397742
-    lon_deg: float = 8.545594
+    lat_deg: Annotated[float, Range(ge=-90.0, le=90.0)] = 47.397742
+    lon_deg: Annotated[float, Range(ge=-180.0, le=180.0)] = 8.545594
     alt_m: float = 488.0
 
     def __post_init__(self) -> None:

@@ -11,33 +11,16 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from companion.config import (
-    NONNEG,
-    POSITIVE,
-    RANGE_RULES,
-    ConfigError,
-    build,
-    read_yaml,
-    section_or_file,
-)
+from companion.bounds import NonNeg, Positive, Range
+from companion.config import ConfigError, build, read_yaml, section_or_file
 from companion.control.model import VehicleModel
 from companion.control.settings import ControllerSettings, Mission, Target
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults, VehicleLinkFaults
-from sim_vehicle.cascaded import CASCADED_RANGE_RULES, CascadedSettings
+from sim_vehicle.cascaded import CascadedSettings
 from sim_vehicle.dynamics import Disturbance
-
-RANGE_RULES.update(
-    {
-        (Disturbance, "gust_std_m_s2"): NONNEG,
-        (Disturbance, "gust_tau_s"): POSITIVE,
-        (Disturbance, "noise_std_m_s2"): NONNEG,
-    }
-)
-RANGE_RULES.update(CASCADED_RANGE_RULES)
-
 
 
 @dataclass(frozen=True)
@@ -82,7 +65,7 @@ PlantKind = Literal["qball", "cascaded"]
 
 @dataclass(frozen=True)
 class VehicleSpec:
-    sysid: int
+    sysid: Annotated[int, Range(ge=1, le=255)]
     start: Start  # in the scenario's common frame
     autopilot: Autopilot | None = None  # default: the scenario's
     # Where this vehicle's EKF origin is, from the common frame's origin (GPS vehicles
@@ -92,7 +75,7 @@ class VehicleSpec:
 
 @dataclass(frozen=True)
 class TeamSettings:
-    share_delay_s: float = 0.0  # age of a teammate's shared angle when it is used
+    share_delay_s: NonNeg = 0.0  # age of a teammate's shared angle when it is used
 
 
 @dataclass(frozen=True)
@@ -116,10 +99,10 @@ class ScenarioFaults:
 class Requirements:
     """What a run must achieve for t >= after_s (checked by simulate and swarm)."""
 
-    after_s: float = 60.0
-    radius_tol_m: float = 0.02
-    rate_tol_rad_s: float = 0.005
-    gap_tol_rad: float = 0.02
+    after_s: NonNeg = 60.0
+    radius_tol_m: Positive = 0.02
+    rate_tol_rad_s: Positive = 0.005
+    gap_tol_rad: Positive = 0.02
 
     def scaled(self, factor: float) -> "Requirements":
         return Requirements(self.after_s, self.radius_tol_m * factor, self.rate_tol_rad_s * factor, self.gap_tol_rad * factor)
@@ -140,7 +123,7 @@ class _ScenarioFile:
 
     name: str
     vehicles: tuple[VehicleSpec, ...]
-    duration_s: float = 120.0
+    duration_s: Positive = 120.0
     description: str = ""
     model: Any = None
     plant_model: Any = None
@@ -191,18 +174,6 @@ class Scenario:
     def autopilot_of(self, v: VehicleSpec) -> str:
         return v.autopilot or self.autopilot
 
-
-RANGE_RULES.update(
-    {
-        (_ScenarioFile, "duration_s"): POSITIVE,
-        (VehicleSpec, "sysid"): (1, True, 255, True),
-        (TeamSettings, "share_delay_s"): NONNEG,
-        (Requirements, "after_s"): NONNEG,
-        (Requirements, "radius_tol_m"): POSITIVE,
-        (Requirements, "rate_tol_rad_s"): POSITIVE,
-        (Requirements, "gap_tol_rad"): POSITIVE,
-    }
-)
 
 DEFAULT_MODEL = "../qball.yaml"
 DEFAULT_CONTROL = "../control.yaml"

@@ -51,6 +51,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
+from companion.bounds import NonNeg, Positive
 from companion.link import codec
 from companion.link.codec import M, PositionTarget
 
@@ -70,9 +71,9 @@ _SUPPORTED_MASKS = {
 
 @dataclass(frozen=True)
 class OffboardRules:
-    min_stream_rate_hz: float = 2.0
-    min_stream_duration_s: float = 1.0
-    loss_timeout_s: float = 1.0
+    min_stream_rate_hz: Positive = 2.0
+    min_stream_duration_s: NonNeg = 1.0
+    loss_timeout_s: Positive = 1.0
 
 
 @dataclass(frozen=True)
@@ -280,10 +281,10 @@ COPTER_NAMES = {COPTER_STABILIZE: "STABILIZE", COPTER_GUIDED: "GUIDED", COPTER_L
 
 @dataclass(frozen=True)
 class ArduCopterRules:
-    ekf_settle_s: float = 3.0  # no position estimate (no LOCAL_POSITION_NED, no arming) before this
-    arm_ready_s: float = 8.0  # arming refused ("Need Position Estimate") before this, though positions flow
-    disarm_delay_s: float = 10.0  # DISARM_DELAY: armed on the ground this long -> disarmed
-    takeoff_tolerance_m: float = 0.1  # GUIDED takeoff complete within this of its altitude
+    ekf_settle_s: NonNeg = 3.0  # no position estimate (no LOCAL_POSITION_NED, no arming) before this
+    arm_ready_s: NonNeg = 8.0  # arming refused ("Need Position Estimate") before this, though positions flow
+    disarm_delay_s: Positive = 10.0  # DISARM_DELAY: armed on the ground this long -> disarmed
+    takeoff_tolerance_m: Positive = 0.1  # GUIDED takeoff complete within this of its altitude
 
 
 class ArduCopterAutopilot(EmulatedAutopilot):

@@ -53,9 +53,11 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 
+from companion.bounds import NonNeg, Positive, Range
 from companion.control.model import HorizontalState
 from sim_vehicle.disturbance import Disturbance, DisturbanceProcess, gauss_markov_step
 
@@ -63,12 +65,12 @@ from sim_vehicle.disturbance import Disturbance, DisturbanceProcess, gauss_marko
 class EstimatorNoise:
     """How far the autopilot's estimate is from the truth, per horizontal axis."""
 
-    position_gm_std_m: float = 0.02  # Gauss-Markov part: the EKF's slow wander [m]
-    position_gm_tau_s: float = 10.0  # its correlation time [s]
-    position_white_std_m: float = 0.003  # white, per control sample [m]
-    velocity_white_std_m_s: float = 0.002  # white, per control sample [m/s]
-    velocity_gm_std_m_s: float = 0.017  # Gauss-Markov part: a slowly varying velocity bias [m/s]
-    velocity_gm_tau_s: float = 60.0  # its correlation time [s]
+    position_gm_std_m: NonNeg = 0.02  # Gauss-Markov part: the EKF's slow wander [m]
+    position_gm_tau_s: Positive = 10.0  # its correlation time [s]
+    position_white_std_m: NonNeg = 0.003  # white, per control sample [m]
+    velocity_white_std_m_s: NonNeg = 0.002  # white, per control sample [m/s]
+    velocity_gm_std_m_s: NonNeg = 0.017  # Gauss-Markov part: a slowly varying velocity bias [m/s]
+    velocity_gm_tau_s: Positive = 60.0  # its correlation time [s]
 
 
 @dataclass(frozen=True)
@@ -83,52 +85,25 @@ class CascadedSettings:
     error is fitted to ArduCopter SITL (figures in ``configs/sim_vehicle.yaml``).
     """
 
-    position_p_per_s: float = 1.0  # Kp of the position loop [1/s]
-    position_accel_m_s2: float = 2.5  # square-root law beyond accel/Kp^2 of the target; 0: linear [m/s^2]
-    max_speed_m_s: float = 10.0  # horizontal velocity setpoint limit [m/s]
-    velocity_p_per_s: float = 2.0  # Kp of the velocity loop [1/s]
-    velocity_i_per_s2: float = 1.0  # Ki [1/s^2]
-    velocity_d: float = 0.5  # Kd on d(velocity error)/dt [dimensionless]
-    velocity_i_max_m_s2: float = 10.0  # integrator limit [m/s^2]
-    velocity_error_filter_hz: float = 5.0  # low-pass of the velocity error (P, I); 0: none [Hz]
-    velocity_d_filter_hz: float = 5.0  # low-pass of its derivative (D); 0: none [Hz]
-    max_accel_m_s2: float = 5.66  # acceleration setpoint limit: g tan(max tilt) [m/s^2]
-    max_jerk_m_s3: float = 0.0  # rate limit of the commanded acceleration; 0: none [m/s^3]
-    attitude_time_constant_s: float = 0.15  # attitude + rate loops as a first-order lag; 0: none [s]
-    setpoint_latency_s: float = 0.02  # a setpoint takes effect this much later [s]
+    position_p_per_s: Annotated[float, Range(gt=0.0, le=20.0)] = 1.0  # Kp of the position loop [1/s]
+    position_accel_m_s2: NonNeg = 2.5  # square-root law beyond accel/Kp^2 of the target; 0: linear [m/s^2]
+    max_speed_m_s: Annotated[float, Range(gt=0.0, le=100.0)] = 10.0  # horizontal velocity setpoint limit [m/s]
+    velocity_p_per_s: Annotated[float, Range(gt=0.0, le=50.0)] = 2.0  # Kp of the velocity loop [1/s]
+    velocity_i_per_s2: Annotated[float, Range(ge=0.0, le=50.0)] = 1.0  # Ki [1/s^2]
+    velocity_d: Annotated[float, Range(ge=0.0, le=5.0)] = 0.5  # Kd on d(velocity error)/dt [dimensionless]
+    velocity_i_max_m_s2: NonNeg = 10.0  # integrator limit [m/s^2]
+    velocity_error_filter_hz: NonNeg = 5.0  # low-pass of the velocity error (P, I); 0: none [Hz]
+    velocity_d_filter_hz: NonNeg = 5.0  # low-pass of its derivative (D); 0: none [Hz]
+    max_accel_m_s2: Annotated[float, Range(gt=0.0, le=50.0)] = 5.66  # acceleration setpoint limit: g tan(max tilt) [m/s^2]
+    max_jerk_m_s3: NonNeg = 0.0  # rate limit of the commanded acceleration; 0: none [m/s^3]
+    attitude_time_constant_s: Annotated[float, Range(ge=0.0, le=2.0)] = 0.15  # attitude + rate loops as a first-order lag; 0: none [s]
+    setpoint_latency_s: Annotated[float, Range(ge=0.0, le=2.0)] = 0.02  # a setpoint takes effect this much later [s]
     extrapolate_target: bool = True  # advance a target by its velocity/acceleration until the next (ArduCopter); false: hold (PX4)
-    feedforward_timeout_s: float = 3.0  # a target this old loses its feed-forward and stops (GUID_TIMEOUT); 0: never [s]
-    control_rate_hz: float = 100.0  # the controller's rate: a step of dt_s runs ceil(dt_s * rate) periods [Hz]
+    feedforward_timeout_s: Annotated[float, Range(ge=0.0, le=3600.0)] = 3.0  # a target this old loses its feed-forward and stops (GUID_TIMEOUT); 0: never [s]
+    control_rate_hz: Annotated[float, Range(ge=1.0, le=10000.0)] = 100.0  # the controller's rate: a step of dt_s runs ceil(dt_s * rate) periods [Hz]
     estimator: EstimatorNoise = field(default_factory=EstimatorNoise)
 
 
-# Valid ranges for the config loader (companion.config.RANGE_RULES form: min, min
-# inclusive, max, max inclusive): > 0 where a zero would break the loop, >= 0 where
-# 0 means "off"; the estimator's spreads >= 0.
-_POS, _NONNEG = (0.0, False, None, False), (0.0, True, None, False)
-CASCADED_RANGE_RULES: dict[tuple[type, str], tuple[float | None, bool, float | None, bool]] = {
-    (CascadedSettings, "position_p_per_s"): (0.0, False, 20.0, True),
-    (CascadedSettings, "position_accel_m_s2"): _NONNEG,
-    (CascadedSettings, "max_speed_m_s"): (0.0, False, 100.0, True),
-    (CascadedSettings, "velocity_p_per_s"): (0.0, False, 50.0, True),
-    (CascadedSettings, "velocity_i_per_s2"): (0.0, True, 50.0, True),
-    (CascadedSettings, "velocity_d"): (0.0, True, 5.0, True),
-    (CascadedSettings, "velocity_i_max_m_s2"): _NONNEG,
-    (CascadedSettings, "velocity_error_filter_hz"): _NONNEG,
-    (CascadedSettings, "velocity_d_filter_hz"): _NONNEG,
-    (CascadedSettings, "max_accel_m_s2"): (0.0, False, 50.0, True),
-    (CascadedSettings, "max_jerk_m_s3"): _NONNEG,
-    (CascadedSettings, "attitude_time_constant_s"): (0.0, True, 2.0, True),
-    (CascadedSettings, "setpoint_latency_s"): (0.0, True, 2.0, True),
-    (CascadedSettings, "feedforward_timeout_s"): (0.0, True, 3600.0, True),
-    (CascadedSettings, "control_rate_hz"): (1.0, True, 10000.0, True),
-    (EstimatorNoise, "position_gm_std_m"): _NONNEG,
-    (EstimatorNoise, "position_gm_tau_s"): _POS,
-    (EstimatorNoise, "position_white_std_m"): _NONNEG,
-    (EstimatorNoise, "velocity_white_std_m_s"): _NONNEG,
-    (EstimatorNoise, "velocity_gm_std_m_s"): _NONNEG,
-    (EstimatorNoise, "velocity_gm_tau_s"): _POS,
-}
 
 
 @dataclass(frozen=True)

@@ -20,14 +20,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.bounds import NonNeg, Positive
+
 
 @dataclass(frozen=True)
 class Disturbance:
     constant_north_m_s2: float = 0.0
     constant_east_m_s2: float = 0.0
-    gust_std_m_s2: float = 0.0
-    gust_tau_s: float = 2.0
-    noise_std_m_s2: float = 0.0
+    gust_std_m_s2: NonNeg = 0.0
+    gust_tau_s: Positive = 2.0
+    noise_std_m_s2: NonNeg = 0.0
 
     @property
     def is_zero(self) -> bool:

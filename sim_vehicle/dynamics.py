@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.bounds import Positive
 from companion.control.model import HorizontalState, VehicleModel
 from sim_vehicle.cascaded import CascadedPlant, CascadedSettings, HorizontalTarget
 from sim_vehicle.disturbance import Disturbance, DisturbanceProcess
@@ -86,8 +87,8 @@ class Plant:
 class AltitudeModel:
     """Altitude follows its setpoint to first order, with a climb-rate limit."""
 
-    time_constant_s: float = 1.0
-    max_rate_m_s: float = 1.0
+    time_constant_s: Positive = 1.0
+    max_rate_m_s: Positive = 1.0
 
 
 class EmulatedVehicle:

@@ -41,10 +41,12 @@ import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Annotated, Literal
 
 import numpy as np
 
 from companion.control.model import HorizontalState, VehicleModel
+from companion.bounds import Range
 from companion.geo import GeoPoint
 from companion.link import codec
 from companion.link.codec import M, Codec, Command, Heartbeat, PositionTarget
@@ -59,17 +61,22 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class SimVehicleSettings:
-    physics_rate_hz: float = 100.0
-    position_rate_hz: float = 50.0
-    heartbeat_rate_hz: float = 1.0
+    """How the emulated vehicle behaves: the one definition (``sim_vehicle.config`` loads it from
+    ``sim_vehicle:`` in YAML, with the file-only keys beside it)."""
+
+    physics_rate_hz: Annotated[float, Range(ge=1.0, le=10000.0)] = 100.0
+    position_rate_hz: Annotated[float, Range(ge=0.1, le=1000.0)] = 50.0
+    heartbeat_rate_hz: Annotated[float, Range(ge=0.1, le=100.0)] = 1.0
     altitude: AltitudeModel = field(default_factory=AltitudeModel)
     disturbance: Disturbance = field(default_factory=Disturbance)
     offboard: OffboardRules = field(default_factory=OffboardRules)
-    autopilot: str = "px4"  # px4 | ardupilot
+    autopilot: Literal["px4", "ardupilot"] = "px4"
     ardupilot: ArduCopterRules = field(default_factory=ArduCopterRules)
     origin: GeoPoint = field(default_factory=GeoPoint)  # of the local frame (EKF origin)
     faults: VehicleLinkFaults = field(default_factory=VehicleLinkFaults)  # offboard link only, emulator time
-    plant: str = "qball"  # qball | cascaded (sim_vehicle.dynamics)
+    # cascaded: a PX4/ArduCopter-like position controller on a noisy estimate (like the real
+    # stacks: the default); qball: the paper's Qball-X4 model (sim_vehicle.dynamics)
+    plant: Literal["qball", "cascaded"] = "cascaded"
     cascaded: CascadedSettings = field(default_factory=CascadedSettings)  # with plant: cascaded
 
 

@@ -10,7 +10,7 @@ import yaml
 from companion.config import ConfigError, load_control, load_model
 from companion.scenario import load_scenario
 from companion.control.controller import ControllerSettings
-from tests.conftest import CONFIGS, SCENARIOS
+from tests.conftest import CONFIGS, REPO, SCENARIOS
 
 
 def test_shipped_configs_load():
@@ -385,3 +385,16 @@ def test_the_documented_px4_sih_like_set_loads():
     lines = [ln.strip()[1:].strip() for ln in commented.splitlines() if ln.strip().startswith("#")]
     text = "\n".join(ln for ln in lines if ln.startswith(("cascaded:", "velocity", "extrapolate", "estimator", "max_", "position")))
     assert build(CascadedSettings, yaml.safe_load(text)["cascaded"], "sim_vehicle.yaml", "cascaded") == s
+
+
+def test_bounds_live_next_to_their_fields_whoever_loads_them_first(tmp_path):
+    """A bound is the field's own annotation (companion.bounds), not a table another module has to
+    fill at import: sim-vehicle alone, without the scenario loader ever imported, refuses a negative
+    gust spread, naming the file and the key."""
+    p = write_sim_vehicle(tmp_path, lambda s: s.setdefault("disturbance", {}).update(gust_std_m_s2=-1.0))
+    code = ("import sys\nfrom sim_vehicle.config import load_sim_vehicle\nfrom companion.config import ConfigError\n"
+            f"try:\n    load_sim_vehicle({str(p)!r})\nexcept ConfigError as exc:\n    print(exc)\n"
+            "assert 'companion.scenario' not in sys.modules\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == f"{p}: sim_vehicle.disturbance.gust_std_m_s2: expected a number >= 0, got -1.0"

@@ -25,6 +25,8 @@ from functools import lru_cache
 
 from typing import TYPE_CHECKING
 
+from companion.bounds import Positive
+
 if TYPE_CHECKING:
     import numpy as np
 
@@ -49,9 +51,9 @@ class HorizontalState:
 class AxisModel:
     """Parameters of ``xddot = -a1*xdot - a0*x + b*Xd`` for one axis."""
 
-    a1_per_s: float
-    a0_per_s2: float
-    b_per_s2: float
+    a1_per_s: Positive
+    a0_per_s2: Positive
+    b_per_s2: Positive
 
     @property
     def static_gain(self) -> float:

@@ -8,39 +8,42 @@ never pay for importing numpy, scipy or osqp.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
+
+from companion.bounds import NonNeg, Positive, Range
 
 
 @dataclass(frozen=True)
 class MpcWeights:
-    radius: float = 2.0  # on (r - R_ref)^2, per m^2
-    radial_speed: float = 2.0  # on rdot^2
-    rate: float = 200.0  # on (thdot - w_ref)^2
-    separation: float = 5.0  # on sep^2
-    u_radial: float = 0.2  # on u1^2
-    u_angular: float = 2.0  # on u2^2
+    radius: NonNeg = 2.0  # on (r - R_ref)^2, per m^2
+    radial_speed: NonNeg = 2.0  # on rdot^2
+    rate: NonNeg = 200.0  # on (thdot - w_ref)^2
+    separation: NonNeg = 5.0  # on sep^2
+    u_radial: NonNeg = 0.2  # on u1^2
+    u_angular: NonNeg = 2.0  # on u2^2
 
 
 @dataclass(frozen=True)
 class MpcLimits:
-    u_radial_m_s2: float = 1.0
-    u_angular_rad_s2: float = 0.5
-    radial_speed_m_s: float = 0.5
+    u_radial_m_s2: Positive = 1.0
+    u_angular_rad_s2: Positive = 0.5
+    radial_speed_m_s: Positive = 0.5
 
 
 @dataclass(frozen=True)
 class SolverSettings:
-    eps_abs: float = 1e-7
-    eps_rel: float = 1e-7
-    max_iter: int = 4000
+    eps_abs: Positive = 1e-7
+    eps_rel: NonNeg = 1e-7
+    max_iter: Annotated[int, Range(ge=1)] = 4000
     # OSQP prints to stdout when polishing (even with verbose off): off by default.
     polishing: bool = False
 
 
 @dataclass(frozen=True)
 class MpcSettings:
-    dt_s: float = 0.1
-    horizon: int = 8
-    control_horizon: int = 2
+    dt_s: Annotated[float, Range(gt=0.0, le=1.0)] = 0.1
+    horizon: Annotated[int, Range(ge=1, le=100)] = 8
+    control_horizon: Annotated[int, Range(ge=1, le=100)] = 2
     weights: MpcWeights = field(default_factory=MpcWeights)
     limits: MpcLimits = field(default_factory=MpcLimits)
     solver: SolverSettings = field(default_factory=SolverSettings)
@@ -72,8 +75,8 @@ class Target:
 
     north_m: float = 0.0
     east_m: float = 0.0
-    lat_deg: float | None = None
-    lon_deg: float | None = None
+    lat_deg: Annotated[float, Range(ge=-90.0, le=90.0)] | None = None
+    lon_deg: Annotated[float, Range(ge=-180.0, le=180.0)] | None = None
 
     def __post_init__(self) -> None:
         if (self.lat_deg is None) != (self.lon_deg is None):
@@ -89,7 +92,7 @@ class Mission:
     """What the team is asked to do: circle ``target`` at ``radius_m`` and ``rate_rad_s``."""
 
     target: Target = field(default_factory=Target)
-    radius_m: float = 2.0
+    radius_m: Positive = 2.0
     rate_rad_s: float = 0.15
 
 
@@ -100,12 +103,12 @@ class DisturbanceObserverSettings:
     enabled: bool = True
     # First-order low-pass of the per-step estimate [s]: shorter follows a
     # changing (e.g. rotating) disturbance closer, longer passes less noise.
-    time_constant_s: float = 0.5
+    time_constant_s: Positive = 0.5
     # Clamp of the radial and of the tangential estimate [m/s^2]: garbage
     # cannot wind it up, and the input limits keep room to control.
-    max_m_s2: float = 0.5
+    max_m_s2: NonNeg = 0.5
     # A longer gap between two control steps restarts the estimate from zero.
-    max_gap_s: float = 0.5
+    max_gap_s: Positive = 0.5
 
 
 @dataclass(frozen=True)
@@ -122,18 +125,18 @@ class TrajectorySettings:
     # (radial and along the track: loop lag, limits) plus a part fixed in the local frame
     # (wind, a trim), each by a Kalman filter that behaves as a low-pass of this time
     # constant [s]: longer passes less estimator noise into the reference, shorter corrects sooner.
-    offset_time_constant_s: float = 2.0
-    fixed_offset_time_constant_s: float = 10.0
+    offset_time_constant_s: Positive = 2.0
+    fixed_offset_time_constant_s: Positive = 10.0
     # Clamp of each part's estimate [m] (its length).
-    max_offset_m: float = 0.5
+    max_offset_m: NonNeg = 0.5
     # The vehicle this far from its reference [m]: it is not following (a limit, wind, a
     # pilot): the reference restarts from the vehicle (counted as reference_reset).
-    reset_error_m: float = 1.0
+    reset_error_m: Positive = 1.0
     # The reference is sampled this far ahead of the vehicle time of the position that
     # triggered the send [s]: the link and loop delay before the autopilot acts on it.
-    lead_s: float = 0.0
+    lead_s: Annotated[float, Range(ge=0.0, le=1.0)] = 0.0
     # A longer gap between two control steps [s] restarts the reference from the vehicle.
-    max_gap_s: float = 0.5
+    max_gap_s: Positive = 0.5
 
 
 @dataclass(frozen=True)
@@ -142,15 +145,15 @@ class ControllerSettings:
     # Offset-free tracking: estimate and cancel a constant acceleration
     # disturbance (wind, model mismatch) per polar channel.
     disturbance_observer: DisturbanceObserverSettings = field(default_factory=DisturbanceObserverSettings)
-    formation_gain: float = 0.5  # gamma of the generalized eq. (20), 1/s
+    formation_gain: NonNeg = 0.5  # gamma of the generalized eq. (20), 1/s
     # Below this radius the polar angle is too ill-conditioned to control;
     # the controller then steers radially out to the circle instead.
-    min_radius_m: float = 0.1
+    min_radius_m: Positive = 0.1
     # Invert the FL over the control period the setpoint is held for
     # (sampled-data map) instead of instantaneously; see feedback_lin.
     sampled_fl: bool = True
     # Teammate angles are extrapolated with their shared rate by at most this long.
-    max_extrapolation_s: float = 1.0
+    max_extrapolation_s: NonNeg = 1.0
     # The trajectory interface's reference and its offset estimate.
     trajectory: TrajectorySettings = field(default_factory=TrajectorySettings)
 

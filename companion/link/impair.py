@@ -41,6 +41,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from companion.bounds import NonNeg, Percent
+
 log = logging.getLogger(__name__)
 
 # (delay_s, callback, *args) -> a handle with cancel(); asyncio's loop.call_later by default
@@ -51,8 +53,8 @@ Schedule = Callable[..., Any]
 class Blackout:
     """Everything is dropped for ``start_s <= clock() < end_s``."""
 
-    start_s: float
-    end_s: float
+    start_s: NonNeg
+    end_s: NonNeg
 
     def __post_init__(self) -> None:
         if not self.end_s > self.start_s:
@@ -63,12 +65,12 @@ class Blackout:
 class LinkFaults:
     """Impairments of one direction of one link.  All zero: a clean link (no impairer at all)."""
 
-    loss_pct: float = 0.0
-    latency_ms: float = 0.0
-    jitter_ms: float = 0.0  # uniform in [-jitter, +jitter] around latency_ms, floored at 0
-    duplicate_pct: float = 0.0
-    reorder_pct: float = 0.0
-    reorder_hold_ms: float = 100.0  # a held datagram waits at most this long for the next one
+    loss_pct: Percent = 0.0
+    latency_ms: NonNeg = 0.0
+    jitter_ms: NonNeg = 0.0  # uniform in [-jitter, +jitter] around latency_ms, floored at 0
+    duplicate_pct: Percent = 0.0
+    reorder_pct: Percent = 0.0
+    reorder_hold_ms: NonNeg = 100.0  # a held datagram waits at most this long for the next one
     blackouts: tuple[Blackout, ...] = ()
     seed: int = 0
 

@@ -18,7 +18,7 @@ import secrets
 import stat
 from pathlib import Path
 
-from companion.config import ConfigError
+from companion.errors import ConfigError
 
 KEY_BYTES = 32
 
