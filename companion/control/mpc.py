@@ -253,40 +253,6 @@ class MpcProblem:
         return MpcSolution(u1, u2, ok=False, status=status)
 
 
-class _OsqpHandle:
-    """The two calls of the hot loop, without ``osqp.OSQP``'s per-call Python overhead.
-
-    ``osqp.OSQP.update``/``solve`` spend ~25 us per step in Python (argument
-    validation, constant look-ups, building an info namespace) around a ~6 us
-    C solve.  The pybind extension object they wrap takes the same vectors
-    directly; we use it when present (osqp 1.x) and fall back to the public
-    API otherwise.  Status and solution come from the same C structs either way.
-    """
-
-    def __init__(self, solver) -> None:
-        self._public = solver
-        ext = getattr(solver, "_solver", None)
-        self._ext = ext if ext is not None and hasattr(ext, "update_data_vec") and hasattr(ext, "solution") else None
-
-    def update(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
-        if self._ext is not None:
-            self._ext.update_data_vec(q=q, l=lower, u=upper)
-        else:
-            self._public.update(q=q, l=lower, u=upper)
-
-    def solve(self) -> tuple[int, str, np.ndarray]:
-        """(status_val, status text, x)."""
-        if self._ext is not None:
-            self._ext.solve()
-            info = self._ext.info
-            return info.status_val, info.status, self._ext.solution.x
-        res = self._public.solve(raise_error=False)
-        return res.info.status_val, res.info.status, res.x
-
-    def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
-        self._public.warm_start(x=x, y=y)
-
-
 class FastMpc:
     """The production path: OSQP set up once, vectors updated, warm-started."""
 
@@ -315,7 +281,6 @@ class FastMpc:
             eps_rel=sol.eps_rel,
             max_iter=sol.max_iter,
         )
-        self._handle = _OsqpHandle(self._solver)
         self._solved = osqp.SolverStatus.OSQP_SOLVED
         self.failures: Counter[str] = Counter()
         self.solves = 0
@@ -329,10 +294,12 @@ class FastMpc:
         if vecs is None:
             return self._fail(x0, "non_finite_input", d)
         q, lower, upper = vecs
-        self._handle.update(q, lower, upper)
-        status_val, status, x = self._handle.solve()
-        if status_val != self._solved:
-            return self._fail(x0, str(status).lower().replace(" ", "_"), d)
+        # OSQP's public API only: update the vectors, warm-started solve, status checked every time.
+        self._solver.update(q=q, l=lower, u=upper)
+        res = self._solver.solve(raise_error=False)
+        x = res.x
+        if res.info.status_val != self._solved:
+            return self._fail(x0, str(res.info.status).lower().replace(" ", "_"), d)
         if not math.isfinite(float(x.sum())):
             return self._fail(x0, "non_finite_solution", d)
         self.last_plan = x.copy()  # in net inputs v = u + d
@@ -348,5 +315,5 @@ class FastMpc:
         self.failures[status] += 1
         # Primal *and* dual: the duals of a failed solve on an absurd state (1e20 m) are
         # absurd too, and warm-started from them every later solve failed as well.
-        self._handle.warm_start(np.zeros(self.problem.n_z), np.zeros(self.problem.a.shape[0]))
+        self._solver.warm_start(x=np.zeros(self.problem.n_z), y=np.zeros(self.problem.a.shape[0]))
         return self.problem.safe_output(x0, status, disturbance)
