@@ -39,17 +39,16 @@ def _setup_logging(verbose: int) -> None:
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "companion.yaml"
 
 
-def _run_until_signal(run) -> None:
-    """asyncio.run(run(stop)) with ``stop`` set by SIGINT/SIGTERM (the daemon's lifecycle)."""
+def _run_until_signal(daemon) -> None:
+    """asyncio.run(daemon.run()) with SIGINT/SIGTERM asking it to stop: the first gracefully, the next forced."""
     import asyncio
     import signal
 
     async def main() -> None:
-        stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await run(stop)
+            loop.add_signal_handler(sig, daemon.request_stop)
+        await daemon.run()
 
     asyncio.run(main())
 
@@ -62,7 +61,7 @@ def _run_daemon(args: argparse.Namespace) -> int:
         raise _Usage(f"--sysid: expected 1-255, got {args.sysid}")
     cfg = load_companion(args.config)
     daemon = Daemon(args.sysid, cfg, tlog_path=str(args.tlog) if args.tlog else None)
-    _run_until_signal(daemon.run)
+    _run_until_signal(daemon)
     return EXIT_OK
 
 
@@ -152,7 +151,8 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
 
 def _cmd_steptest(args: argparse.Namespace) -> int:
     from companion.config import load_companion
-    from companion.daemon import StepTest
+    from companion.daemon import Daemon
+    from companion.steptest import StepTestMission
 
     if not 1 <= args.sysid <= 255:
         raise _Usage(f"--sysid: expected 1-255, got {args.sysid}")
@@ -162,11 +162,13 @@ def _cmd_steptest(args: argparse.Namespace) -> int:
         if not (value > 0 and value <= 600):
             raise _Usage(f"{flag}: expected a number of seconds > 0 and <= 600, got {value:g}")
     cfg = load_companion(args.config)
-    test = StepTest(args.sysid, cfg, str(args.tlog), args.axis, args.step_m, args.before_s, args.after_s)
-    _run_until_signal(test.run)
+    test = StepTestMission(args.axis, args.step_m, args.before_s, args.after_s)
+    args.tlog.unlink(missing_ok=True)  # one step test per file (the daemon's own tlog appends)
+    daemon = Daemon(args.sysid, cfg, tlog_path=str(args.tlog), join_team=False, mission=test)
+    _run_until_signal(daemon)
     if not test.done:
         got = f"recorded: {', '.join(test.steps_done)}" if test.steps_done else "no step recorded"
-        print(f"companion: step test not completed (phase {test.phase.value}; {got}); {args.tlog} holds what was recorded",
+        print(f"companion: step test not completed (phase {daemon.phase.value}; {got}); {args.tlog} holds what was recorded",
               file=sys.stderr)
         return EXIT_FAILED
     base = "" if args.axis == "both" else " --base MODEL.yaml"

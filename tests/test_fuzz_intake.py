@@ -144,7 +144,7 @@ class RecordingLink:
 
     def send(self, data: bytes) -> bool:
         self.frames += 1
-        at = None if self.vehicle is None else self.vehicle.position
+        at = None if self.vehicle is None else self.vehicle.session.position
         self.setpoints += [(m, at) for m in self.codec.decode(data) if isinstance(m, PositionTarget)]
         return True
 
@@ -158,13 +158,14 @@ class Flight:
         self.fc = Codec(SYSID, 1)
         self.mates = {s: Codec(s, 191) for s in (2, 3)}
         hb = Heartbeat(SYSID, 1, M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 129, codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD), 4)
-        d.heartbeat = hb
-        d.profile, _ = autopilots.profile_for(hb.autopilot, hb.mav_type)
-        d.interface = interface
-        d.controller = make_controller(interface, SYSID, d.mission, CFG.model, CFG.control)
-        d.phase = Phase.ENCIRCLE
+        d.session.heartbeat = hb
+        d.session.profile, _ = autopilots.profile_for(hb.autopilot, hb.mav_type)
+        d.loop.interface = interface
+        d.loop.position_mask = d.session.profile.type_mask
+        d.loop.controller = make_controller(interface, SYSID, d.loop.mission, CFG.model, CFG.control)
+        d.engagement.set_phase(Phase.ENCIRCLE)
         self.controller_inputs = 0
-        step = d.controller.step
+        step = d.loop.controller.step
 
         def checked_step(own, mates, now_s):
             # (recorded, not raised: the daemon catches what a control step raises)
@@ -176,7 +177,7 @@ class Flight:
             self.control_position = own
             return step(own, mates, now_s)
 
-        d.controller.step = checked_step
+        d.loop.controller.step = checked_step
         self.t_ms = 9_980  # the first tick, at 10 s, brings the teammates
         self.genuine: LocalPosition | None = None
         self.control_position = None  # what the last control step was given
@@ -189,7 +190,7 @@ class Flight:
         a, w = 0.15 * t, 0.15
         n, e = 2 * math.cos(a), 2 * math.sin(a)
         self.d._on_vehicle_data(self.fc.local_position(self.t_ms, n, e, -2.0, -2 * w * math.sin(a), 2 * w * math.cos(a), 0.0), False)
-        self.genuine = self.d.position
+        self.genuine = self.d.session.position
         if self.t_ms % 100 == 0:
             for s, c in self.mates.items():
                 self.d._on_bus_data(c.team_share("encircle", self.t_ms * 1000 + s, (a + 2.0944 * (s - 1)) % (2 * math.pi), 0.15, 2.0), False)
@@ -217,7 +218,7 @@ def test_hostile_datagrams_never_reach_the_controller_nor_move_a_setpoint(caplog
             h = g.vehicle_link(SYSID)
             sent["vehicle_" + h.category] += 1
             d._on_vehicle_data(h.data, False)
-            assert d.position is f.genuine and d.heartbeat.custom_mode == codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD)
+            assert d.session.position is f.genuine and d.session.heartbeat.custom_mode == codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD)
             h = g.team_bus()
             sent["bus_" + h.category] += 1
             d._on_bus_data(h.data, False)
@@ -226,9 +227,9 @@ def test_hostile_datagrams_never_reach_the_controller_nor_move_a_setpoint(caplog
         assert {r.sysid for r in fresh} == {2, 3} and all(r.radius_m == 2.0 and r.rate_rad_s == pytest.approx(0.15) for r in fresh)
     assert f.controller_inputs == 300 and d.stats["setpoints_sent"] == 600  # 30 s at 10 Hz and 20 Hz
     assert d.stats["setpoint_clipped"] == 0 and d.stats["setpoint_non_finite"] == 0
-    assert d.last_output.mode == "mpc"
+    assert d.loop.last_output.mode == "mpc"
     # the solver never failed, and the trajectory's reference never had to restart (its one start is the engagement)
-    assert dict(d.controller.events) == ({} if interface == "position" else {"reference_start": 1})
+    assert dict(d.loop.controller.events) == ({} if interface == "position" else {"reference_start": 1})
     # every hostile category was counted somewhere, by name, and the status line shows it
     rx, team = d.codec.rx_errors, d.team.dropped
     for key in ("truncated", "bad_crc", "bad_data", "unknown_message", "non_finite", "position_out_of_range", "origin_out_of_range"):
@@ -256,10 +257,10 @@ def test_any_position_of_our_vehicle_is_sane_at_the_controller_and_the_setpoint_
     @given(st.lists(any_floats, min_size=6, max_size=6), st.integers(0, 2**32 - 1), st.booleans())
     def fly(vals, t_ms, in_order):
         t = f.t_ms + 20 if in_order else t_ms
-        before = f.d.position
+        before = f.d.session.position
         f.d._on_vehicle_data(f.fc.local_position(t, *vals), False)
-        if f.d.position is not before:  # accepted: then it is the vehicle's position
-            f.genuine = f.d.position
+        if f.d.session.position is not before:  # accepted: then it is the vehicle's position
+            f.genuine = f.d.session.position
             assert position_ok(f.genuine)
             f.t_ms = f.genuine.time_boot_ms
         f.check_setpoints()

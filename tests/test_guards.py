@@ -45,11 +45,12 @@ class Fixed:
 def encircling(interface: str, controller) -> tuple[Daemon, Codec]:
     d = Daemon(1, CFG)
     d.link, d.bus = RecordingLink(d), RecordingLink()
-    d.heartbeat = Heartbeat(1, 1, M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 129, codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD), 4)
-    d.profile, _ = autopilots.profile_for(M.MAV_AUTOPILOT_PX4, M.MAV_TYPE_QUADROTOR)
-    d.interface = interface
-    d.controller = controller
-    d.phase = Phase.ENCIRCLE
+    d.session.heartbeat = Heartbeat(1, 1, M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 129, codec.px4_custom_mode(codec.PX4_MAIN_OFFBOARD), 4)
+    d.session.profile, _ = autopilots.profile_for(M.MAV_AUTOPILOT_PX4, M.MAV_TYPE_QUADROTOR)
+    d.loop.interface = interface
+    d.loop.position_mask = d.session.profile.type_mask
+    d.loop.controller = controller
+    d.engagement.set_phase(Phase.ENCIRCLE)
     return d, Codec(1, 1)
 
 
@@ -63,12 +64,12 @@ def out_at(n: float, e: float, trajectory=None) -> ControlOutput:
 
 def test_position_interface_the_first_controller_setpoint_after_a_hold_is_slewed():
     d, fc = encircling("position", Fixed(out_at(2.5, 0.0)))  # 0.5 m from the hold
-    d.phase = Phase.CLIMB
+    d.engagement.set_phase(Phase.CLIMB)
     feed(d, fc, 1000, 2.0, 0.0)
-    d._hold_here(-2.0)
+    d.loop.hold(d.session.position, -2.0)
     for k in range(1, 4):
         feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
-    d.phase = Phase.ENCIRCLE
+    d.engagement.set_phase(Phase.ENCIRCLE)
     for k in range(4, 40):
         feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
     sent = [sp for sp, _ in d.link.setpoints]

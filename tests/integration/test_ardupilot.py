@@ -201,7 +201,7 @@ def test_missing_position_stream_is_noticed_and_asked_for_again(procs, tmp_path)
     got = play_flight_controller(d, 8, vport, M.MAV_AUTOPILOT_ARDUPILOTMEGA, lambda: "after 3 requests" in d.log(),
                                  positions=False)
     log = d.log()
-    assert ("ERROR companion.daemon: no LOCAL_POSITION_NED and no answer after 3 requests: the request does not reach "
+    assert ("ERROR companion.engagement: no LOCAL_POSITION_NED and no answer after 3 requests: the request does not reach "
             "the autopilot, or this is not its companion link; nothing engaged") in log
     assert log.count("no LOCAL_POSITION_NED 0.5 s after asking and no answer (attempt") == 2
     assert d.stop() == 0

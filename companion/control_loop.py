@@ -1,0 +1,218 @@
+"""The control loop: what happens at each position sample, on the vehicle's clock.  No I/O.
+
+``ControlLoop.on_position(pos, ...)`` is called with every LOCAL_POSITION_NED of the vehicle,
+in order.  A sample that crosses the next control deadline (every ``control.mpc.dt_s``) runs one
+control step and yields one share for the team bus; one that crosses the next stream deadline
+(every 1/``setpoint_rate_hz``) yields the setpoint to send.  Deadlines are integer vehicle
+milliseconds (no float drift against ``time_boot_ms``), so the loop behaves the same at any
+emulator speed-up, and when telemetry stops, setpoints stop too.
+
+What is commanded is a hold (``hold``: at the vehicle, optionally following it until it is in
+the control mode), the controller's position setpoint, or a sample of its trajectory taken at
+the send's vehicle time.  The guards act on exactly what is sent: a setpoint of the controller
+moves at most ``max_setpoint_speed_m_s`` from the one sent before, and every setpoint stays
+within ``max_setpoint_offset_m`` of the vehicle; when either acts, the feed-forward is dropped
+(it would describe a motion the clipped position does not have).  Both counted.
+
+The daemon sends what ``on_position`` returns; ``companion simulate`` runs the same loop
+against its in-process plants, so in-process results are the daemon's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+from companion.config import CompanionConfig
+from companion.control.model import HorizontalState
+from companion.control.polar import SingularPolarState, to_polar
+from companion.link import codec
+from companion.link.codec import LocalPosition
+from companion.team import TeamTable
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One SET_POSITION_TARGET_LOCAL_NED to send (local NED; feed-forward 0 where there is none)."""
+
+    time_boot_ms: int
+    north_m: float
+    east_m: float
+    down_m: float
+    vn_m_s: float
+    ve_m_s: float
+    an_m_s2: float
+    ae_m_s2: float
+    type_mask: int
+
+
+@dataclass(frozen=True)
+class Share:
+    """One share for the team bus: this vehicle's angle, rate and radius about the target."""
+
+    time_boot_ms: int
+    angle_rad: float
+    rate_rad_s: float
+    radius_m: float
+
+
+class ControlLoop:
+    def __init__(self, sysid: int, cfg: CompanionConfig, team: TeamTable, stats: Counter[str] | None = None) -> None:
+        self.sysid = sysid
+        self.cfg = cfg
+        self.team = team
+        self.stats: Counter[str] = stats if stats is not None else Counter()
+        self.dt_ms = int(round(cfg.control.mpc.dt_s * 1000))
+        self.stream_ms = int(round(1000.0 / cfg.vehicle.setpoint_rate_hz))
+        self.mission = cfg.mission  # its target in the local frame once placed (lat/lon targets)
+        self.target_placed = not cfg.mission.target.geodetic
+        self.controller = None  # the control core, loaded by the engagement once the vehicle is engaged
+        self.interface = "position"  # what the controller's setpoints are: position | trajectory
+        self.position_mask = codec.TYPE_MASK_POSITION  # the autopilot profile's position-only mask
+        self.encircling = False  # the controller flies the vehicle (else: holds)
+        self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m; None: send nothing
+        self.trajectory = None  # the trajectory interface's reference, sampled at each send while encircling
+        self.hold_tracking = False  # the hold setpoint follows the vehicle while it is not in the control mode
+        self.last_output = None
+        self._last_sent: tuple[int, float, float] | None = None  # (vehicle ms, north_m, east_m)
+        self._next_control_ms: int | None = None
+        self._next_stream_ms: int | None = None
+
+    # -- what is commanded -------------------------------------------------------
+
+    def hold(self, pos: LocalPosition, down_m: float | None = None, track: bool = False) -> None:
+        """Hold at the vehicle; with ``track`` the hold follows it until it is in the control mode."""
+        self.setpoint = (pos.north_m, pos.east_m, pos.down_m if down_m is None else down_m)
+        self.trajectory = None
+        self.hold_tracking = track
+
+    def clear(self) -> None:
+        """Send nothing (stale telemetry, a pilot, a refusal): the autopilot's own behaviour takes over."""
+        self.setpoint = None
+        self.trajectory = None
+
+    def reset_deadlines(self) -> None:
+        """The vehicle's clock went back (a reboot): start the deadlines again from its next sample."""
+        self._next_control_ms = self._next_stream_ms = None
+        self.team.clear()  # their arrival stamps are on the old clock
+
+    def place_target(self, north_m: float, east_m: float) -> None:
+        """A lat/lon target, placed in this vehicle's local frame (``Engagement``)."""
+        self.mission = dataclasses.replace(self.cfg.mission, target=dataclasses.replace(self.cfg.mission.target, north_m=north_m, east_m=east_m))
+        if self.controller is not None:
+            self.controller.mission = self.mission
+        self.target_placed = True
+
+    # -- per position sample -----------------------------------------------------
+
+    def on_position(self, pos: LocalPosition, in_control_mode: bool) -> tuple[Share | None, Setpoint | None]:
+        """The share (control deadline crossed) and the setpoint (stream deadline crossed) this sample brings."""
+        if self.hold_tracking and self.setpoint is not None and not in_control_mode:
+            # waiting to be given the vehicle (prestream, mode request, the pilot): the hold
+            # setpoint stays on it, so entering the control mode never pulls it back
+            self.setpoint = (pos.north_m, pos.east_m, self.setpoint[2])
+        t_ms = pos.time_boot_ms
+        share = sp = None
+        if self._next_control_ms is None or t_ms >= self._next_control_ms:
+            share = self._control_tick(t_ms, pos)
+        if self._next_stream_ms is None or t_ms >= self._next_stream_ms:
+            nxt = self._next_stream_ms
+            self._next_stream_ms = nxt + self.stream_ms if nxt is not None and t_ms - nxt < self.stream_ms else t_ms + self.stream_ms
+            sp = self.setpoint_now(pos)
+        return share, sp
+
+    def _control_tick(self, t_ms: int, pos: LocalPosition) -> Share | None:
+        nxt = self._next_control_ms
+        late_ms = None if nxt is None else t_ms - nxt
+        if late_ms is not None and late_ms > self.dt_ms // 2:
+            self.stats["missed_deadlines"] += max(1, late_ms // self.dt_ms)
+        self._next_control_ms = nxt + self.dt_ms if late_ms is not None and late_ms < self.dt_ms else t_ms + self.dt_ms
+        t = t_ms / 1000.0
+        self.stats["control_ticks"] += 1
+        own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)
+        tgt = self.mission.target
+        p = None  # nothing true to share while a lat/lon target is not placed in our frame yet
+        # Only a vehicle that encircles is a teammate: one climbing, waiting, or flown by its pilot
+        # would be spaced around as if it circled with the team.
+        if self.encircling and self.target_placed:
+            try:
+                p = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tgt.north_m, tgt.east_m,
+                             min_radius_m=self.cfg.control.min_radius_m)
+            except SingularPolarState:
+                pass
+        share = None if p is None else (p.angle_rad, p.rate_rad_s, p.radius_m)
+        if self.encircling and self.controller is not None:
+            try:
+                out = self.controller.step(own, self.team.fresh(t), t)
+            except Exception:  # never leave the vehicle without a setpoint
+                log.exception("control step failed: holding position")
+                self.stats["control_errors"] += 1
+                self.trajectory = None
+                self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
+                out = None
+            if out is not None:
+                self.last_output = out
+                self.trajectory = out.trajectory  # sampled at every send until the next step
+                self.setpoint = (out.setpoint_north_m, out.setpoint_east_m, -self.cfg.vehicle.altitude_m)
+                if out.share is not None and p is not None:
+                    share = out.share  # the trajectory interface: where the vehicle is, without the EKF's noise
+        return None if share is None else Share(t_ms, *share)
+
+    def setpoint_now(self, pos: LocalPosition) -> Setpoint | None:
+        """What to send now, guarded; None when nothing is commanded."""
+        if self.setpoint is None:
+            return None
+        n, e, d = self.setpoint
+        vn = ve = an = ae = 0.0
+        t_ms = pos.time_boot_ms
+        if self.encircling and self.trajectory is not None:
+            ref = self.trajectory.at(t_ms / 1000.0 + self.cfg.control.trajectory.lead_s)
+            n, e, vn, ve, an, ae = ref.north_m, ref.east_m, ref.vn_m_s, ref.ve_m_s, ref.an_m_s2, ref.ae_m_s2
+        gn, ge = n, e
+        if self.encircling:
+            gn, ge = self._slewed(t_ms, gn, ge)
+        gn, ge = self._bounded(pos, gn, ge)
+        if (gn, ge) != (n, e):
+            n, e, vn, ve, an, ae = gn, ge, 0.0, 0.0, 0.0, 0.0
+        self._last_sent = (t_ms, n, e)
+        mask = codec.TYPE_MASK_POSITION_VELOCITY_ACCEL if self.interface == "trajectory" else self.position_mask
+        return Setpoint(t_ms, n, e, d, vn, ve, an, ae, mask)
+
+    def _slewed(self, t_ms: int, n: float, e: float) -> tuple[float, float]:
+        """Move the setpoint at most ``max_setpoint_speed_m_s`` from the one sent before (a guard, counted).
+
+        In steady flight the setpoint moves at about the vehicle's speed and this never acts;
+        it smooths the hand-over from a hold setpoint to the controller (engaging, re-attaching
+        after a restart, re-engaging), where the first MPC setpoints would otherwise jump.  A
+        setpoint sent longer than a control period ago (before a gap) is no reference.
+        """
+        if self._last_sent is None:
+            return n, e
+        sent_ms, pn, pe = self._last_sent
+        elapsed_ms = t_ms - sent_ms
+        if not 0 <= elapsed_ms <= self.dt_ms:
+            return n, e
+        step = self.cfg.vehicle.max_setpoint_speed_m_s * elapsed_ms / 1000.0
+        d = math.hypot(n - pn, e - pe)
+        if d > step:
+            self.stats["setpoint_slew_limited"] += 1
+            return pn + (n - pn) * step / d, pe + (e - pe) * step / d
+        return n, e
+
+    def _bounded(self, pos: LocalPosition, n: float, e: float) -> tuple[float, float]:
+        """Clip a setpoint to ``max_setpoint_offset_m`` from the vehicle (a guard, counted)."""
+        lim = self.cfg.vehicle.max_setpoint_offset_m
+        dn, de = n - pos.north_m, e - pos.east_m
+        d = math.hypot(dn, de)
+        if not math.isfinite(d):
+            self.stats["setpoint_non_finite"] += 1
+            return pos.north_m, pos.east_m
+        if d > lim:
+            self.stats["setpoint_clipped"] += 1
+            return pos.north_m + dn * lim / d, pos.east_m + de * lim / d
+        return n, e
