@@ -266,13 +266,15 @@ class Daemon:
 
     async def run(self, stop: asyncio.Event | None = None) -> None:
         """Run until stopped (``request_stop``, or ``stop`` set), the mission is done, or a step test ends."""
-        self.link = make_link(self.url, self._on_vehicle_data)
+        if self.link is None:  # (a test bench gives its own)
+            self.link = make_link(self.url, self._on_vehicle_data)
         await self.link.open()
         if isinstance(self.link, UdpLink):
             self.session.pin_peer = self.link.pin_peer  # the flight controller, on its first HEARTBEAT
         t = self.cfg.team
         if self.join_team:
-            self.bus = TeamBus(t.broadcast_address, t.port, self._on_bus_data, t.bind_address, t.faults, lambda: self.vehicle_time_s)
+            if self.bus is None:
+                self.bus = TeamBus(t.broadcast_address, t.port, self._on_bus_data, t.bind_address, t.faults, lambda: self.vehicle_time_s)
             await self.bus.open()
             log.info("companion %d: vehicle link %s (%s), team %r on %s:%d (%s)", self.sysid, self.url, _signing(self.codec),
                      t.name, t.broadcast_address, t.port, _signing(self.bus_codec))

@@ -40,6 +40,8 @@ from companion.vehicle import AutopilotChanged, Stopped, VehicleSession, ack_nam
 
 log = logging.getLogger(__name__)
 
+HEARTBEAT_AFTER_GAP_S = 2.0  # after a telemetry gap, wait this long (wall) for a fresh HEARTBEAT before deciding
+
 
 class Phase(enum.Enum):
     WAIT_VEHICLE = "wait_vehicle"
@@ -87,8 +89,9 @@ class EncircleMission:
     name = "encirclement"
     ends_on_hands_off = False
 
-    def __init__(self) -> None:
+    def __init__(self, load_in_thread: bool = True) -> None:
         self._controller_task: asyncio.Future | None = None
+        self.load_in_thread = load_in_thread  # False: build it inline (a fake-clock test: deterministic)
 
     def interface(self, eng: "Engagement") -> str:
         want = eng.cfg.vehicle.interface
@@ -109,7 +112,11 @@ class EncircleMission:
 
             return make_controller(loop.interface, sysid, loop.mission, cfg.model, cfg.control)
 
-        self._controller_task = asyncio.ensure_future(asyncio.to_thread(build))
+        if self.load_in_thread:
+            self._controller_task = asyncio.ensure_future(asyncio.to_thread(build))
+        else:
+            self._controller_task = asyncio.get_running_loop().create_future()
+            self._controller_task.set_result(build())
 
     async def fly(self, eng: "Engagement") -> Outcome:
         s, loop = eng.session, eng.loop
@@ -381,7 +388,13 @@ class Engagement:
                        + ("the vehicle's offboard-loss failover holds it" if pr.failover_mode_name else "the vehicle holds its last target"))
         t0 = clock.now()
         await s.until(lambda: not s.telemetry_stale())
-        log.info("telemetry back after %.1f s; vehicle %s, %s", clock.now() - t0, s.mode_name(), "armed" if s.armed() else "disarmed")
+        t_back = clock.now()
+        # What the vehicle did meanwhile is in a HEARTBEAT sent after the gap, not in the last one
+        # before it (a downlink blackout hides a failover): ask for one and wait for it, bounded.
+        s.request_heartbeat(min_interval_s=0.0)
+        if not await s.until(lambda: s.heartbeat_wall >= t_back, HEARTBEAT_AFTER_GAP_S):
+            log.warning("no HEARTBEAT %g s after the telemetry came back: deciding on the last one (%s)", HEARTBEAT_AFTER_GAP_S, s.mode_name())
+        log.info("telemetry back after %.1f s; vehicle %s, %s", t_back - t0, s.mode_name(), "armed" if s.armed() else "disarmed")
         if s.in_control_mode() and s.armed():
             return Outcome.RETRY
         hb = s.heartbeat

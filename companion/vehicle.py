@@ -62,6 +62,7 @@ class VehicleSession:
         self.stats: Counter[str] = stats if stats is not None else Counter()
         self.changed = asyncio.Event()  # set on every state change: what waits re-checks its condition
         self.heartbeat: Heartbeat | None = None
+        self.heartbeat_wall = -math.inf  # when the flight controller's last HEARTBEAT came (the clock)
         self.profile: autopilots.Profile | None = None
         self.autopilot_changed = False  # a HEARTBEAT with another autopilot after the profile was picked
         self.position: LocalPosition | None = None
@@ -157,6 +158,7 @@ class VehicleSession:
                 self.changed.set()
             return
         self.heartbeat = hb
+        self.heartbeat_wall = self.clock.now()
         if self.pin_peer is not None:
             self.pin_peer()
         if prev is None:

@@ -173,6 +173,7 @@ class SimVehicleServer:
         # ArduPilot streams nothing on a companion port until asked (SET_MESSAGE_INTERVAL).
         self.position_interval_s = 1.0 / settings.position_rate_hz if self.autopilot.streams_by_default else math.inf
         self._next_pos_s = 0.0
+        self._next_hb_s = 0.0
         self.stats: Counter[str] = Counter()
         self.max_setpoint_gap_s = 0.0
         self.max_setpoint_offset_m = 0.0  # horizontal, of every setpoint taken, from where the vehicle was
@@ -359,11 +360,28 @@ class SimVehicleServer:
                           (tgt.north_m, tgt.east_m, tgt.down_m, tgt.vn_m_s, tgt.ve_m_s, tgt.an_m_s2, tgt.ae_m_s2))
         self.t_s += dt_s
 
+    def advance(self, emu_now: float) -> None:
+        """Run physics steps up to ``emu_now`` of the emulator clock, sending HEARTBEAT/SYS_STATUS
+        and LOCAL_POSITION_NED when they are due (pure with respect to the wall clock: ``run``
+        drives it in real time, a test on a fake clock)."""
+        dt = 1.0 / self.settings.physics_rate_hz
+        while self.t_s + dt <= emu_now + 1e-12:
+            self.step(dt)
+            if self.t_s + 1e-9 >= self._next_hb_s:
+                self._next_hb_s += 1.0 / self.settings.heartbeat_rate_hz
+                self._broadcast(self._heartbeat_bytes)
+                self._broadcast(lambda cd: cd.sys_status())
+            if self.t_s + 1e-9 >= self._next_pos_s:
+                nxt = self._next_pos_s + self.position_interval_s
+                self._next_pos_s = max(nxt, self.t_s) if math.isfinite(nxt) else math.inf
+                if self.autopilot.has_position_estimate(self.t_s):  # LOCAL_POSITION_NED needs an EKF origin
+                    for name in self._transports:
+                        self._send(name, self._position_bytes(self.codecs[name], name))
+
     async def run(self, stop: asyncio.Event) -> None:
         loop = asyncio.get_running_loop()
         dt = 1.0 / self.settings.physics_rate_hz
-        hb_interval = 1.0 / self.settings.heartbeat_rate_hz
-        next_hb = 0.0
+        self._next_hb_s = 0.0
         self._next_pos_s = 0.0
         wall0 = loop.time()
         log.info("sim-vehicle %d: offboard -> %s:%d, gcs -> %s, speedup %g", self.sysid, *self.endpoints.offboard,
@@ -390,19 +408,8 @@ class SimVehicleServer:
                     self.world_waits += 1
                     wall0 = loop.time() - max(limit, self.t_s) / self.speedup
                     emu_now = max(limit, self.t_s)
-            while self.t_s + dt <= emu_now + 1e-12:
-                self.step(dt)
-                if self.t_s + 1e-9 >= next_hb:
-                    next_hb += hb_interval
-                    self._broadcast(self._heartbeat_bytes)
-                    self._broadcast(lambda cd: cd.sys_status())
-                if self.t_s + 1e-9 >= self._next_pos_s:
-                    nxt = self._next_pos_s + self.position_interval_s
-                    self._next_pos_s = max(nxt, self.t_s) if math.isfinite(nxt) else math.inf
-                    if self.autopilot.has_position_estimate(self.t_s):  # LOCAL_POSITION_NED needs an EKF origin
-                        for name in self._transports:
-                            self._send(name, self._position_bytes(self.codecs[name], name))
-            wake = min(self._next_pos_s, next_hb, self.t_s + dt)
+            self.advance(emu_now)
+            wake = min(self._next_pos_s, self._next_hb_s, self.t_s + dt)
             delay = wall0 + wake / self.speedup - loop.time()
             if self.world is not None:
                 self.world.publish(self.t_s)
