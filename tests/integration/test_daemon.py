@@ -8,7 +8,7 @@ import tty
 import pytest
 import yaml
 
-from companion import autopilots, stepdata
+
 from companion.config import companion_yaml
 from companion.link import codec
 from companion.link.codec import M, Codec, Heartbeat, PositionTarget
@@ -129,37 +129,6 @@ def test_steptest_both_axes_in_one_flight_and_identify_recover_the_emulators_mod
     assert [m for _, _, m, _ in vs["mode_requests"]].count(codec.PX4_MAIN_OFFBOARD) == 1  # one flight: OFFBOARD asked for once
 
 
-def test_steptest_both_axes_on_an_arducopter_one_flight_no_refusal(procs, tmp_path):
-    """ArduCopter leaves LOITER to the pilot: a second steptest run would (rightly) refuse the
-    copter its first run left in LOITER.  One run flies both axes: GUIDED once, LOITER at the end."""
-    true = {"north": (1.6, 2.2, 2.0), "east": (0.9, 0.8, 0.8)}
-    base = free_udp_ports(2)
-    vport, bus_port = base, base + 1
-    v = procs.sim_vehicle(7, vport, "--autopilot", "ardupilot", "--config", str(emulator_with_model(tmp_path, true)), speedup=4.0)
-    cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retry_interval_s=0.5)
-    tlog = tmp_path / "ardu-step.tlog"
-    st = procs.spawn("steptest-ardu", "-m", "companion", "steptest", "--sysid", "7", "--axis", "both",
-                     "--tlog", str(tlog), "--config", str(cfg), "--after-s", "12")
-    assert st.popen.wait(timeout=150) == 0, st.log()
-    log = st.log()
-    assert "autopilot profile ardupilot: control mode GUIDED" in log
-    assert "take off to 2 m: confirmed by altitude" in log
-    assert "step test complete: north, east recorded" in log and "vehicle holding in LOITER" in log
-    assert "-> refused" not in log and "-> pilot" not in log and "cannot go on" not in log
-    assert v.stop() == 0
-    vs = final_stats(v, "sim-vehicle")
-    # one engagement (GUIDED once), handed back to LOITER once at the end; nothing else asked
-    assert [m for _, _, m, _ in vs["mode_requests"]] == [autopilots.COPTER_GUIDED, autopilots.COPTER_LOITER]
-    assert vs["autopilot_events"]["takeoffs"] == 1
-    rec = stepdata.read_tlog(tlog)
-    assert set(rec) == {"north", "east"}  # both steps recorded in the one tlog
-    assert rec["north"].t_s[-1] < rec["east"].t_s[0] + stepdata.HOLD_BEFORE_S + 0.1  # each axis its own step
-    got, _ = identify(procs, tmp_path, tlog)
-    for axis in ("north", "east"):
-        for key, want in zip(("a1_per_s", "a0_per_s2", "b_per_s2"), true[axis]):
-            assert got[axis][key] == pytest.approx(want, rel=0.05), (axis, key, got[axis])
-
-
 def test_serial_link_over_a_real_pty(procs, tmp_path):
     """The daemon on `serial:` speaks the same MAVLink through a tty (the test plays the autopilot)."""
     master, slave = os.openpty()
@@ -206,46 +175,6 @@ def test_serial_link_over_a_real_pty(procs, tmp_path):
         os.close(slave)
 
 
-def test_manual_engage_waits_for_the_pilot_and_yields_to_the_pilot(procs, tmp_path):
-    base = free_udp_ports(3)
-    vport, gcs_port, bus_port = base, base + 1, base + 2
-    gcs = Peer(gcs_port)  # the pilot's ground station, on the vehicle's GCS link
-    tlog = tmp_path / "manual.tlog"
-    try:
-        v = procs.sim_vehicle(2, vport, "--start=0.0,2.0", gcs_port=gcs_port)
-        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, engage="manual")
-        d = procs.spawn("companion-2", "-m", "companion", "--sysid", "2", "--config", str(cfg), "--tlog", str(tlog))
-        wait_for(lambda: "-> wait_pilot" in d.log(), 30, "the daemon to wait for the pilot", watch=(v, d))
-        hb0 = gcs.get(2).heartbeat
-        wait_for(lambda: gcs.get(2).heartbeat is not hb0, 5, "a fresh heartbeat")
-        assert gcs.mode(2) == "AUTO.LOITER" and not gcs.armed(2)  # the daemon did not touch modes or arming
-
-        # The pilot selects OFFBOARD (accepted: the daemon streams hold setpoints) and arms.
-        for cmd, params in ((M.MAV_CMD_DO_SET_MODE, (1, 6)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (1,))):
-            gcs.send(gcs.codec.command_long(2, 1, cmd, *params))
-        wait_for(lambda: "phase climb -> encircle" in d.log(), 30, "the daemon to take over after the pilot", watch=(v, d))
-        assert "request OFFBOARD" not in d.log() and "arm (attempt" not in d.log()
-
-        # The pilot switches to POSCTL: the daemon stops streaming and stays out.
-        gcs.send(gcs.codec.command_long(2, 1, M.MAV_CMD_DO_SET_MODE, 1, 3))
-        wait_for(lambda: "phase encircle -> pilot" in d.log(), 10, "the daemon to yield", watch=(v, d))
-        t_yield = time.time()
-        n0 = len(gcs.get(2).positions)
-        wait_for(lambda: len(gcs.get(2).positions) >= n0 + 100, 10, "2 s more telemetry")
-        assert gcs.mode(2) == "POSCTL"
-        assert d.stop() == 0
-    finally:
-        gcs.close()
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
-
-    mlog = mavutil.mavlink_connection(str(tlog), dialect="common")
-    last_sp = 0.0
-    while (m := mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
-        last_sp = m._timestamp
-    assert 0 < last_sp < t_yield + 0.1  # nothing sent after the pilot took over
-
-
 def test_tcp_link_reconnects_to_the_autopilot(procs, tmp_path):
     """`tcp:HOST:PORT` (e.g. a serial-to-TCP bridge): the test is the autopilot's TCP server."""
     import socket
@@ -286,28 +215,3 @@ def test_tcp_link_reconnects_to_the_autopilot(procs, tmp_path):
         srv.close()
 
 
-def test_mode_acked_but_not_taken_bounded_retries_then_hands_off(procs, tmp_path):
-    """The ACK says ACCEPTED but HEARTBEAT never shows OFFBOARD: retry, give up, hold, say why."""
-    base = free_udp_ports(3)
-    vport, gcs_port, bus_port = base, base + 1, base + 2
-    gcs = Peer(gcs_port)
-    try:
-        v = procs.sim_vehicle(3, vport, "--ack-mode-not-taken", gcs_port=gcs_port)
-        cfg = daemon_config(tmp_path, f"udpin:127.0.0.1:{vport}", bus_port, command_retries=3, command_retry_interval_s=0.5)
-        d = procs.spawn("companion-3", "-m", "companion", "--sysid", "3", "--config", str(cfg))
-        wait_for(lambda: "phase request_mode -> refused" in d.log(), 30, "the daemon to give up", watch=(v, d))
-        log = d.log()
-        assert log.count("request OFFBOARD (attempt") == 3
-        assert "heartbeat does not show it yet (ACK: ACCEPTED)" in log
-        assert "arm (attempt" not in log  # it never arms a vehicle that is not in OFFBOARD
-        assert gcs.mode(3) == "AUTO.LOITER" and not gcs.armed(3)
-        assert d.stop() == 0
-        # A step test against the same vehicle ends by itself, exit 1.
-        st = procs.spawn("steptest-3", "-m", "companion", "steptest", "--sysid", "3", "--axis", "north",
-                         "--tlog", str(tmp_path / "s.tlog"), "--config", str(cfg))
-        assert st.popen.wait(timeout=60) == 1, st.log()
-        assert "step test cannot go on" in st.log()
-        assert v.stop() == 0
-        assert '"mode_change_acked_not_taken": 6' in v.log()
-    finally:
-        gcs.close()

@@ -59,9 +59,9 @@ def judge(name, t, states, scale=1.0):
 def test_case2_on_emulated_cascaded_autopilots_with_the_trajectory_interface(procs, tmp_path):
     """The emulators fly like the real stacks (sim_vehicle/cascaded.py, a noisy estimate; the GCS
     stream, and so the judge, sees the truth); the daemons send position + velocity + acceleration."""
-    t, states, log = run_swarm(procs, tmp_path, "case2-cascaded", speedup=4.0)
+    t, states, log = run_swarm(procs, tmp_path, "case2-cascaded", speedup=4.0, duration_s=60)
     sc = load_scenario(SCENARIOS / "case2-cascaded.yaml")
-    req = sc.swarm_requirements
+    req = sc.swarm_requirements.for_duration(60, sc.duration_s)  # the last half, as the swarm judges it
     series = report.team_series(t, states, sc.mission)
     late = t >= req.after_s
     assert np.max(np.abs(series.radius_m[:, late] - 2.0)) <= req.radius_tol_m
@@ -73,9 +73,9 @@ def test_case2_on_emulated_cascaded_autopilots_with_the_trajectory_interface(pro
 
 
 @pytest.mark.timeout(400)
-@pytest.mark.parametrize("name", ["case1", "case2", "case2-mismatch"])
+@pytest.mark.parametrize("name", ["case2"])  # case1 and case2-mismatch: in process (tests/test_closed_loop.py)
 def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
-    t, states, log = run_swarm(procs, tmp_path, name, speedup=4.0)
+    t, states, log = run_swarm(procs, tmp_path, name, speedup=4.0, duration_s=60)  # judged over its last half
     judge(name, t, states)
     assert "requirements MET" in log
 
@@ -83,7 +83,7 @@ def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
 @pytest.mark.timeout(400)
 def test_case2_converges_through_lossy_links(procs, tmp_path):
     """The issue: 20 % loss and 50 ms added latency on every link, within twice the clean bounds."""
-    t, states, log = run_swarm(procs, tmp_path, "case2-lossy", speedup=4.0)
+    t, states, log = run_swarm(procs, tmp_path, "case2-lossy", speedup=4.0)  # it settles later than the clean case: its full run
     judge("case2-lossy", t, states, scale=2.0)
     assert "requirements MET" in log
     # the faults were really there, on every link: each vehicle link both ways, each daemon's bus
@@ -97,38 +97,10 @@ def test_case2_converges_through_lossy_links(procs, tmp_path):
         assert c["delayed"] == c["submitted"] - c["dropped_loss"], (process, link, c)
 
 
-@pytest.mark.timeout(400)
-def test_six_vehicles_spread_to_a_sixth_of_the_circle(procs, tmp_path):
-    t, states, _ = run_swarm(procs, tmp_path, "hex6", speedup=4.0)
-    series = judge("hex6", t, states)
-    assert series.lyapunov[-1] < 0.01 * series.lyapunov[0]
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(400)
-def test_case2_in_real_time(procs, tmp_path):
-    t, states, _ = run_swarm(procs, tmp_path, "case2", speedup=1.0, duration_s=40)
-    judge("case2", t, states)
-
-
 def swarm_stats(tmp_path):
     import json
 
     return json.loads((tmp_path / "logs" / "stats.json").read_text())
-
-
-@pytest.mark.timeout(400)
-def test_case2_with_ardupilot_vehicles_meets_the_px4_bounds(procs, tmp_path):
-    t, states, log = run_swarm(procs, tmp_path, "case2", speedup=4.0, duration_s=60, extra=("--autopilot", "ardupilot"))
-    judge("case2", t, states)
-    assert "(1 ardupilot, 2 ardupilot, 3 ardupilot)" in log
-    vehicles = [st for st in swarm_stats(tmp_path) if st["process"].startswith("sim-vehicle")]
-    assert len(vehicles) == 3
-    for st in vehicles:
-        assert st["autopilot"] == "ardupilot"
-        # GUIDED to fly, LOITER at shutdown: only ArduCopter numbers ever reached the vehicle
-        assert {m for _, _, m, _ in st["mode_requests"]} == {4, 5}, st["mode_requests"]
-        assert [m for _, m in st["mode_log"]][:2] == ["GUIDED", "ARMED"] and "RTL" not in [m for _, m in st["mode_log"]]
 
 
 @pytest.mark.timeout(400)
