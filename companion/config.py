@@ -321,7 +321,7 @@ class VehicleLinkSettings:
     climb_tolerance_m: Positive = 0.15
     climb_timeout_s: Positive = 30.0  # vehicle time
     max_setpoint_offset_m: Positive = 5.0  # a setpoint farther than this from the vehicle is clipped and counted
-    max_setpoint_speed_m_s: Positive = 2.0  # the setpoint moves at most this fast (smooth hand-overs; counted)
+    max_setpoint_speed_m_s: Positive = 2.0  # in a hand-over from a hold to the controller (counted)
     # MAVLink 2 signing on the vehicle link: a 32-byte key file (mode 0600), the same key
     # as the flight controller's; null: the link is not signed.  Relative to this file.
     signing_key_file: str | None = None

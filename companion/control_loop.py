@@ -9,10 +9,11 @@ emulator speed-up, and when telemetry stops, setpoints stop too.
 
 What is commanded is a hold (``hold``: at the vehicle, optionally following it until it is in
 the control mode), the controller's position setpoint, or a sample of its trajectory taken at
-the send's vehicle time.  The guards act on exactly what is sent: a setpoint of the controller
-moves at most ``max_setpoint_speed_m_s`` from the one sent before, and every setpoint stays
-within ``max_setpoint_offset_m`` of the vehicle; when either acts, the feed-forward is dropped
-(it would describe a motion the clipped position does not have).  Both counted.
+the send's vehicle time.  The guards act on exactly what is sent: in a hand-over from a hold to
+the controller, its setpoints move at most ``max_setpoint_speed_m_s`` from the one sent before
+until they have caught up, and every setpoint stays within ``max_setpoint_offset_m`` of the
+vehicle; when either acts, the feed-forward is dropped (it would describe a motion the clipped
+position does not have).  Both counted.
 
 The daemon sends what ``on_position`` returns; ``companion simulate`` runs the same loop
 against its in-process plants, so in-process results are the daemon's.
@@ -74,7 +75,8 @@ class ControlLoop:
         self.controller = None  # the control core, loaded by the engagement once the vehicle is engaged
         self.interface = "position"  # what the controller's setpoints are: position | trajectory
         self.position_mask = codec.TYPE_MASK_POSITION  # the autopilot profile's position-only mask
-        self.encircling = False  # the controller flies the vehicle (else: holds)
+        self._encircling = False  # the controller flies the vehicle (else: holds)
+        self._handing_over = False  # from a hold to the controller: slewed until its setpoints are caught up
         self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m; None: send nothing
         self.trajectory = None  # the trajectory interface's reference, sampled at each send while encircling
         self.hold_tracking = False  # the hold setpoint follows the vehicle while it is not in the control mode
@@ -84,6 +86,16 @@ class ControlLoop:
         self._next_stream_ms: int | None = None
 
     # -- what is commanded -------------------------------------------------------
+
+    @property
+    def encircling(self) -> bool:
+        return self._encircling
+
+    @encircling.setter
+    def encircling(self, on: bool) -> None:
+        if on and not self._encircling:
+            self._handing_over = True
+        self._encircling = on
 
     def hold(self, pos: LocalPosition, down_m: float | None = None, track: bool = False) -> None:
         """Hold at the vehicle; with ``track`` the hold follows it until it is in the control mode."""
@@ -184,14 +196,18 @@ class ControlLoop:
         return Setpoint(t_ms, n, e, d, vn, ve, an, ae, mask)
 
     def _slewed(self, t_ms: int, n: float, e: float) -> tuple[float, float]:
-        """Move the setpoint at most ``max_setpoint_speed_m_s`` from the one sent before (a guard, counted).
+        """In a hand-over, move the setpoint at most ``max_setpoint_speed_m_s`` from the one sent before (counted).
 
-        In steady flight the setpoint moves at about the vehicle's speed and this never acts;
-        it smooths the hand-over from a hold setpoint to the controller (engaging, re-attaching
-        after a restart, re-engaging), where the first MPC setpoints would otherwise jump.  A
-        setpoint sent longer than a control period ago (before a gap) is no reference.
+        Engaging, re-attaching after a restart or re-engaging after a pilot, the first MPC
+        setpoints can be far from the hold; the guard walks the setpoint there, and stands down
+        at the first send it does not have to limit.  In steady flight it never acts: the MPC's
+        position setpoint jumps at each control step by as much as its feedback asks (more
+        with lossy, late telemetry), and limiting that only delays the feedback; it made the
+        team oscillate around the circle through 20 % loss and 50 ms latency.  The offset bound
+        keeps acting on every send.  A setpoint sent longer than a control period ago (before a
+        gap) is no reference.
         """
-        if self._last_sent is None:
+        if not self._handing_over or self._last_sent is None:
             return n, e
         sent_ms, pn, pe = self._last_sent
         elapsed_ms = t_ms - sent_ms
@@ -202,6 +218,7 @@ class ControlLoop:
         if d > step:
             self.stats["setpoint_slew_limited"] += 1
             return pn + (n - pn) * step / d, pe + (e - pe) * step / d
+        self._handing_over = False
         return n, e
 
     def _bounded(self, pos: LocalPosition, n: float, e: float) -> tuple[float, float]:

@@ -1,7 +1,8 @@
 """The daemon's setpoint guards act on exactly what is sent, on both interfaces, without sockets.
 
 A daemon encircling (PX4, OFFBOARD) is fed positions; what it sends is decoded from its link.
-* slew: a controller setpoint moves at most ``max_setpoint_speed_m_s`` from the one sent before;
+* slew: in a hand-over from a hold, a controller setpoint moves at most ``max_setpoint_speed_m_s``
+  from the one sent before, until caught up;
 * offset: no setpoint farther than ``max_setpoint_offset_m`` from the vehicle;
 * when either acts, the feed-forward is dropped (it would describe a motion the clipped position
   does not have).
@@ -62,7 +63,8 @@ def out_at(n: float, e: float, trajectory=None) -> ControlOutput:
     return ControlOutput(n, e, 0.0, 0.0, None, None, 0.15, "mpc", "solved", trajectory=trajectory)
 
 
-def test_position_interface_the_first_controller_setpoint_after_a_hold_is_slewed():
+def handed_over() -> tuple[Daemon, Codec]:
+    """Climbing on a hold at 2 m north, then encircling with a controller that asks for 2.5 m north."""
     d, fc = encircling("position", Fixed(out_at(2.5, 0.0)))  # 0.5 m from the hold
     d.engagement.set_phase(Phase.CLIMB)
     feed(d, fc, 1000, 2.0, 0.0)
@@ -72,6 +74,11 @@ def test_position_interface_the_first_controller_setpoint_after_a_hold_is_slewed
     d.engagement.set_phase(Phase.ENCIRCLE)
     for k in range(4, 40):
         feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
+    return d, fc
+
+
+def test_position_interface_the_first_controller_setpoint_after_a_hold_is_slewed():
+    d, _ = handed_over()
     sent = [sp for sp, _ in d.link.setpoints]
     assert sent[0].type_mask == codec.TYPE_MASK_POSITION
     speeds = [math.hypot(b.north_m - a.north_m, b.east_m - a.east_m) / ((b.time_boot_ms - a.time_boot_ms) / 1000)
@@ -79,6 +86,27 @@ def test_position_interface_the_first_controller_setpoint_after_a_hold_is_slewed
     assert max(speeds) <= V.max_setpoint_speed_m_s + 1e-4  # 2 m/s on the vehicle clock
     assert sent[-1].north_m == pytest.approx(2.5, abs=1e-6)  # it gets there
     assert d.stats["setpoint_slew_limited"] >= 4
+
+
+def test_position_interface_once_caught_up_the_speed_guard_stands_down_until_the_next_hand_over():
+    """In steady flight the MPC's setpoint jumps by what its feedback asks; delaying that made lossy teams oscillate."""
+    d, fc = handed_over()
+    limited = d.stats["setpoint_slew_limited"]
+    d.loop.controller.out = out_at(3.0, 0.0)  # 0.5 m in one control step: 5 m/s, within the offset bound
+    n0 = len(d.link.setpoints)
+    for k in range(40, 50):
+        feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
+    assert d.link.setpoints[n0][0].north_m == pytest.approx(3.0, abs=1e-6)  # at once
+    assert d.stats["setpoint_slew_limited"] == limited and not d.stats["setpoint_clipped"]
+    # a new hand-over (the pilot took it, then gave it back) is slewed again
+    d.engagement.set_phase(Phase.WAIT_PILOT)
+    d.loop.hold(d.session.position, -2.0)
+    for k in range(50, 55):
+        feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
+    d.engagement.set_phase(Phase.ENCIRCLE)
+    for k in range(55, 60):
+        feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
+    assert d.stats["setpoint_slew_limited"] > limited
 
 
 def test_trajectory_interface_a_sample_the_guards_clip_loses_its_feed_forward():
