@@ -11,7 +11,7 @@ OUT ?= out
 export OPENBLAS_NUM_THREADS := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo simulate test sitl bench units setup clean
+.PHONY: demo simulate test sitl bench units systemd-test setup clean
 
 setup: $(VENV)/.installed
 
@@ -29,7 +29,7 @@ simulate: setup
 	$(BIN)/companion simulate configs/scenarios/case2.yaml --plot $(OUT)/case2-sim.png --csv $(OUT)/case2-sim.csv
 
 test: setup
-	$(BIN)/python -m pytest -m "not sitl"
+	$(BIN)/python -m pytest -m "not sitl and not systemd_boot"
 
 # The real autopilots (ArduCopter SITL, PX4 SIH from ../shared/autopilots), each test in a network
 # namespace of its own; skipped, saying why, where the SITLs or namespaces are missing.
@@ -40,9 +40,18 @@ sitl: setup
 units: setup
 	$(BIN)/python -m tests.systemd_units
 
+# The flight install under a real systemd: a debootstrapped Debian 12 (cached in .cache/systemd-boot,
+# or $COMPANION_SYSTEMD_CACHE) gets this checkout by the README's install steps and is booted with
+# systemd-nspawn: READY/STATUS, the vehicle encircling, the watchdog restarting a stalled daemon, a
+# clean stop that leaves the vehicle holding, the exposure figure. About 2.5 min (1.5 with the root
+# cached); needs root, debootstrap and systemd-nspawn (apt-get install debootstrap systemd-container),
+# skipped, saying why, without them.
+systemd-test: setup
+	$(BIN)/python -m pytest -m systemd_boot -v -s tests/integration/test_systemd_boot.py
+
 bench: setup
 	$(BIN)/python benchmarks/control_step.py
 	$(BIN)/python benchmarks/simulate.py
 
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis
+	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis .cache
