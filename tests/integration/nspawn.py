@@ -19,7 +19,8 @@ Used by ``test_systemd_boot.py`` (``make systemd-test``). Three steps:
    in it with ``nsenter -t <its init> -a``; ``close()`` powers it off (SIGTERM
    to nspawn: SIGRTMIN+3 to its init), kills what is left if that does not
    finish in time, and checks that no process of its PID namespace and no
-   mount under the run directory is left.
+   mount under the run directory is left. A test process killed outright
+   still powers it off: nspawn gets SIGTERM when its parent dies.
 
 Needs root, ``debootstrap``, ``systemd-nspawn`` (package systemd-container),
 ``nsenter`` and ``chroot``; ``unavailable()`` says which is missing.
@@ -115,10 +116,10 @@ def base_root(log: Path) -> tuple[Path, bool]:
         return root, True
     build = cache / f".build-{root.name}-{os.getpid()}"
     shutil.rmtree(build, ignore_errors=True)
-    cmd = ["nice", "-n", "10", "debootstrap", f"--variant={VARIANT}", f"--include={','.join(PACKAGES)}", SUITE, str(build)]
+    cmd = ["debootstrap", f"--variant={VARIANT}", f"--include={','.join(PACKAGES)}", SUITE, str(build)]
     try:
         _run_logged(cmd, log, timeout_s=1800)
-        (build / stamp.name).write_text(" ".join(cmd[3:]) + "\n")
+        (build / stamp.name).write_text(" ".join(cmd) + "\n")
         old = cache / f".old-{root.name}-{os.getpid()}"
         if root.exists():
             root.rename(old)
@@ -208,7 +209,7 @@ def install(base: Path, root: Path, log: Path, units: tuple[str, ...]) -> dict[s
     }
     block = readme_install_block().replace(README_CHECKOUT, CHECKOUT_IN_ROOT)
     t0 = time.monotonic()
-    _run_logged(["nice", "-n", "10", "chroot", str(root), "/bin/sh", "-exc", f"cd {CHECKOUT_IN_ROOT}\n{block}\n"],
+    _run_logged(["chroot", str(root), "/bin/sh", "-exc", f"cd {CHECKOUT_IN_ROOT}\n{block}\n"],
                 log, timeout_s=1200, env=env)
     t["README install block (pip included)"] = time.monotonic() - t0
     _run_logged(["chroot", str(root), "systemctl", "enable", *units], log, timeout_s=60, env=env)
@@ -229,6 +230,13 @@ def _status(pid: int) -> dict[str, str]:
     except OSError:
         pass
     return out
+
+
+def _poweroff_with_parent() -> None:
+    """In the nspawn child: SIGTERM (= power the container off) when the test process dies, even by SIGKILL."""
+    import ctypes
+
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _pids() -> list[int]:
@@ -266,7 +274,7 @@ class Container:
                f"--machine={self.machine}", "--console=read-only"]
         with open(self.console, "wb") as f:
             self.popen = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                          start_new_session=True)
+                                          start_new_session=True, preexec_fn=_poweroff_with_parent)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.popen.poll() is not None:
@@ -315,12 +323,13 @@ class Container:
             args.append(f"--after-cursor={after}")
         return self.run(*args, timeout_s=60).stdout
 
-    def listener(self, seconds: float, port: int = 14550) -> subprocess.Popen:
+    def listener(self, seconds: float, port: int = 14550, until_modes: tuple[str, ...] = ()) -> subprocess.Popen:
         """``tests/integration/gcs_listen.py`` in the container's network namespace (this checkout's
         Python and code: nothing of the test is installed in the container); returns once it listens."""
         env = dict(os.environ, PYTHONPATH=str(REPO))
         p = subprocess.Popen(["nsenter", f"--net=/proc/{self.init_pid}/ns/net", sys.executable, "-m",
-                              "tests.integration.gcs_listen", "--port", str(port), "--seconds", str(seconds)],
+                              "tests.integration.gcs_listen", "--port", str(port), "--seconds", str(seconds),
+                              "--until-modes", ",".join(until_modes)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, cwd=REPO, env=env,
                              bufsize=0)  # unbuffered: reading the "listening" line takes nothing more
         deadline = time.monotonic() + 30.0
@@ -338,16 +347,17 @@ class Container:
 
     @staticmethod
     def heard(p: subprocess.Popen, timeout_s: float) -> dict:
-        """What a listener heard, once it ends (by itself, or stopped now with SIGTERM if ``timeout_s`` is 0)."""
-        if timeout_s == 0:
-            p.send_signal(signal.SIGTERM)
-            timeout_s = 10.0
+        """What a listener heard: when it ends by itself, or when stopped (SIGTERM) after ``timeout_s``."""
         try:
             out, err = p.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            p.kill()
-            p.communicate()
-            raise NspawnError(f"gcs_listen did not finish within {timeout_s:g} s") from None
+            p.send_signal(signal.SIGTERM)
+            try:
+                out, err = p.communicate(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate()
+                raise NspawnError("gcs_listen did not stop within 10 s of SIGTERM") from None
         if p.returncode != 0:
             raise NspawnError(f"gcs_listen exited {p.returncode}: {err.decode(errors='replace')}")
         return json.loads(out)

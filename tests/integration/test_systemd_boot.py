@@ -205,21 +205,27 @@ def test_watchdog_restarts_a_stalled_daemon(booted):
     before = _show(c, "MainPID", "NRestarts")
     old_pid, n0 = int(before["MainPID"]), int(before["NRestarts"])
     cursor = c.cursor()
-    ear = c.listener(300.0)
+    # Hears the vehicle through the stall and the restart: it ends once the vehicle has been held
+    # and taken back (its HEARTBEATs, 1 Hz), or after 180 s.
+    ear = c.listener(180.0, until_modes=("OFFBOARD", "AUTO.LOITER", "OFFBOARD"))
+    heard = None
     try:
         c.run("systemctl", "kill", "--signal=SIGSTOP", "--kill-whom=main", UNIT)
         t0 = time.monotonic()
 
         def restarted():
             s = _show(c, "MainPID", "NRestarts", "ActiveState", "Result")
-            return int(s.get("NRestarts", n0)) == n0 + 1 and int(s.get("MainPID", 0)) not in (0, old_pid), s
+            return int(s.get("NRestarts", n0)) > n0 and int(s.get("MainPID", 0)) not in (0, old_pid), s
 
         s = wait_until(restarted, 60, "systemd's watchdog to restart the stopped daemon", poll_s=0.2)
         t_restart = time.monotonic() - t0
         wait_until(lambda: _encircling_status(c), 90, f"the restarted {UNIT} back to {ENCIRCLING!r}")
         t_back = time.monotonic() - t0
+        heard = c.heard(ear, 30.0)
     finally:
-        heard = c.heard(ear, 0)
+        if heard is None:
+            c.heard(ear, 0)
+    assert int(s["NRestarts"]) == n0 + 1, s
     log(f"SIGSTOP -> restarted (pid {old_pid} -> {s['MainPID']}, NRestarts {n0} -> {s['NRestarts']}): {t_restart:.1f} s; "
         f"-> STATUS {ENCIRCLING!r} again: {t_back:.1f} s")
     j = c.journal(UNIT, after=cursor)
