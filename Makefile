@@ -42,10 +42,10 @@ units: setup
 
 # The flight install under a real systemd: a debootstrapped Debian 12 (cached in .cache/systemd-boot,
 # or $COMPANION_SYSTEMD_CACHE) gets this checkout by the README's install steps and is booted with
-# systemd-nspawn: READY/STATUS, the vehicle encircling, the watchdog restarting a stalled daemon, a
-# clean stop that leaves the vehicle holding, the exposure figure. About 2.5 min (1.5 with the root
-# cached); needs root, debootstrap and systemd-nspawn (apt-get install debootstrap systemd-container),
-# skipped, saying why, without them.
+# systemd-nspawn: READY/STATUS, the vehicle encircling, the daemon's confinement, the exposure figure,
+# the watchdog restarting a stalled daemon, a clean stop that leaves the vehicle holding. About 2.5 min
+# (1.5 with the root cached). Needs root, debootstrap and systemd-nspawn (apt-get install debootstrap
+# systemd-container); skipped, saying why, without them.
 systemd-test: setup
 	$(BIN)/python -m pytest -m systemd_boot -v -s tests/integration/test_systemd_boot.py
 

@@ -15,6 +15,9 @@ the network is the container's own loopback. Then, in order:
   not the daemon's view), heard by ``gcs_listen.py`` in the container's network
   namespace: OFFBOARD, armed, at the configured altitude, on the circle, at
   the configured angular rate;
+- the running daemon's confinement, read from its /proc: user and groups,
+  NoNewPrivs, seccomp, no capabilities, the read-only system and the writable
+  directories, hidden homes;
 - ``systemd-analyze security companion@1.service`` inside: the exposure figure
   (<= 2.5, as ``make units`` checks offline on the host);
 - SIGSTOP of the daemon's main process: systemd's watchdog aborts it (the
@@ -196,6 +199,39 @@ def test_security_exposure_inside(booted):
     version = booted.run("systemctl", "--version").stdout.splitlines()[0]
     log(f"systemd-analyze security {UNIT}.service (running, {version}): exposure {exposure}")
     assert exposure <= systemd_units.EXPOSURE_TARGET
+
+
+def _proc(c, pid: int, name: str) -> str:
+    return c.run("cat", f"/proc/{pid}/{name}").stdout
+
+
+def test_the_daemon_runs_confined(booted):
+    """What the hardening settings did to the running daemon, read from its /proc (not from the unit file)."""
+    c = booted
+    wait_until(lambda: _encircling_status(c), 120, f"{UNIT} encircling")
+    pid = int(_show(c, "MainPID")["MainPID"])
+    status = dict(line.split(":", 1) for line in _proc(c, pid, "status").splitlines() if ":" in line)
+    status = {k: v.split() for k, v in status.items()}
+    user = c.run("getent", "passwd", "companion").stdout.split(":")
+    dialout = c.run("getent", "group", "dialout").stdout.split(":")[2]
+    assert status["Uid"] == [user[2]] * 4 and status["Gid"] == [user[3]] * 4, (status["Uid"], status["Gid"])
+    assert dialout in status["Groups"], status["Groups"]  # SupplementaryGroups=dialout: the serial ports
+    assert status["NoNewPrivs"] == ["1"] and status["Seccomp"] == ["2"], (status["NoNewPrivs"], status["Seccomp"])
+    for cap in ("CapInh", "CapPrm", "CapEff", "CapBnd", "CapAmb"):
+        assert int(status[cap][0], 16) == 0, (cap, status[cap])
+    mounts = {}
+    for line in _proc(c, pid, "mountinfo").splitlines():
+        f = line.split()
+        mounts[f[4]] = f[5].split(",")
+    assert "ro" in mounts["/"], mounts["/"]  # ProtectSystem=strict
+    for rw in ("/var/lib/companion", "/var/log/companion", "/tmp"):  # StateDirectory, LogsDirectory, PrivateTmp
+        assert rw in mounts and "rw" in mounts[rw], (rw, mounts.get(rw))
+    for hidden in ("/home", "/root", "/run/user"):  # ProtectHome=yes
+        assert hidden in mounts, (hidden, sorted(mounts))
+    cgroup = c.run("stat", "-fc", "%T", "/sys/fs/cgroup").stdout.strip()
+    log(f"{UNIT} (pid {pid}) confined: uid {user[2]} (companion) + dialout, NoNewPrivs, seccomp filter on, no capabilities, "
+        f"/ read-only, {len(mounts)} mounts; cgroup fs {cgroup}"
+        + ("" if cgroup == "cgroup2fs" else " (cgroup v1: IPAddressDeny= and DevicePolicy= are not enforced here)"))
 
 
 def test_watchdog_restarts_a_stalled_daemon(booted):
