@@ -120,6 +120,8 @@ def base_root(log: Path) -> tuple[Path, bool]:
     try:
         _run_logged(cmd, log, timeout_s=1800)
         (build / stamp.name).write_text(" ".join(cmd) + "\n")
+        if stamp.exists() and time.time() - stamp.stat().st_mtime < MAX_AGE_DAYS * 86400:
+            return root, False  # another run built it meanwhile: keep that one (it may be copying it)
         old = cache / f".old-{root.name}-{os.getpid()}"
         if root.exists():
             root.rename(old)

@@ -58,9 +58,11 @@ pytestmark = [
 UNIT = "companion@1"
 VEHICLE_UNIT = "sim-vehicle@1"
 ENCIRCLING = "phase encircle, team 1"
-RADIUS_TOL_M = 0.10  # the cascaded plant's truth, measured 1.98-2.00 m on a 2 m circle
+# The cascaded plant flies on an estimate that wanders from its truth (README: 1.90-2.07 m over 10
+# seeds on the 2 m circle); measured here 1.91-2.03 m over 5 s windows.
+RADIUS_TOL_M = 0.15
 ALTITUDE_TOL_M = 0.20
-RATE_TOL_RAD_S = 0.015  # measured 0.1500 over 6 s at 0.15
+RATE_TOL_RAD_S = 0.015  # measured 0.1467-0.1549 over 5 s windows at 0.15
 WINDOW_S = 5.0
 
 
@@ -268,7 +270,7 @@ def test_watchdog_restarts_a_stalled_daemon(booted):
     for line in ("Watchdog timeout (limit 5s)!", "with signal SIGABRT", "Fatal Python error: Aborted",
                  "Failed with result 'watchdog'", "Scheduled restart job, restart counter is at"):
         assert line in j, f"{line!r} not in the journal:\n{j[-4000:]}"
-    assert "vehicle armed and airborne in AUTO.LOITER: taking it back" in j, j[-4000:]
+    assert "vehicle armed and airborne in AUTO.LOITER: taking it back" in j and "arm (attempt" not in j, j[-4000:]
     # The vehicle's side: held by its offboard-loss failover while the daemon was frozen, never
     # disarmed or lower than half the altitude, then back in OFFBOARD.
     modes = [h[3] for h in heard["heartbeats"]]
