@@ -19,7 +19,7 @@ $(VENV)/.installed: pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: need Python >= 3.11 on PATH (python3.11, python3.12, ...)" >&2; exit 2; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,plot]'
+	$(BIN)/python -m pip install --quiet -e '.[test,lab]'
 	@touch $@
 
 demo: setup
@@ -28,8 +28,10 @@ demo: setup
 simulate: setup
 	$(BIN)/companion simulate configs/scenarios/case2.yaml --plot $(OUT)/case2-sim.png --csv $(OUT)/case2-sim.csv
 
+# Two workers: the team runs (three vehicles and three daemons each, xdist_group "team") go one after
+# another on one, everything else on the other.
 test: setup
-	$(BIN)/python -m pytest -m "not sitl and not systemd_boot"
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -m "not sitl and not systemd_boot"
 
 # The real autopilots (ArduCopter SITL, PX4 SIH from ../shared/autopilots), each test in a network
 # namespace of its own; skipped, saying why, where the SITLs or namespaces are missing.

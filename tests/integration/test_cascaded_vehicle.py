@@ -11,11 +11,11 @@ from companion.link import codec
 from companion.link.codec import M
 from tests.integration.harness import Peer, final_stats, free_udp_ports, wait_for
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.timeout(180), pytest.mark.xdist_group("team")]
 SYSID = 6
 SPEEDUP = 2.0
 R_M, RATE_RAD_S = 2.0, 0.15
-CIRCLE_S, JUDGE_S = 40.0, 20.0  # vehicle seconds flown, of which the last are judged
+CIRCLE_S, JUDGE_S = 30.0, 20.0  # vehicle seconds flown, of which the last are judged
 
 
 def circle_point(t_s: float):

@@ -40,6 +40,8 @@ from tests.integration.harness import final_stats, free_udp_ports, wait_for
 from tests.integration.netns import Lan, Unavailable
 from tests.integration.test_swarm import judge
 
+pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs two)
+
 SPEEDUP = 4.0
 DURATION_S = 60.0  # vehicle time after the last vehicle is engaged
 LOSS_PCT = 10.0  # at each end of each veth: a share crosses two (~19 %), telemetry to the ground station one

@@ -20,7 +20,7 @@ from tests.conftest import SCENARIOS
 from tests.integration.harness import free_udp_ports
 from tests.integration.test_swarm import judge, run_swarm
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.timeout(400), pytest.mark.xdist_group("team")]
 DURATION_S = 60.0
 
 

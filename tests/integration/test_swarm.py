@@ -13,6 +13,8 @@ from companion.scenario import load_scenario
 from tests.conftest import SCENARIOS
 from tests.integration.harness import free_udp_ports, processes_mentioning
 
+pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs two)
+
 # The issue's bounds for the networked system, over the last half of the run.
 RADIUS_TOL_M, RATE_TOL_RAD_S, GAP_TOL_RAD = 0.05, 0.01, 0.05
 
@@ -83,7 +85,7 @@ def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
 @pytest.mark.timeout(400)
 def test_case2_converges_through_lossy_links(procs, tmp_path):
     """The issue: 20 % loss and 50 ms added latency on every link, within twice the clean bounds."""
-    t, states, log = run_swarm(procs, tmp_path, "case2-lossy", speedup=4.0)  # it settles later than the clean case: its full run
+    t, states, log = run_swarm(procs, tmp_path, "case2-lossy", speedup=4.0, duration_s=60)
     judge("case2-lossy", t, states, scale=2.0)
     assert "requirements MET" in log
     # the faults were really there, on every link: each vehicle link both ways, each daemon's bus

@@ -18,7 +18,7 @@ from companion.stepdata import setpoint_steps
 from tests.integration.harness import Peer, final_stats, free_udp_ports, wait_for
 from tests.integration.test_daemon import daemon_config
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.xdist_group("team")]
 
 SPEEDUP = 4.0
 RADIUS_M, RATE_RAD_S, GAP_TOL_RAD = 2.0, 0.15, 0.05
