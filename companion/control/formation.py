@@ -1,4 +1,4 @@
-r"""Formation law: who leads, who lags, and the desired angular rate.
+r"""Formation laws: who is where around the target, and the desired angular rate.
 
 Angles are measured about the target (``companion.control.polar``).  The
 vehicles are sorted by angle (ties broken by sysid, so the order is the same
@@ -7,6 +7,8 @@ on every vehicle); each vehicle's *ahead* neighbour is the next one in the
 taken in sorted order so that they are never negative and always sum to
 exactly 2*pi, even when two vehicles share an angle.
 
+The ring law (``formation_law: ring``, the paper's)
+---------------------------------------------------
 The paper's eq. (20), thdot_Di = (3*thdot_D + gamma*(th_lead - th_lag)) / N,
 keeps the team's mean rate at thdot_D only for N = 3.  We use the
 generalization
@@ -20,8 +22,47 @@ gap ahead (+angle side) is larger, the vehicle moves towards +angle.  When
 the team circles with thdot_D >= 0 the ahead neighbour is the *leader*;
 with thdot_D < 0 it is the *lagger*.
 
-N = 1 (alone) gives gap_ahead = gap_behind = 2*pi, so thdot_Di = thdot_D:
-a plain orbit.
+It is consensus on a ring: each vehicle acts only on its two neighbours'
+gaps, so an uneven spacing diffuses round the ring.  Its slowest mode decays
+at the ring Laplacian's smallest eigenvalue, 2 (1 - cos(2 pi / N)) ~
+(2 pi / N)^2, times the gain (gamma / N in the rate, plus the MPC's weight on
+the separation state): the settling time grows as N^2 to N^3.
+
+The slot law (``formation_law: slots``, the default)
+----------------------------------------------------
+Every vehicle already hears every teammate, so each derives the same evenly
+spaced *slots* from all the angles it knows and steers to its own.  With the
+vehicles sorted by angle (index k = 0..N-1) the slots are
+phi + 2 pi k / N: the order is kept (slot k goes to the k-th vehicle), and
+phi is the rotation that moves the team least, the mean of
+delta_k = angle_k - 2 pi k / N.  Vehicle k's slot error is then
+
+    e_k = mean(delta) - delta_k,        sum_k e_k = 0,
+
+which does not depend on which vehicle is called k = 0 (every delta moves by
+the same 2 pi j / N), so it is continuous as vehicles cross the angle 0, and
+e_{k+1} - e_k = 2 pi / N - gap_k: the errors are the gaps' errors
+accumulated.  The desired rate is
+
+    thdot_Di = thdot_D + s * gain * e_i,
+
+with one scale s <= 1 for the whole team, chosen so that the largest
+correction is at most ``max_speed_m_s`` along the circle.  Every vehicle
+computes the same s from the same angles, so the corrections still sum to
+zero: the mean desired rate is thdot_D for any N.  A vehicle that flies its
+rate has e' = -s * gain * e: every error decays at the same rate whatever N
+is (the settling time does not grow with the team), and each gap moves
+monotonically from where it started to 2 pi / N, never crossing zero: the
+order is kept.  The MPC's separation state is s * e_i, moving at the slots'
+rate (the team's mean rate).
+
+Stale or missing shares: N and the slots come from whoever is heard (own
+vehicle plus the fresh teammates), so a lost teammate's slot closes up and a
+newcomer's opens; two vehicles that hear different teams disagree about the
+slots only until they hear the same one.
+
+N = 1 (alone) gives gap_ahead = gap_behind = 2*pi and e = 0, so
+thdot_Di = thdot_D: a plain orbit.
 """
 
 from __future__ import annotations
@@ -114,3 +155,42 @@ def lyapunov(angles_rad: Sequence[float]) -> float:
     ring = ring_gaps([Member(i, a) for i, a in enumerate(angles_rad)])
     target = TWO_PI / n
     return 0.5 * sum((g - target) ** 2 for _, g in ring)
+
+
+@dataclass(frozen=True)
+class Slots:
+    """One vehicle's place in the slot law (see the module docstring)."""
+
+    n_vehicles: int
+    error_rad: float  # this vehicle's slot error, slot - angle, times the team's scale
+    correction_rad_s: float  # its desired rate minus the mission's
+    slot_rate_rad_s: float  # the rate the slots move at: the team's mean rate
+    scale: float  # 1, or less when the team's largest correction is limited
+
+
+def slot_errors(members: Sequence[Member]) -> list[tuple[Member, float]]:
+    """Each member (sorted by angle, as ``ring_gaps``) with its slot error, slot - angle [rad]; they sum to 0."""
+    ring = _sorted(members)
+    n = len(ring)
+    if n == 0:
+        return []
+    deltas = [(m.angle_rad % TWO_PI) - TWO_PI * k / n for k, m in enumerate(ring)]
+    phi = sum(deltas) / n
+    return [(m, phi - d) for m, d in zip(ring, deltas)]
+
+
+def slots(own: Member, teammates: Sequence[Member], gain_per_s: float, max_correction_rad_s: float) -> Slots:
+    """The slot law for ``own`` in the live team (own + teammates; own echoes ignored)."""
+    team = [own] + [m for m in teammates if m.sysid != own.sysid]
+    errors = slot_errors(team)
+    n = len(errors)
+    largest = gain_per_s * max(abs(e) for _, e in errors)
+    scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
+    e_own = next(e for m, e in errors if m.sysid == own.sysid)
+    return Slots(
+        n_vehicles=n,
+        error_rad=scale * e_own,
+        correction_rad_s=scale * gain_per_s * e_own,
+        slot_rate_rad_s=sum(m.rate_rad_s for m in team) / n,
+        scale=scale,
+    )
