@@ -27,6 +27,7 @@ mission:
   target: {north_m: 0.0, east_m: 0.0}
   radius_m: 2.0
   rate_rad_s: 0.15
+  min_separation_m: 1.0   # no two vehicles closer [m] (the whole team flies the same value); 0: not kept
 model: qball.yaml
 control: control.yaml
 status_interval_s: 5

@@ -2,8 +2,26 @@
 # formation law.  These are also the built-in defaults (a test keeps the two
 # equal), so a scenario may point here or leave `control:` out.
 control:
-  # gamma of the formation law thdot_Di = thdot_D + gamma/N * (gap_ahead - gap_behind) [1/s]
+  # The formation law (companion/control/formation.py): "slots" (each vehicle derives the same
+  # evenly spaced slots from every shared angle and steers to its own: the settling time does not
+  # grow with N) or "ring" (the paper's eq. (20), generalized: consensus with the two neighbours;
+  # the paper's figures).
+  formation_law: slots
+  # gamma of the ring law thdot_Di = thdot_D + gamma/N * (gap_ahead - gap_behind) [1/s]
   formation_gain: 0.5
+  # The slot law: thdot_Di = thdot_D + s * gain * (slot - angle), s <= 1 the same for the whole team.
+  slots:
+    gain_per_s: 0.5        # rate correction per radian of slot error [1/s]
+    max_speed_m_s: 1.5     # the team's largest correction as a speed along the circle at R_D [m/s]
+  # How mission.min_separation_m is kept (companion/control/separation.py): each vehicle's MPC keeps
+  # its plan in its own cell, (min separation + margin)/2 off the bisector with each teammate near it,
+  # turning about the target with the pair.
+  separation:
+    margin_m: 0.2            # what the cells do not model: tracking error, linearization [m]
+    reach_m: 3.0             # teammates beyond min separation + margin + this are not constrained [m]
+    max_neighbours: 6        # the nearest this many within reach are
+    uncertainty_m_s: 0.5     # a share's position grows this uncertain per second of its age [m/s]
+    violation_weight: 10000.0  # cost per metre a cell is entered (exact penalty: 0 when it can be kept)
   # Closer than this to the target the polar angle is ill-defined: steer radially out.
   min_radius_m: 0.1
   # Invert the feedback linearization over the control period the setpoint is

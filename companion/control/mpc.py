@@ -56,6 +56,22 @@ failed solve returns a defined safe output (brake the radial motion, keep
 the angular rate: within the input limits) and is counted by status.
 ``companion.control.mpc_cvxpy.ReferenceMpc`` states the identical problem
 readably in cvxpy (states kept as variables) for cross-checking.
+
+Separation cells
+----------------
+With a cell (``companion.control.separation``) the plan also keeps the
+predicted positions inside it: for each teammate p of the cell and every
+predicted step k,
+
+    a_p (r_k - r_0) + b_p r_0 (theta_k - theta_0 - w_p t_k) <= room_p + s_p,    s_p >= 0,
+
+with one slack s_p per teammate costing ``violation_weight * s_p + s_p^2 / 2``
+(an exact penalty: s_p = 0 whenever the cell can be kept).  ``FastMpc`` solves
+the QP above first; when its plan already keeps the cell (in flight, nearly
+always) that is the optimum with the cell too.  Otherwise the QP with the cell
+rows and slacks, (2*Nc + K) variables, is solved by a dense primal active-set
+method (``companion.control.qp``) started from that plan.  (OSQP itself took
+hundreds of iterations on these nearly parallel rows, and often ran out.)
 """
 
 from __future__ import annotations
@@ -86,6 +102,11 @@ class MpcSolution:
     u_angular_rad_s2: float
     ok: bool
     status: str
+    # How far the plan enters the vehicle's separation cell, worst teammate [m] (0: kept).
+    cell_violation_m: float = 0.0
+
+
+SLACK_QUADRATIC = 1.0  # s^2/2 on each cell slack: keeps the QP with cells strictly convex
 
 
 def polar_model() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -122,11 +143,13 @@ class MpcProblem:
     bound rdot at predicted steps 1..Np.
     """
 
-    def __init__(self, settings: MpcSettings) -> None:
+    def __init__(self, settings: MpcSettings, violation_weight: float = 1.0e4) -> None:
         s = settings
         if s.horizon < 1 or not (1 <= s.control_horizon <= s.horizon):
             raise ValueError("need 1 <= control_horizon <= horizon")
         self.settings = s
+        self.violation_weight = violation_weight
+        self.t_s = np.arange(1, s.horizon + 1) * s.dt_s  # the predicted steps' times from now
         self.ad, self.bd, self.ed = discrete_polar_model(s.dt_s)
         np_, nc = s.horizon, s.control_horizon
         self.n_z = N_INPUTS * nc
@@ -186,6 +209,9 @@ class MpcProblem:
         self._param = np.zeros(N_STATES + 3 + N_INPUTS)
 
         self.a = np.vstack([np.eye(self.n_z), gam[:, RDOT, :]])
+        self._gam_r, self._gam_theta = gam[:, R, :], gam[:, THETA, :]
+        self._phi_r, self._phi_theta = phi[:, R, :], phi[:, THETA, :]
+        self._lam_r, self._lam_theta = lam[:, R], lam[:, THETA]
         lim = s.limits
         self._decel_s = np.arange(1, np_ + 1) * s.dt_s  # times u1_max - |d1|: the relaxed bound's decrease
         self._half = np.empty(n_rows)
@@ -237,6 +263,63 @@ class MpcProblem:
         np.subtract(centre, self._half, out=self._lower)
         np.add(centre, self._half, out=self._upper)
         return q, self._lower, self._upper
+
+    def cell_rows(self, x0: np.ndarray, w_rad_s: float, cell) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rows ``coef @ z <= upper`` (without the slacks) that keep the plan in ``cell``.
+
+        ``cell`` is a ``companion.control.separation.Cell``; teammate p's row for predicted
+        step k is row ``p * Np + k``: coef (K*Np, n_z), upper (K*Np,).  None when not finite.
+        """
+        k = len(cell)
+        a = np.asarray(cell.radial, dtype=float)
+        c = np.asarray(cell.along, dtype=float) * float(x0[R])  # along the track: metres per radian
+        room = np.asarray(cell.room_m, dtype=float)
+        rate = np.asarray(cell.rate_rad_s, dtype=float)
+        free_r = self._phi_r @ x0 + self._lam_r * w_rad_s - x0[R]  # (Np,): displacements with no input
+        free_th = self._phi_theta @ x0 + self._lam_theta * w_rad_s - x0[THETA]
+        coef = a[:, None, None] * self._gam_r[None] + c[:, None, None] * self._gam_theta[None]
+        upper = room[:, None] - a[:, None] * free_r[None] - c[:, None] * (free_th[None] - rate[:, None] * self.t_s[None])
+        upper = upper.reshape(-1)
+        if not math.isfinite(float(upper.sum() + c.sum() + a.sum())):
+            return None
+        return coef.reshape(k * self.settings.horizon, self.n_z), upper
+
+    def cell_qp(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray, cell, q: np.ndarray,
+                lower: np.ndarray, upper: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
+        """The plan (moves, slacks, status) of the QP with ``cell``, from a plan that keeps the other rows.
+
+        ``q``, ``lower``, ``upper`` are this step's ``vectors``; ``plan`` their solution.  When
+        ``plan`` already keeps the cell it is the optimum (slacks 0) and is returned as it is.
+        None when the cell is not finite.
+        """
+        from companion.control import qp
+
+        rows = self.cell_rows(x0, ref.neighbour_rate_rad_s, cell)
+        if rows is None:
+            return None
+        coef, cap = rows
+        k, np_, nz = len(cell), self.settings.horizon, self.n_z
+        over = (coef @ plan - cap).reshape(k, np_).max(axis=1)
+        if float(over.max()) <= 1e-9:
+            return plan, np.zeros(k), "solved"
+        # min 1/2 z'Hz + g'z over z = [moves, slacks], G z <= h: the base rows both ways, the cells, s >= 0
+        h_mat = np.zeros((nz + k, nz + k))
+        h_mat[:nz, :nz] = self.p
+        h_mat[nz:, nz:] = SLACK_QUADRATIC * np.eye(k)
+        g = np.concatenate([q, np.full(k, self.violation_weight)])
+        a_base = np.hstack([self.a, np.zeros((self.a.shape[0], k))])
+        a_cell = np.hstack([coef, -np.kron(np.eye(k), np.ones((np_, 1)))])
+        a_slack = np.hstack([np.zeros((k, nz)), -np.eye(k)])
+        gm = np.vstack([a_base, -a_base, a_cell, a_slack])
+        hv = np.concatenate([upper, -lower, cap, np.zeros(k)])
+        slack0 = np.maximum(over, 0.0)
+        z0 = np.concatenate([plan, slack0])
+        # start on each teammate's worst row (slack > 0) or its slack's bound (slack 0): independent rows
+        n_base = 2 * self.a.shape[0]
+        worst = (coef @ plan - cap).reshape(k, np_).argmax(axis=1)
+        start = [n_base + p * np_ + int(worst[p]) if slack0[p] > 0.0 else n_base + k * np_ + p for p in range(k)]
+        z, status = qp.active_set(h_mat, g, gm, hv, z0, start)
+        return z[:nz], z[nz:], status
 
     def safe_output(self, x0: np.ndarray, status: str, disturbance: np.ndarray | None = None) -> MpcSolution:
         """Defined output when no valid solution exists: brake radially, keep the rate.
@@ -290,11 +373,11 @@ class _OsqpHandle:
 class FastMpc:
     """The production path: OSQP set up once, vectors updated, warm-started."""
 
-    def __init__(self, settings: MpcSettings) -> None:
+    def __init__(self, settings: MpcSettings, violation_weight: float = 1.0e4) -> None:
         import osqp  # local: keeps ``import companion.control`` light
 
         self._osqp = osqp
-        self.problem = MpcProblem(settings)
+        self.problem = MpcProblem(settings, violation_weight)
         pr = self.problem
         sol = settings.solver
         self._no_disturbance = np.zeros(N_INPUTS)
@@ -321,8 +404,9 @@ class FastMpc:
         self.solves = 0
         self.last_plan: np.ndarray | None = None  # z of the last successful solve
 
-    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None) -> MpcSolution:
-        """The applied input for state ``x0``; ``disturbance`` is [d1, d2] in the input units (default 0)."""
+    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None, cell=None) -> MpcSolution:
+        """The applied input for state ``x0``; ``disturbance`` is [d1, d2] in the input units (default 0);
+        ``cell``: the vehicle's separation cell (``companion.control.separation.Cell``) or None."""
         self.solves += 1
         d = self._no_disturbance if disturbance is None else disturbance
         vecs = self.problem.vectors(x0, ref, d)
@@ -335,6 +419,15 @@ class FastMpc:
             return self._fail(x0, str(status).lower().replace(" ", "_"), d)
         if not math.isfinite(float(x.sum())):
             return self._fail(x0, "non_finite_solution", d)
+        violation = 0.0
+        if cell is not None and len(cell):
+            res = self.problem.cell_qp(x0, ref, d, cell, q, lower, upper, x)
+            if res is None:
+                return self._fail(x0, "non_finite_input", d)
+            x, slacks, cell_status = res
+            if cell_status != "solved":
+                self.failures[f"cell_{cell_status}"] += 1  # still feasible: the best plan found
+            violation = max(float(slacks.max()), 0.0)
         self.last_plan = x.copy()  # in net inputs v = u + d
         lim = self.problem.settings.limits
         v = x[self.problem.move(0)]
@@ -342,7 +435,7 @@ class FastMpc:
         # tolerance; the sent value meets it exactly.
         u1 = min(max(float(v[U_RADIAL] - d[U_RADIAL]), -lim.u_radial_m_s2), lim.u_radial_m_s2)
         u2 = min(max(float(v[U_ANGULAR] - d[U_ANGULAR]), -lim.u_angular_rad_s2), lim.u_angular_rad_s2)
-        return MpcSolution(u1, u2, ok=True, status="solved")
+        return MpcSolution(u1, u2, ok=True, status="solved", cell_violation_m=violation)
 
     def _fail(self, x0: np.ndarray, status: str, disturbance: np.ndarray) -> MpcSolution:
         self.failures[status] += 1

@@ -6,7 +6,9 @@ dynamics as equality constraints, and the input disturbance ``d`` is written
 where it acts: the variable is the applied input ``u``, the dynamics and the
 input cost see ``u + d``, the limits bound ``u``.  (``MpcProblem`` solves
 for ``v = u + d`` instead; the two are the same problem.)  cvxpy Parameters keep the problem
-DPP-compiled once.  This is the reference the fast path is tested against
+DPP-compiled once.  With ``cells = K`` it keeps the predicted positions in the
+vehicle's separation cell with the same soft constraints (``r_k``, ``theta_k``
+are variables here, the cell a set of parameters).  This is the reference the fast path is tested against
 and the baseline of ``benchmarks/control_step.py``; it is not used in flight
 (cvxpy costs ~1 s to import and ~1 ms per solve).
 """
@@ -19,6 +21,8 @@ import numpy as np
 from companion.control.mpc import (
     N_INPUTS,
     N_STATES,
+    SLACK_QUADRATIC,
+    THETA,
     R,
     RDOT,
     SEP,
@@ -33,8 +37,10 @@ from companion.control.mpc import (
 
 
 class ReferenceMpc:
-    def __init__(self, settings: MpcSettings, solver: str = "CLARABEL") -> None:
-        self.problem = MpcProblem(settings)  # shared discretization and bounds
+    FAR = 1.0  # an unused cell row reads 0 <= FAR + slack (cvxpy parameters are finite)
+
+    def __init__(self, settings: MpcSettings, solver: str = "CLARABEL", cells: int = 0, violation_weight: float = 1.0e4) -> None:
+        self.problem = MpcProblem(settings, violation_weight)  # shared discretization and bounds
         self.solver = solver
         # Clarabel's defaults (1e-8 gap) left 6e-4 in the applied input on
         # ill-conditioned steps; a reference must be tighter than the fast path.
@@ -73,11 +79,38 @@ class ReferenceMpc:
             net = u[j] + self.disturbance
             cost += w.u_radial * cp.square(net[U_RADIAL]) + w.u_angular * cp.square(net[U_ANGULAR])
         cons += [cp.abs(u[:, U_RADIAL]) <= lim.u_radial_m_s2, cp.abs(u[:, U_ANGULAR]) <= lim.u_angular_rad_s2]
+        self.cells = cells
+        if cells:
+            # teammate p, step k: a_p (r_k - r_0) + c_p (theta_k - theta_0) <= bound[p, k] + slack_p, where
+            # c_p = b_p r_0 and bound = room_p + c_p w_p t_k (companion.control.separation)
+            self.cell_a = cp.Parameter(cells)
+            self.cell_c = cp.Parameter(cells)
+            self.cell_bound = cp.Parameter((cells, np_))
+            slack = cp.Variable(cells, nonneg=True)
+            for p in range(cells):
+                for k in range(np_):
+                    move = self.cell_a[p] * (x[k + 1, R] - x[0, R]) + self.cell_c[p] * (x[k + 1, THETA] - x[0, THETA])
+                    cons.append(move <= self.cell_bound[p, k] + slack[p])
+            cost += violation_weight * cp.sum(slack) + 0.5 * SLACK_QUADRATIC * cp.sum_squares(slack)
+            self._slack = slack
         self._cp = cp.Problem(cp.Minimize(cost), cons)
         assert self._cp.is_dpp()
 
-    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None) -> MpcSolution:
+    def _set_cell(self, x0: np.ndarray, cell) -> None:
+        k_max, np_ = self.cells, self.problem.settings.horizon
+        a, c, bound = np.zeros(k_max), np.zeros(k_max), np.full((k_max, np_), self.FAR)
+        r0 = float(x0[R])
+        if cell is not None and len(cell) > k_max:
+            raise ValueError(f"a cell of {len(cell)} teammates, built for at most {k_max}")
+        for p in range(len(cell) if cell is not None else 0):
+            a[p], c[p] = cell.radial[p], cell.along[p] * r0
+            bound[p] = cell.room_m[p] + c[p] * cell.rate_rad_s[p] * self.problem.t_s
+        self.cell_a.value, self.cell_c.value, self.cell_bound.value = a, c, bound
+
+    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None, cell=None) -> MpcSolution:
         d = np.zeros(N_INPUTS) if disturbance is None else np.asarray(disturbance, dtype=float)
+        if self.cells:
+            self._set_cell(np.asarray(x0, dtype=float), cell)
         self.x0.value = np.asarray(x0, dtype=float)
         self.radius_ref.value = ref.radius_m
         self.rate_ref.value = ref.rate_rad_s
@@ -91,4 +124,5 @@ class ReferenceMpc:
         if self._cp.status != cp.OPTIMAL:
             return self.problem.safe_output(x0, str(self._cp.status), d)
         u0 = self._u.value[0]
-        return MpcSolution(float(u0[U_RADIAL]), float(u0[U_ANGULAR]), ok=True, status="solved")
+        violation = float(max(np.max(self._slack.value), 0.0)) if self.cells and cell is not None and len(cell) else 0.0
+        return MpcSolution(float(u0[U_RADIAL]), float(u0[U_ANGULAR]), ok=True, status="solved", cell_violation_m=violation)

@@ -8,6 +8,7 @@ never pay for importing numpy, scipy or osqp.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,9 @@ class Mission:
     target: Target = field(default_factory=Target)
     radius_m: float = 2.0
     rate_rad_s: float = 0.15
+    # No two vehicles closer than this, in transit and on the circle [m] (companion.control.separation);
+    # 0: no separation kept (the paper's formulation).  Every teammate must fly the same value.
+    min_separation_m: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -137,12 +141,55 @@ class TrajectorySettings:
 
 
 @dataclass(frozen=True)
+class SlotSettings:
+    """The slot law (``formation_law: slots``, ``companion.control.formation``).
+
+    Every vehicle derives the same evenly spaced slots from every shared angle (order
+    kept, the rotation that moves the team least) and steers to its own: its rate is
+    the mission's plus ``gain_per_s`` x its slot error.  The team's largest correction
+    is kept to ``max_speed_m_s`` along the circle by scaling every vehicle's by the same
+    factor, so the corrections still sum to zero (the mean rate stays the mission's).
+    """
+
+    gain_per_s: float = 0.5  # rate correction per radian of slot error [1/s]
+    max_speed_m_s: float = 1.5  # the team's largest correction, as a speed along the circle at R_D [m/s]
+
+
+@dataclass(frozen=True)
+class SeparationSettings:
+    """How ``mission.min_separation_m`` is kept (``companion.control.separation``).
+
+    Each vehicle's MPC keeps its predicted path inside its own cell: the half-planes
+    that split it from each teammate within reach, ``(min_separation_m + margin_m) / 2``
+    off their bisector (a buffered Voronoi cell), turning about the target with the pair.
+    """
+
+    # Added to the minimum separation when the cells are built [m]: what the cells do not
+    # model (the autopilot's tracking error, the linearization over a step).
+    margin_m: float = 0.2
+    # Teammates farther than min separation + margin + this [m] are not constrained.
+    reach_m: float = 3.0
+    # At most this many teammates (the nearest within reach) are constrained.
+    max_neighbours: int = 6
+    # A share grows this uncertain per second of age [m/s] (a teammate's radial speed is not shared).
+    uncertainty_m_s: float = 0.5
+    # Cost per metre that a cell is entered (an exact penalty: only what braking within the
+    # limits cannot avoid, or starts closer than the separation, ever pays it).
+    violation_weight: float = 1.0e4
+
+
+@dataclass(frozen=True)
 class ControllerSettings:
     mpc: MpcSettings = field(default_factory=MpcSettings)
     # Offset-free tracking: estimate and cancel a constant acceleration
     # disturbance (wind, model mismatch) per polar channel.
     disturbance_observer: DisturbanceObserverSettings = field(default_factory=DisturbanceObserverSettings)
-    formation_gain: float = 0.5  # gamma of the generalized eq. (20), 1/s
+    # The formation law: "slots" (settles in a time that does not grow with N) or "ring"
+    # (the paper's eq. (20), generalized: consensus with the two neighbours).
+    formation_law: Literal["slots", "ring"] = "slots"
+    formation_gain: float = 0.5  # gamma of the generalized eq. (20) (the ring law), 1/s
+    slots: SlotSettings = field(default_factory=SlotSettings)
+    separation: SeparationSettings = field(default_factory=SeparationSettings)
     # Below this radius the polar angle is too ill-conditioned to control;
     # the controller then steers radially out to the circle instead.
     min_radius_m: float = 0.1

@@ -1,0 +1,174 @@
+r"""Minimum separation: each vehicle keeps to its own cell of a buffered Voronoi partition that turns with the team.
+
+The mechanism
+-------------
+A vehicle i knows where every teammate j is: j's shared angle (moved forward
+by its shared rate to now, as the formation law does) and radius about the
+target.  With p_i, p_j those positions, d = |p_j - p_i| and n = (p_j - p_i)/d,
+vehicle i keeps to the half-plane
+
+    n . (p - (p_i + p_j) / 2) <= -(D_c / 2 + u_j),    D_c = min_separation_m + margin_m,
+
+and j, computing the same from its side, to the mirror image.  The two
+half-planes are D_c apart, so two vehicles that each stay in theirs are never
+closer than D_c (a buffered Voronoi cell: Zhou et al., "Fast, on-line
+collision avoidance for dynamic vehicles using buffered Voronoi cells",
+RA-L 2017).  Each control step builds the cells again from where everyone is
+now; as long as no two vehicles are closer than D_c, each one is inside its
+new cell, so the rule can be kept step after step.  ``u_j`` is what i does not
+know of j: ``uncertainty_m_s`` times the age of j's share (its radial speed is
+not shared).  ``margin_m`` covers what the cell does not model: the
+autopilot's error in following the plan and the linearization below.
+
+The cell turns.  A half-plane fixed in the local frame would stop a team that
+circles (two neighbours on the circle would each run into the bisector
+between them), so each half-plane turns about the target at the pair's mean
+rate, (thdot_i + thdot_j) / 2, which both vehicles compute from the same
+shares.  A rotation about the target is a rigid motion, so the argument above
+holds in the turning frame.
+
+In the MPC (``companion.control.mpc``) the half-plane is linear in the
+predicted polar displacements from now, with a = n . e_r and b = n . e_theta
+at the vehicle:
+
+    a (r_k - r_0) + b r_0 (theta_k - theta_0 - w_p t_k) <= room = (d - D_c) / 2 - u_j
+
+for every predicted step k (t_k = k dt): the plan brakes in time, within the
+input limits, for a cell it would leave later in the horizon.  The constraint is
+the position's first-order expansion; over a control period (0.1 s) the
+second-order rest is millimetres.  Each constraint has its own slack at
+``violation_weight`` per metre (an exact penalty: it stays 0 whenever the cell
+can be kept), so the QP is always feasible and a vehicle that cannot keep its
+cell (starts closer than D_c, a teammate that pushes in) leaves it as little as
+it can and moves back out.
+
+The nearest ``max_neighbours`` teammates within D_c + ``reach_m`` are
+constrained; farther ones cannot close the distance within a step.
+
+Both interfaces: the position interface constrains the vehicle's own polar
+state; the trajectory interface constrains the displacement of its
+reference, which the vehicle follows with the estimated offset (the cell is
+built where the vehicle is estimated to be, as the team is told).
+
+What it does not cover: a teammate that does not share (its daemon stopped,
+it is flown by its pilot, not yet encircling) is not in any cell; a vehicle
+on its escape from the target (``min_radius_m``) or on the MPC's fallback
+input does not keep its cell for that step.
+
+When it cannot be kept at all: N vehicles evenly spaced on a circle of radius
+R are 2 R sin(pi / N) apart, and the cells need D_c plus the margin again
+(``spacing_needed_m``).  ``companion simulate`` and ``companion swarm``
+refuse such a scenario at start, naming the numbers
+(``mission_infeasible``); a daemon, which only learns N in flight, flies the
+smallest circle that holds the team it hears (``circle_radius_m``) and
+counts it.
+
+Pure: no sockets, clocks or logging.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+from companion.control.settings import Mission, SeparationSettings, TeammateReport
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One vehicle's half-planes, one per constrained teammate (nearest first)."""
+
+    radius_m: float  # r_0: the vehicle's radius, which scales an angle into metres along the track
+    radial: tuple[float, ...]  # a = n . e_r
+    along: tuple[float, ...]  # b = n . e_theta
+    rate_rad_s: tuple[float, ...]  # w_p: the rate each half-plane turns at about the target
+    room_m: tuple[float, ...]  # how far the vehicle may move towards each teammate (< 0: too close already)
+    sysids: tuple[int, ...]
+    distance_m: tuple[float, ...]  # to each constrained teammate, as seen now
+
+    def __len__(self) -> int:
+        return len(self.sysids)
+
+
+def cell_distance_m(mission: Mission, settings: SeparationSettings) -> float:
+    """D_c: how far apart two vehicles' cells are."""
+    return mission.min_separation_m + settings.margin_m
+
+
+def spacing_needed_m(mission: Mission, settings: SeparationSettings) -> float:
+    """The distance evenly spaced neighbours on the circle need: D_c, and the margin again for the cells to be free."""
+    return mission.min_separation_m + 2.0 * settings.margin_m
+
+
+def circle_spacing_m(radius_m: float, n: int) -> float:
+    """The distance between neighbours of n vehicles evenly spaced on a circle (the chord)."""
+    return 2.0 * radius_m * math.sin(math.pi / n) if n >= 2 else math.inf
+
+
+def radius_needed_m(n: int, spacing_m: float) -> float:
+    """The smallest circle on which n evenly spaced vehicles are ``spacing_m`` apart."""
+    return spacing_m / (2.0 * math.sin(math.pi / n)) if n >= 2 else 0.0
+
+
+def mission_infeasible(mission: Mission, n: int, settings: SeparationSettings) -> str | None:
+    """Why ``n`` vehicles cannot keep the separation on the mission's circle, or None."""
+    if mission.min_separation_m <= 0.0 or n < 2:
+        return None
+    need = spacing_needed_m(mission, settings)
+    have = circle_spacing_m(mission.radius_m, n)
+    if have >= need:
+        return None
+    return (
+        f"{n} vehicles on a {mission.radius_m:g} m circle are {have:.3f} m apart (2 R sin(pi/N)), less than the "
+        f"{need:g} m the separation needs (mission.min_separation_m {mission.min_separation_m:g} m + 2 x "
+        f"control.separation.margin_m {settings.margin_m:g} m); a radius of at least {radius_needed_m(n, need):.3f} m holds {n}"
+    )
+
+
+def circle_radius_m(mission: Mission, n: int, settings: SeparationSettings) -> float:
+    """The radius to fly with a team of n: the mission's, or the smallest that keeps the separation."""
+    if mission.min_separation_m <= 0.0 or n < 2:
+        return mission.radius_m
+    return max(mission.radius_m, radius_needed_m(n, spacing_needed_m(mission, settings)))
+
+
+def cell(
+    sysid: int, angle_rad: float, radius_m: float, rate_rad_s: float, teammates: Sequence[TeammateReport], now_s: float,
+    mission: Mission, settings: SeparationSettings, max_extrapolation_s: float,
+) -> Cell | None:
+    """The cell of vehicle ``sysid`` at (angle, radius) about the target; None when no teammate is within reach."""
+    if mission.min_separation_m <= 0.0 or settings.max_neighbours < 1:
+        return None
+    d_c = cell_distance_m(mission, settings)
+    reach = d_c + settings.reach_m
+    ci, si = math.cos(angle_rad), math.sin(angle_rad)
+    xi, yi = radius_m * ci, radius_m * si
+    near = []
+    for t in teammates:
+        if t.sysid == sysid:
+            continue
+        age = max(now_s - t.stamp_s, 0.0)
+        th = t.angle_rad + t.rate_rad_s * min(age, max_extrapolation_s)
+        dx, dy = t.radius_m * math.cos(th) - xi, t.radius_m * math.sin(th) - yi
+        d = math.hypot(dx, dy)
+        if d < reach:
+            near.append((d, t.sysid, dx, dy, t.rate_rad_s, settings.uncertainty_m_s * age))
+    if not near:
+        return None
+    near.sort()
+    del near[settings.max_neighbours:]
+    radial, along, rate, room, ids, dist = [], [], [], [], [], []
+    for d, j, dx, dy, rate_j, u_j in near:
+        if d > 1e-9:
+            nx, ny = dx / d, dy / d
+        else:  # the same point: the lower sysid goes in, the higher out (both agree)
+            s = 1.0 if j > sysid else -1.0
+            nx, ny = s * ci, s * si
+        radial.append(nx * ci + ny * si)
+        along.append(-nx * si + ny * ci)
+        rate.append(0.5 * (rate_rad_s + rate_j))
+        room.append(0.5 * (d - d_c) - u_j)
+        ids.append(j)
+        dist.append(d)
+    return Cell(radius_m, tuple(radial), tuple(along), tuple(rate), tuple(room), tuple(ids), tuple(dist))
