@@ -93,7 +93,7 @@ def main() -> None:
         steps = steps[: args.steps]
         time_controllers(sc, steps[:200], None)  # warm up imports and caches
         fast_t, fast_u = time_controllers(sc, steps, None)
-        ref_t, ref_u = time_controllers(sc, steps, ReferenceMpc)
+        ref_t, ref_u = time_controllers(sc, steps, lambda s: ReferenceMpc(s, cells=sc.control.separation.max_neighbours))
         time_trajectory(sc, steps[:200])
         traj_t = time_trajectory(sc, steps)
         all_traj.append(traj_t)

@@ -22,6 +22,7 @@ from companion.config import (
     read_yaml,
     section_or_file,
 )
+from companion.control import separation
 from companion.control.model import VehicleModel
 from companion.control.settings import ControllerSettings, Mission, Target
 from companion.geo import GeoPoint
@@ -226,6 +227,9 @@ def load_scenario(path: str | Path) -> Scenario:
     plant = model if raw.plant_model is None else section_or_file(raw.plant_model, path, path, "plant_model", VehicleModel, "model")
     control = section_or_file(raw.control if raw.control is not None else DEFAULT_CONTROL, path, path, "control", ControllerSettings, "control")
     mission = raw.mission
+    why = separation.mission_infeasible(mission, len(raw.vehicles), control.separation)
+    if why is not None:  # the team cannot keep its separation on this circle: refuse now, not in flight
+        raise ConfigError(path, "mission.radius_m", why)
     if mission.target.geodetic:  # placed in the common frame (simulate, judging); each daemon places it in its own
         n, e = raw.origin.ned_of(GeoPoint(mission.target.lat_deg, mission.target.lon_deg))
         mission = dataclasses.replace(mission, target=dataclasses.replace(mission.target, north_m=n, east_m=e))
@@ -253,3 +257,39 @@ def load_scenario(path: str | Path) -> Scenario:
     )
 
 
+
+
+def random_starts(n: int, r_min_m: float, r_max_m: float, min_distance_m: float, seed: int) -> tuple[Start, ...]:
+    """n Cartesian starts about the origin, radius uniform in [r_min_m, r_max_m] and bearing uniform,
+    each at least ``min_distance_m`` from the others (drawn again until it is); the same for a seed."""
+    import random
+
+    rng = random.Random(seed)
+    points: list[tuple[float, float]] = []
+    for _ in range(100_000):
+        if len(points) == n:
+            break
+        r, a = rng.uniform(r_min_m, r_max_m), rng.uniform(0.0, 2.0 * math.pi)
+        p = (r * math.cos(a), r * math.sin(a))
+        if all(math.dist(p, q) >= min_distance_m for q in points):
+            points.append(p)
+    else:
+        raise ValueError(f"cannot place {n} starts {min_distance_m} m apart between {r_min_m} and {r_max_m} m")
+    return tuple(Start(north_m=n_, east_m=e) for n_, e in points)
+
+
+def with_team(sc: Scenario, starts, radius_m: float | None = None, **changes: Any) -> Scenario:
+    """``sc`` flown by a team of len(starts) (sysids 1..N; starts relative to the target), on a circle of
+    ``radius_m`` (default: the scenario's); ``changes`` replace other scenario fields (duration_s, plant, ...).
+    Refused like a scenario file whose circle cannot hold the team."""
+    tgt = sc.mission.target
+    vehicles = tuple(
+        VehicleSpec(i + 1, Start(north_m=tgt.north_m + s.position(Target())[0], east_m=tgt.east_m + s.position(Target())[1]))
+        for i, s in enumerate(starts)
+    )
+    mission = sc.mission if radius_m is None else dataclasses.replace(sc.mission, radius_m=radius_m)
+    out = dataclasses.replace(sc, vehicles=vehicles, mission=mission, **changes)
+    why = separation.mission_infeasible(out.mission, len(vehicles), out.control.separation)
+    if why is not None:
+        raise ValueError(why)
+    return out

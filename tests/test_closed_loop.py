@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion import report, simulate
-from companion.scenario import Requirements, Start, VehicleSpec, load_scenario
+from companion.scenario import Requirements, Start, VehicleSpec, load_scenario, random_starts, with_team
 from companion.control.mpc_cvxpy import ReferenceMpc
 from sim_vehicle.dynamics import Disturbance
 from tests.conftest import SCENARIOS
@@ -30,7 +30,7 @@ def assert_bounds(rep, req):
     assert rep.passed
 
 
-@pytest.mark.parametrize("name", ["case1", "case2", "hex6"])
+@pytest.mark.parametrize("name", ["case1", "case2", "hex6", "case1-paper", "case2-paper"])
 def test_noise_free_meets_the_paper_bounds(name):
     sc = load_scenario(SCENARIOS / f"{name}.yaml")
     req = Requirements(after_s=60.0, radius_tol_m=0.02, rate_tol_rad_s=0.005, gap_tol_rad=0.02)
@@ -98,7 +98,7 @@ def test_start_on_the_target_escapes_and_joins():
 def test_cvxpy_reference_flies_the_same_trajectory():
     sc = load_scenario(SCENARIOS / "case2.yaml")
     fast = simulate.run(sc, duration_s=10.0)
-    ref = simulate.run(sc, duration_s=10.0, mpc_factory=ReferenceMpc)
+    ref = simulate.run(sc, duration_s=10.0, mpc_factory=lambda s: ReferenceMpc(s, cells=sc.control.separation.max_neighbours))
     for s in fast.states:
         assert np.max(np.abs(fast.states[s] - ref.states[s])) < 1e-4
 
@@ -167,3 +167,41 @@ def test_on_vehicles_like_the_real_stacks_the_trajectory_interface_meets_what_th
     _, rep_p = judge(position, simulate.run(position), sc.requirements)
     assert not rep_p.passed
     assert max(v.max_rate_error_rad_s for v in rep_p.vehicles) > 3 * max(v.max_rate_error_rad_s for v in rep.vehicles)
+
+
+# -- the formation law at scale ---------------------------------------------------------------------
+
+SCALE_TOL = Requirements(after_s=0.0, radius_tol_m=0.05, rate_tol_rad_s=0.01, gap_tol_rad=0.05)  # the issue's
+
+
+def settle_time(sc):
+    """When every vehicle is inside 5 cm / 10 mrad/s / 50 mrad for good (None: not by the end), and the run."""
+    res = simulate.run(sc)
+    rep = report.evaluate(report.team_series(res.t_s, res.states, sc.mission), sc.mission, SCALE_TOL)
+    times = [v.settling_time_s for v in rep.vehicles]
+    return (None if None in times else max(times)), res
+
+
+def test_twenty_vehicles_spread_about_as_fast_as_three_at_the_same_geometry():
+    """The issue's geometry: a 10 m circle, random starts 1.5 m apart between 4 and 18 m.  With the slot
+    law twenty settle within 1.5 times the time three take (median of four draws of the starts; the rest
+    is the radial transit of the farthest start, at the MPC's 0.5 m/s); the ring law does not in 60 s."""
+    import statistics
+
+    base = load_scenario(SCENARIOS / "case2.yaml")
+    assert base.control.formation_law == "slots"  # the default
+    times = {}
+    for n in (3, 20):
+        times[n] = []
+        for seed in (1, 2, 3, 4):
+            t, res = settle_time(with_team(base, random_starts(n, 4.0, 18.0, 1.5, seed), 10.0, duration_s=60.0))
+            assert t is not None, (n, seed)
+            times[n].append(t)
+            if n == 20:  # settled, the team circles at the mission's rate
+                series = report.team_series(res.t_s, res.states, base.mission)
+                after = series.t_s >= t
+                assert np.max(np.abs(series.rate_rad_s[:, after].mean(axis=0) - base.mission.rate_rad_s)) <= 1e-3
+    assert statistics.median(times[20]) <= 1.5 * statistics.median(times[3]), times
+    ring = dataclasses.replace(base.control, formation_law="ring")
+    t_ring, _ = settle_time(with_team(base, random_starts(20, 4.0, 18.0, 1.5, 1), 10.0, duration_s=60.0, control=ring))
+    assert t_ring is None

@@ -24,6 +24,18 @@ def test_control_yaml_documents_the_built_in_defaults():
     assert load_control(CONFIGS / "control.yaml") == ControllerSettings()
 
 
+def test_the_papers_scenarios_are_case1_and_case2_with_the_papers_law():
+    import dataclasses
+
+    assert load_control(CONFIGS / "control-paper.yaml") == dataclasses.replace(ControllerSettings(), formation_law="ring")
+    for case in ("case1", "case2"):
+        ours, paper = load_scenario(SCENARIOS / f"{case}.yaml"), load_scenario(SCENARIOS / f"{case}-paper.yaml")
+        assert (ours.control.formation_law, paper.control.formation_law) == ("slots", "ring")
+        same = dataclasses.replace(paper, name=ours.name, description=ours.description, source=ours.source,
+                                   control=ours.control)
+        assert same == ours
+
+
 def write_scenario(tmp_path: Path, mutate) -> Path:
     data = yaml.safe_load((SCENARIOS / "case2.yaml").read_text())
     data["model"] = str(CONFIGS / "qball.yaml")

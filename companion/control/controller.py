@@ -20,7 +20,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from companion.control import formation
+from companion.control import formation, separation
 from companion.control.disturbance import DisturbanceObserver
 from companion.control.feedback_lin import fl_setpoint
 from companion.control.model import HorizontalState, VehicleModel
@@ -57,28 +57,78 @@ class ControlOutput:
 
 
 class Mpc(Protocol):
-    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None) -> MpcSolution: ...
+    def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None, cell=None) -> MpcSolution: ...
+
+
+@dataclass(frozen=True)
+class FormationReference:
+    """What the formation asks of one vehicle this step (``formation_reference``)."""
+
+    neighbours: formation.Neighbours  # its ring neighbours and gaps (both laws: the status line shows them)
+    rate_rad_s: float  # the desired angular rate
+    separation_rad: float  # the MPC's separation state: the gap imbalance (ring), the slot error (slots)
+    neighbour_rate_rad_s: float  # the rate that state is measured against (the neighbours' midpoint, the slots)
+    radius_m: float  # the circle to fly: the mission's, or wider when the team it hears does not fit the separation
+    cell: separation.Cell | None  # the separation cell to keep to, or None (no teammate within reach, or no separation)
+    circle_widened: bool = False  # the team heard is too large for the mission's circle (counted)
+
+    @property
+    def mpc_reference(self) -> MpcReference:
+        return MpcReference(self.radius_m, self.rate_rad_s, self.neighbour_rate_rad_s)
 
 
 def formation_reference(
     sysid: int, angle_rad: float, rate_rad_s: float, teammates: Sequence[TeammateReport], now_s: float,
-    mission: Mission, settings: ControllerSettings,
-) -> tuple[formation.Neighbours, float, float, float]:
-    """The formation law for one vehicle at ``angle_rad``: (neighbours, desired rate, sep, the neighbours' midpoint rate).
+    mission: Mission, settings: ControllerSettings, radius_m: float | None = None,
+) -> FormationReference:
+    """The formation law and the separation cell for one vehicle at ``angle_rad`` (and ``radius_m``) about the target.
 
-    Teammates' shared angles are moved forward by their shared rate to ``now_s`` (at most
-    ``max_extrapolation_s``).  Alone, there is nothing to space from: sep 0, midpoint rate = desired rate.
+    The one place both controllers (the position and the trajectory interface) take their formation
+    terms from.  Teammates' shared angles are moved forward by their shared rate to ``now_s`` (at most
+    ``max_extrapolation_s``).  Alone, there is nothing to space from: sep 0, midpoint rate = desired
+    rate.  Without ``radius_m`` no cell is built.
     """
     cap = settings.max_extrapolation_s
     members = [
         formation.Member(t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s)
         for t in teammates if t.sysid != sysid
     ]
-    nb = formation.neighbours(formation.Member(sysid, angle_rad, rate_rad_s), members)
+    own = formation.Member(sysid, angle_rad, rate_rad_s)
+    nb = formation.neighbours(own, members)
+    n = nb.n_vehicles
+    sep_s = settings.separation
+    circle = separation.circle_radius_m(mission, n, sep_s)
+    cell = None if radius_m is None else separation.cell(
+        sysid, angle_rad, radius_m, rate_rad_s, teammates, now_s, mission, sep_s, cap)
+    wide = circle > mission.radius_m
+    if settings.formation_law == "slots":
+        sl = formation.slots(own, members, settings.slots.gain_per_s, settings.slots.max_speed_m_s / circle)
+        rate_ref = mission.rate_rad_s + sl.correction_rad_s
+        if n > 1:
+            return FormationReference(nb, rate_ref, sl.error_rad, sl.slot_rate_rad_s, circle, cell, wide)
+        return FormationReference(nb, rate_ref, 0.0, rate_ref, circle, cell, wide)
     rate_ref = formation.desired_rate(mission.rate_rad_s, settings.formation_gain, nb)
-    if nb.n_vehicles > 1:
-        return nb, rate_ref, nb.separation_error_rad, nb.neighbour_rate_rad_s
-    return nb, rate_ref, 0.0, rate_ref
+    if n > 1:
+        return FormationReference(nb, rate_ref, nb.separation_error_rad, nb.neighbour_rate_rad_s, circle, cell, wide)
+    return FormationReference(nb, rate_ref, 0.0, rate_ref, circle, cell, wide)
+
+
+def cell_mpc(settings: ControllerSettings) -> FastMpc:
+    """The controllers' MPC, with the separation cells' violation weight."""
+    return FastMpc(settings.mpc, settings.separation.violation_weight)
+
+
+def solve_with_cell(mpc: Mpc, x0: np.ndarray, fr: FormationReference, disturbance: np.ndarray | None, events) -> MpcSolution:
+    """One MPC solve for the formation's reference and cell; failures, cells entered and widened circles counted."""
+    ref = fr.mpc_reference
+    sol = mpc.solve(x0, ref, disturbance) if fr.cell is None else mpc.solve(x0, ref, disturbance, fr.cell)
+    if not sol.ok:
+        events[f"mpc_{sol.status}"] += 1
+    if sol.cell_violation_m > 1e-3:
+        events["cell_entered"] += 1
+    if fr.circle_widened:
+        events["circle_widened"] += 1
+    return sol
 
 
 def escape_output(own: HorizontalState, mission: Mission) -> ControlOutput:
@@ -108,7 +158,7 @@ class EncirclementController:
         self.mission = mission
         self.model = model
         self.settings = settings
-        self.mpc: Mpc = mpc if mpc is not None else FastMpc(settings.mpc)
+        self.mpc: Mpc = mpc if mpc is not None else cell_mpc(settings)
         self.events: Counter[str] = Counter()
         self._x0 = np.zeros(N_STATES)
         self.observer = DisturbanceObserver(settings.disturbance_observer) if settings.disturbance_observer.enabled else None
@@ -146,15 +196,14 @@ class EncirclementController:
                 self.events[f"observer_reset_{reset}"] += 1
             d[0], d[1] = obs.input_disturbance(polar.radius_m)
 
-        nb, rate_ref, sep, w = formation_reference(self.sysid, polar.angle_rad, polar.rate_rad_s, teammates, now_s, m, s)
+        fr = formation_reference(self.sysid, polar.angle_rad, polar.rate_rad_s, teammates, now_s, m, s, polar.radius_m)
+        nb, rate_ref = fr.neighbours, fr.rate_rad_s
 
         x0 = self._x0
         x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = (
-            polar.radius_m, polar.angle_rad, polar.radial_speed_m_s, polar.rate_rad_s, sep,
+            polar.radius_m, polar.angle_rad, polar.radial_speed_m_s, polar.rate_rad_s, fr.separation_rad,
         )
-        sol = self.mpc.solve(x0, MpcReference(m.radius_m, rate_ref, w), d)
-        if not sol.ok:
-            self.events[f"mpc_{sol.status}"] += 1
+        sol = solve_with_cell(self.mpc, x0, fr, d, self.events)
         if obs is not None:
             obs.applied(polar, sol.u_radial_m_s2, sol.u_angular_rad_s2)
         sp_n, sp_e = fl_setpoint(

@@ -111,6 +111,8 @@ class ReferenceMpc:
         d = np.zeros(N_INPUTS) if disturbance is None else np.asarray(disturbance, dtype=float)
         if self.cells:
             self._set_cell(np.asarray(x0, dtype=float), cell)
+        elif cell is not None and len(cell):
+            raise ValueError("a cell for a ReferenceMpc built without cells (cells=0)")
         self.x0.value = np.asarray(x0, dtype=float)
         self.radius_ref.value = ref.radius_m
         self.rate_ref.value = ref.rate_rad_s

@@ -52,6 +52,7 @@ Pure: no sockets, clocks or logging; ``step(own, teammates, now_s)``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from dataclasses import dataclass
@@ -59,7 +60,7 @@ from typing import Sequence
 
 import numpy as np
 
-from companion.control.controller import ControlOutput, Mpc, escape_output, formation_reference
+from companion.control.controller import ControlOutput, Mpc, cell_mpc, escape_output, formation_reference, solve_with_cell
 from companion.control.model import HorizontalState
 from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference
 from companion.control.polar import SingularPolarState, to_polar, wrap_2pi
@@ -197,7 +198,7 @@ class TrajectoryController:
         self.sysid = sysid
         self.mission = mission
         self.settings = settings
-        self.mpc: Mpc = mpc if mpc is not None else FastMpc(settings.mpc)
+        self.mpc: Mpc = mpc if mpc is not None else cell_mpc(settings)
         self.events: Counter[str] = Counter()
         self.reference: PolarSegment | None = None
         ts = settings.trajectory
@@ -251,19 +252,22 @@ class TrajectoryController:
         on, oe = est.offset_at(rp.angle_rad)
         vehicle_n, vehicle_e = pn + on, pe + oe
         own_angle = wrap_2pi(math.atan2(vehicle_e - te, vehicle_n - tn))
+        own_radius = math.hypot(vehicle_n - tn, vehicle_e - te)
         d_r, d_along = est.turning_m
-        nb, rate_ref, sep, w_mid = formation_reference(self.sysid, own_angle, rp.rate_rad_s, teammates, now_s, m, s)
+        # The formation and the cell where the vehicle is estimated to be; the plan keeps the
+        # reference's displacement in it (the vehicle moves with its reference).
+        fr = formation_reference(self.sysid, own_angle, rp.rate_rad_s, teammates, now_s, m, s, own_radius)
+        nb, rate_ref = fr.neighbours, fr.rate_rad_s
+        fr = dataclasses.replace(fr, radius_m=fr.radius_m - d_r)
         x0 = self._x0
-        x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = rp.radius_m, rp.angle_rad, rp.radial_speed_m_s, rp.rate_rad_s, sep
-        sol = self.mpc.solve(x0, MpcReference(m.radius_m - d_r, rate_ref, w_mid))
-        if not sol.ok:
-            self.events[f"mpc_{sol.status}"] += 1
+        x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = rp.radius_m, rp.angle_rad, rp.radial_speed_m_s, rp.rate_rad_s, fr.separation_rad
+        sol = solve_with_cell(self.mpc, x0, fr, None, self.events)
         self.reference = seg = PolarSegment(now_s, centre_n, centre_e, rp.radius_m, rp.angle_rad, rp.radial_speed_m_s,
                                             rp.rate_rad_s, sol.u_radial_m_s2, sol.u_angular_rad_s2)
         return ControlOutput(
             pn, pe, sol.u_radial_m_s2, sol.u_angular_rad_s2, polar, nb, rate_ref,
             mode="mpc" if sol.ok else "fallback", status=sol.status,
-            trajectory=seg, share=(own_angle, rp.rate_rad_s, math.hypot(vehicle_n - tn, vehicle_e - te)),
+            trajectory=seg, share=(own_angle, rp.rate_rad_s, own_radius),
             offset_radial_m=d_r, offset_along_m=d_along, offset_north_m=cn, offset_east_m=ce,
         )
 

@@ -41,3 +41,42 @@ def test_output_on_the_orbit_is_the_orbit():
     assert out.mode == "mpc"
     assert abs(out.u_radial_m_s2) < 1e-5 and abs(out.u_angular_rad_s2) < 1e-5
     assert out.rate_ref_rad_s == pytest.approx(0.15)
+
+
+# -- formation_reference: the one place both interfaces take the formation and the cell from ------
+
+import dataclasses  # noqa: E402
+
+from companion.control.controller import formation_reference  # noqa: E402
+from companion.control.trajectory import TrajectoryController  # noqa: E402
+
+# four vehicles (at three the slot law's rate is eq. (20)'s: both are the same linear map of the gaps)
+MATES = [TeammateReport(2, 0.4, 0.15, 2.0, 0.0), TeammateReport(3, 2.0, 0.15, 2.0, 0.0), TeammateReport(4, 4.0, 0.15, 2.0, 0.0)]
+
+
+@pytest.mark.parametrize("law", ["slots", "ring"])
+def test_both_interfaces_fly_the_law_the_settings_name(law):
+    s = dataclasses.replace(ControllerSettings(), formation_law=law)
+    m = Mission(radius_m=2.0, rate_rad_s=0.15)
+    want = formation_reference(1, 0.0, 0.3 / 2.0, MATES, 0.0, m, s, 2.0)
+    own = HorizontalState(2.0, 0.0, 0.0, 0.3)
+    for c in (EncirclementController(1, m, MODEL, s), TrajectoryController(1, m, s)):
+        out = c.step(own, MATES, 0.0)
+        assert out.rate_ref_rad_s == pytest.approx(want.rate_rad_s)
+    slots = formation_reference(1, 0.0, 0.15, MATES, 0.0, m, dataclasses.replace(s, formation_law="slots"), 2.0)
+    ring = formation_reference(1, 0.0, 0.15, MATES, 0.0, m, dataclasses.replace(s, formation_law="ring"), 2.0)
+    assert slots.rate_rad_s != pytest.approx(ring.rate_rad_s)  # the two laws differ off the equilibrium
+    assert slots.cell is not None and slots.cell.sysids == (2, 3, 4)  # nearest first, all within reach
+
+
+def test_a_team_too_large_for_the_circle_flies_the_smallest_circle_that_holds_it_and_counts_it():
+    """A daemon learns N in flight: 40 heard on a 5 m circle (0.78 m apart) would break the separation."""
+    m = Mission(radius_m=5.0, rate_rad_s=0.15, min_separation_m=1.0)
+    mates = [TeammateReport(k, 2 * math.pi * k / 40, 0.15, 8.922, 0.0) for k in range(2, 41)]
+    fr = formation_reference(1, 0.0, 0.15, mates, 0.0, m, ControllerSettings(), 8.922)
+    assert fr.circle_widened and fr.radius_m == pytest.approx(8.922, abs=1e-3)
+    c = EncirclementController(1, m, MODEL)
+    c.step(HorizontalState(8.922, 0.0, 0.0, 0.15 * 8.922), mates, 0.0)
+    assert c.events["circle_widened"] == 1
+    alone = formation_reference(1, 0.0, 0.15, mates[:19:2], 0.0, m, ControllerSettings(), 5.0)
+    assert not alone.circle_widened and alone.radius_m == 5.0
