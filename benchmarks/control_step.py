@@ -29,8 +29,8 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from companion import simulate  # noqa: E402
-from companion.scenario import load_scenario  # noqa: E402
+from companion.lab import simulate  # noqa: E402
+from companion.lab.scenario import load_scenario  # noqa: E402
 from companion.control.controller import EncirclementController, TeammateReport  # noqa: E402
 from companion.control.model import HorizontalState  # noqa: E402
 from companion.control.mpc_cvxpy import ReferenceMpc  # noqa: E402

@@ -28,8 +28,8 @@ def main() -> None:
         walls.append(time.perf_counter() - t0)
         if r.returncode != 0:
             sys.exit(f"simulate failed: {r.stdout}{r.stderr}")
-    from companion import simulate
-    from companion.scenario import load_scenario
+    from companion.lab import simulate
+    from companion.lab.scenario import load_scenario
 
     sc = load_scenario(scenario)
     loops = []

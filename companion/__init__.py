@@ -6,7 +6,7 @@ Layers, bottom to top (imports only point downward):
   linearization, formation law, LMPC, system identification. No sockets,
   clocks or logging.
 * ``companion.config``   YAML -> frozen dataclasses, validated once.
-* ``companion.simulate`` / ``companion.report``  in-process closed loop and
+* ``companion.lab.simulate`` / ``companion.lab.report``  in-process closed loop and
   its convergence metrics, CSV and plot.
 * ``companion.cli``      the ``companion`` entry point; the only place that
   configures logging.

@@ -66,8 +66,8 @@ def _run_daemon(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from companion import report, simulate
-    from companion.scenario import load_scenario
+    from companion.lab import report, simulate
+    from companion.lab.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     if args.duration_s is not None and not args.duration_s > 0:
@@ -97,8 +97,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_swarm(args: argparse.Namespace) -> int:
-    from companion import swarm
-    from companion.scenario import load_scenario
+    from companion.lab import swarm
+    from companion.lab.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     if not args.speedup > 0:
@@ -118,7 +118,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
 
 
 def _cmd_sitl(args: argparse.Namespace) -> int:
-    from companion import sitl
+    from companion.lab import sitl
 
     if args.isolate:
         argv = [sys.executable, "-m", "companion"] + [a for a in sys.argv[1:] if a != "--isolate"]
@@ -292,19 +292,19 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--team-signing", action="store_true", help="sign the team bus (MAVLink 2) with a fresh key in the log dir")
     w.set_defaults(func=_cmd_swarm)
 
-    from companion import sitl as _sitl  # light: no control core
+    from companion import lab as _lab  # its constants only: the daemon never imports a lab tool
 
     q = sub.add_parser("sitl", help="fly real ArduCopter SITL or PX4 SIH vehicles with the daemons, judged from ground truth")
-    q.add_argument("kind", choices=_sitl.KINDS)
+    q.add_argument("kind", choices=_lab.SITL_KINDS)
     q.add_argument("--config", type=Path, default=None, dest="config_file", help="every daemon's config (default configs/sitl/KIND.yaml)")
-    q.add_argument("--starts", type=Path, default=_sitl.REPO / "configs" / "scenarios" / "case2.yaml", help="scenario whose vehicles' starts are used")
+    q.add_argument("--starts", type=Path, default=_lab.REPO / "configs" / "scenarios" / "case2.yaml", help="scenario whose vehicles' starts are used")
     q.add_argument("--vehicles", type=int, default=None, help="fly only the first N vehicles of the starts")
     q.add_argument("--duration-s", type=float, default=180.0, help="run time after engagement (vehicle seconds)")
     q.add_argument("--judge-s", type=float, default=80.0, help="judge the last this many seconds")
     q.add_argument("--speedup", type=float, default=4.0, help="ArduCopter SITL speed-up (PX4 SIH runs in real time)")
     q.add_argument("--first-instance", type=int, default=0, help="SITL instance of the first vehicle (sysid = instance + 1)")
     q.add_argument("--stock", action="store_true", help="PX4: the launcher's --stock (PX4's default parameters)")
-    q.add_argument("--autopilots", type=Path, default=_sitl.DEFAULT_AUTOPILOTS, help="folder with the SITL launchers")
+    q.add_argument("--autopilots", type=Path, default=_lab.DEFAULT_AUTOPILOTS, help="folder with the SITL launchers")
     q.add_argument("--event", action="append", default=[], help="T:kill|start|mode:SYSID[:ARG], e.g. 60:mode:1:LOITER")
     q.add_argument("--param", action="append", default=[], help="NAME=VALUE: set an autopilot parameter over the ground-station link after boot")
     q.add_argument("--log-dir", type=Path, default=None)

@@ -18,7 +18,7 @@ Where things live:
   ``configs/control.yaml`` (``control:``)
 * the daemon (vehicle link, team bus, mission): ``configs/companion.yaml``
 * scenarios (the team, start positions, what a run must achieve):
-  ``companion.scenario``, e.g. ``configs/scenarios/case2.yaml``
+  ``companion.lab.scenario``, e.g. ``configs/scenarios/case2.yaml``
 """
 
 from __future__ import annotations

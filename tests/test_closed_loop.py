@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from companion import report, simulate
-from companion.scenario import Requirements, Start, VehicleSpec, load_scenario, random_starts, with_team
+from companion.lab import report, simulate
+from companion.lab.scenario import Requirements, Start, VehicleSpec, load_scenario, random_starts, with_team
 from companion.control.mpc_cvxpy import ReferenceMpc
 from sim_vehicle.dynamics import Disturbance
 from tests.conftest import SCENARIOS

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from companion.config import ConfigError, load_control, load_model
-from companion.scenario import load_scenario
+from companion.lab.scenario import load_scenario
 from companion.control.controller import ControllerSettings
 from tests.conftest import CONFIGS, REPO, SCENARIOS
 
@@ -155,7 +155,7 @@ def test_scenario_faults_load_in_vehicle_time():
 
 def test_swarm_hands_each_vehicle_its_faults(tmp_path):
     from companion.config import load_companion
-    from companion.swarm import Swarm, SwarmOptions, write_configs
+    from companion.lab.swarm import Swarm, SwarmOptions, write_configs
 
     sc = load_scenario(SCENARIOS / "case2-lossy.yaml")
     opts = SwarmOptions(speedup=4.0, log_dir=tmp_path)
@@ -341,7 +341,7 @@ def test_sim_vehicle_cascaded_section_and_plant_flag(tmp_path):
 
 def test_scenario_plant_reaches_every_emulator(tmp_path):
     from sim_vehicle.config import load_sim_vehicle
-    from companion.swarm import Swarm, SwarmOptions, write_configs
+    from companion.lab.swarm import Swarm, SwarmOptions, write_configs
 
     default = load_scenario(SCENARIOS / "case2.yaml")
     assert default.plant == "qball"
@@ -361,7 +361,7 @@ def test_scenario_plant_reaches_every_emulator(tmp_path):
 def test_swarm_writes_loadable_daemon_configs_with_its_bus_address(tmp_path):
     """One host by default; across machines the subnet's broadcast, and telemetry to a GCS elsewhere."""
     from companion.config import load_companion
-    from companion.swarm import Swarm, SwarmOptions, write_configs
+    from companion.lab.swarm import Swarm, SwarmOptions, write_configs
 
     sc = load_scenario(SCENARIOS / "case2.yaml")
     for address in (None, "10.77.3.255"):
@@ -406,7 +406,7 @@ def test_bounds_live_next_to_their_fields_whoever_loads_them_first(tmp_path):
     p = write_sim_vehicle(tmp_path, lambda s: s.setdefault("disturbance", {}).update(gust_std_m_s2=-1.0))
     code = ("import sys\nfrom sim_vehicle.config import load_sim_vehicle\nfrom companion.config import ConfigError\n"
             f"try:\n    load_sim_vehicle({str(p)!r})\nexcept ConfigError as exc:\n    print(exc)\n"
-            "assert 'companion.scenario' not in sys.modules\n")
+            "assert 'companion.lab.scenario' not in sys.modules\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == f"{p}: sim_vehicle.disturbance.gust_std_m_s2: expected a number >= 0, got -1.0"

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from companion import report, simulate
+from companion.lab import report, simulate
 from companion.config import ConfigError
-from companion.scenario import Requirements, Start, load_scenario, random_starts, with_team
+from companion.lab.scenario import Requirements, Start, load_scenario, random_starts, with_team
 from tests.conftest import SCENARIOS
 
 RADIUS_M = 10.0

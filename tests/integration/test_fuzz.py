@@ -22,9 +22,9 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from companion import report
+from companion.lab import report
 from companion.config import companion_yaml
-from companion.scenario import load_scenario
+from companion.lab.scenario import load_scenario
 from tests.conftest import SCENARIOS
 from tests.fuzz_frames import FORGED_LOG_LINE
 from tests.integration.harness import REPO, Peer, cpu_seconds, final_stats, free_udp_ports, udp_socket_drops, wait_for

@@ -32,9 +32,9 @@ import warnings
 import numpy as np
 import pytest
 
-from companion import report
-from companion.scenario import load_scenario
-from companion.swarm import Swarm, SwarmOptions, _Gcs, _resample, _watch, write_configs
+from companion.lab import report
+from companion.lab.scenario import load_scenario
+from companion.lab.swarm import Swarm, SwarmOptions, _Gcs, _resample, _watch, write_configs
 from tests.conftest import SCENARIOS
 from tests.integration.harness import final_stats, free_udp_ports, wait_for
 from tests.integration.netns import Lan, Unavailable

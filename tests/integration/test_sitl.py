@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from companion import sitl
+from companion.lab import sitl
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1200)]

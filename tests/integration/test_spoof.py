@@ -14,8 +14,8 @@ import re
 import numpy as np
 import pytest
 
-from companion import report
-from companion.scenario import load_scenario
+from companion.lab import report
+from companion.lab.scenario import load_scenario
 from tests.conftest import SCENARIOS
 from tests.integration.harness import free_udp_ports
 from tests.integration.test_swarm import judge, run_swarm

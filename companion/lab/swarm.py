@@ -40,11 +40,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from companion import autopilots, processes, report
+from companion import autopilots, processes
+from companion.lab import report
 from companion.config import TeamBusSettings, companion_yaml, offboard_port
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults
-from companion.scenario import Scenario
+from companion.lab.scenario import Scenario
 from companion.link.codec import Codec, Heartbeat, LocalPosition
 
 log = logging.getLogger(__name__)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.scenario import Scenario
+from companion.lab.scenario import Scenario
 from companion.control.feedback_lin import accel_for_setpoint
 from companion.control.controller import ControlOutput, EncirclementController, Mpc, TeammateReport, make_controller
 from companion.control.model import HorizontalState

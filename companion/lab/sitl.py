@@ -56,14 +56,12 @@ from companion import autopilots, processes
 from companion.config import load_companion
 from companion.control.formation import TWO_PI, Member, ring_gaps
 from companion.geo import GeoPoint
+from companion.lab import DEFAULT_AUTOPILOTS, REPO, SITL_KINDS  # noqa: F401 (DEFAULT_AUTOPILOTS: the CLI's default, re-exported)
 from companion.link.codec import M, Codec, GlobalPosition, Heartbeat, TrueState
 
 log = logging.getLogger(__name__)
 
-REPO = Path(__file__).resolve().parent.parent
-# ../shared/autopilots beside the checkout; ENCIRCLE_AUTOPILOTS names another place (a clone elsewhere, CI).
-DEFAULT_AUTOPILOTS = Path(os.environ.get("ENCIRCLE_AUTOPILOTS") or REPO.parent / "shared" / "autopilots")
-KINDS = ("arducopter", "px4")
+KINDS = SITL_KINDS  # the autopilots' folder: DEFAULT_AUTOPILOTS (companion.lab: ../shared/autopilots or $ENCIRCLE_AUTOPILOTS)
 LAUNCHER = {"arducopter": "arducopter-sitl", "px4": "px4-sih"}
 HOME_ALT_M = 488.0  # the launchers' default home altitude
 RATE_WINDOW_S = 1.0
@@ -148,7 +146,7 @@ class SitlRun:
     """One team: SITL processes, daemons, and the judge's links to every vehicle."""
 
     def __init__(self, opts: SitlOptions) -> None:
-        from companion.scenario import load_scenario
+        from companion.lab.scenario import load_scenario
 
         if opts.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {opts.kind!r}")

@@ -15,7 +15,7 @@ from typing import Mapping
 
 import numpy as np
 
-from companion.scenario import Requirements
+from companion.lab.scenario import Requirements
 from companion.control.controller import Mission
 from companion.control.formation import TWO_PI, Member, lyapunov, ring_gaps
 
