@@ -57,8 +57,8 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
-from companion import report, simulate  # noqa: E402
-from companion.scenario import Requirements, load_scenario, random_starts, with_team  # noqa: E402
+from companion.lab import report, simulate  # noqa: E402
+from companion.lab.scenario import Requirements, load_scenario, random_starts, with_team  # noqa: E402
 
 TOL = Requirements(after_s=0.0, radius_tol_m=0.05, rate_tol_rad_s=0.01, gap_tol_rad=0.05)
 # The cascaded autopilot flies on a noisy estimate: 5 cm is within its own estimator error (README,
