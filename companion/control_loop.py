@@ -10,8 +10,8 @@ emulator speed-up, and when telemetry stops, setpoints stop too.
 What is commanded is a hold (``hold``: at the vehicle, optionally following it until it is in
 the control mode), the controller's position setpoint, or a sample of its trajectory taken at
 the send's vehicle time.  The guards act on exactly what is sent: in a hand-over from a hold to
-the controller, its setpoints move at most ``max_setpoint_speed_m_s`` from the one sent before
-until they have caught up, and every setpoint stays within ``max_setpoint_offset_m`` of the
+the controller, the jump from the setpoint sent before is blended out at
+``max_setpoint_speed_m_s``, and every setpoint stays within ``max_setpoint_offset_m`` of the
 vehicle; when either acts, the feed-forward is dropped (it would describe a motion the clipped
 position does not have).  Both counted.
 
@@ -76,7 +76,8 @@ class ControlLoop:
         self.interface = "position"  # what the controller's setpoints are: position | trajectory
         self.position_mask = codec.TYPE_MASK_POSITION  # the autopilot profile's position-only mask
         self._encircling = False  # the controller flies the vehicle (else: holds)
-        self._handing_over = False  # from a hold to the controller: slewed until its setpoints are caught up
+        self._handing_over = False  # from a hold to the controller: blended until its setpoints are caught up
+        self._blend: tuple[float, float, int] | None = None  # the hand-over's offset (north_m, east_m) and when
         self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m; None: send nothing
         self.trajectory = None  # the trajectory interface's reference, sampled at each send while encircling
         self.hold_tracking = False  # the hold setpoint follows the vehicle while it is not in the control mode
@@ -94,7 +95,7 @@ class ControlLoop:
     @encircling.setter
     def encircling(self, on: bool) -> None:
         if on and not self._encircling:
-            self._handing_over = True
+            self._handing_over, self._blend = True, None
         self._encircling = on
 
     def hold(self, pos: LocalPosition, down_m: float | None = None, track: bool = False) -> None:
@@ -196,30 +197,36 @@ class ControlLoop:
         return Setpoint(t_ms, n, e, d, vn, ve, an, ae, mask)
 
     def _slewed(self, t_ms: int, n: float, e: float) -> tuple[float, float]:
-        """In a hand-over, move the setpoint at most ``max_setpoint_speed_m_s`` from the one sent before (counted).
+        """In a hand-over from a hold, blend from the setpoint sent before into the controller's (counted).
 
-        Engaging, re-attaching after a restart or re-engaging after a pilot, the first MPC
-        setpoints can be far from the hold; the guard walks the setpoint there, and stands down
-        at the first send it does not have to limit.  In steady flight it never acts: the MPC's
-        position setpoint jumps at each control step by as much as its feedback asks (more
-        with lossy, late telemetry), and limiting that only delays the feedback; it made the
-        team oscillate around the circle through 20 % loss and 50 ms latency.  The offset bound
-        keeps acting on every send.  A setpoint sent longer than a control period ago (before a
-        gap) is no reference.
+        Engaging, re-attaching after a restart or re-engaging after a pilot, the first controller
+        setpoint can be far from the hold.  The jump is kept as an offset added to the
+        controller's setpoints, shrinking at ``max_setpoint_speed_m_s``; the guard stands down
+        when it is gone.  The controller's own motion passes through at once: limiting it
+        instead (the setpoint itself at most that fast) delayed the MPC's feedback.  In steady
+        flight that made the team oscillate through 20 % loss and 50 ms latency, and in a long
+        transit (the position interface's setpoint jumps by what the MPC's input changes) it
+        never caught up: twenty vehicles 4-18 m from a 10 m circle, one still 5.5 m off after
+        60 s.  A setpoint sent longer than a control period ago (before a gap) is no reference.
         """
-        if not self._handing_over or self._last_sent is None:
+        if not self._handing_over:
             return n, e
-        sent_ms, pn, pe = self._last_sent
-        elapsed_ms = t_ms - sent_ms
-        if not 0 <= elapsed_ms <= self.dt_ms:
+        if self._blend is None:  # the hand-over's first controller setpoint
+            last = self._last_sent
+            if last is None or not 0 <= t_ms - last[0] <= self.dt_ms:
+                self._handing_over = False
+                return n, e
+            self._blend = (last[1] - n, last[2] - e, last[0])
+        off_n, off_e, from_ms = self._blend
+        step = self.cfg.vehicle.max_setpoint_speed_m_s * max(t_ms - from_ms, 0) / 1000.0
+        d = math.hypot(off_n, off_e)
+        if d <= step:
+            self._handing_over, self._blend = False, None
             return n, e
-        step = self.cfg.vehicle.max_setpoint_speed_m_s * elapsed_ms / 1000.0
-        d = math.hypot(n - pn, e - pe)
-        if d > step:
-            self.stats["setpoint_slew_limited"] += 1
-            return pn + (n - pn) * step / d, pe + (e - pe) * step / d
-        self._handing_over = False
-        return n, e
+        keep = (d - step) / d
+        self._blend = (off_n * keep, off_e * keep, t_ms)
+        self.stats["setpoint_slew_limited"] += 1
+        return n + off_n * keep, e + off_e * keep
 
     def _bounded(self, pos: LocalPosition, n: float, e: float) -> tuple[float, float]:
         """Clip a setpoint to ``max_setpoint_offset_m`` from the vehicle (a guard, counted)."""

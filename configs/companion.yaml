@@ -12,7 +12,7 @@ vehicle:
   climb_tolerance_m: 0.15
   climb_timeout_s: 30
   max_setpoint_offset_m: 5.0
-  max_setpoint_speed_m_s: 2.0   # hand-over from a hold to the controller: the setpoint moves at most this fast until caught up
+  max_setpoint_speed_m_s: 2.0   # hand-over from a hold to the controller: the jump is blended out this fast
   signing_key_file: null  # MAVLink 2 signing with the flight controller: its 32-byte key, mode 0600 (null: unsigned)
 team:
   name: encircle                      # everyone broadcasting this name is a teammate

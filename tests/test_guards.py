@@ -1,8 +1,8 @@
 """The daemon's setpoint guards act on exactly what is sent, on both interfaces, without sockets.
 
 A daemon encircling (PX4, OFFBOARD) is fed positions; what it sends is decoded from its link.
-* slew: in a hand-over from a hold, a controller setpoint moves at most ``max_setpoint_speed_m_s``
-  from the one sent before, until caught up;
+* slew: in a hand-over from a hold, the jump from the setpoint sent before is blended out at
+  ``max_setpoint_speed_m_s``, while the controller's own motion passes through;
 * offset: no setpoint farther than ``max_setpoint_offset_m`` from the vehicle;
 * when either acts, the feed-forward is dropped (it would describe a motion the clipped position
   does not have).
@@ -107,6 +107,28 @@ def test_position_interface_once_caught_up_the_speed_guard_stands_down_until_the
     for k in range(55, 60):
         feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
     assert d.stats["setpoint_slew_limited"] > limited
+
+
+def test_position_interface_in_a_hand_over_the_controllers_own_motion_passes_through_at_once():
+    """Only the jump from the hold is blended out: a setpoint that moves on (a transit) is not held back."""
+    d, fc = encircling("position", Fixed(out_at(2.5, 0.0)))  # 0.5 m from the hold
+    d.engagement.set_phase(Phase.CLIMB)
+    feed(d, fc, 1000, 2.0, 0.0)
+    d.loop.hold(d.session.position, -2.0)
+    for k in range(1, 4):
+        feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
+    d.engagement.set_phase(Phase.ENCIRCLE)
+    for k in range(4, 60):
+        d.loop.controller.out = out_at(2.5 + 0.05 * k, 0.0)  # the controller's setpoint moves at 2.5 m/s
+        feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
+    offsets = []
+    for sp in (sp for sp, _ in d.link.setpoints if sp.time_boot_ms >= 1080):
+        k = (sp.time_boot_ms - 1000) // 20
+        offsets.append(2.5 + 0.05 * (k - k % 5) - sp.north_m)  # against the controller's as of its last step (every 5th sample)
+    assert offsets[0] > 0.4  # starts from the hold
+    assert all(b <= a + 1e-9 for a, b in zip(offsets, offsets[1:]))  # the offset only shrinks...
+    assert offsets[-1] == pytest.approx(0.0, abs=1e-9)  # ...to nothing, though the setpoint never stops
+    assert d.stats["setpoint_slew_limited"] >= 4
 
 
 def test_trajectory_interface_a_sample_the_guards_clip_loses_its_feed_forward():
