@@ -9,17 +9,20 @@ system; only the transport is missing.
 Per control step ``k`` (t = k*dt):
 
 1. every vehicle measures its state and shares its polar state;
-2. every controller computes a setpoint from its own state and the shares
-   it can see (those at least ``share_delay_s`` old);
-3. every plant advances by dt with its setpoint held.
+2. every vehicle's control loop (``companion.control_loop.ControlLoop``, the
+   daemon's: the control tick on the vehicle clock, the setpoint stream at
+   ``vehicle.setpoint_rate_hz`` and its guards) computes a setpoint from its
+   own state and the shares it can see (those at least ``share_delay_s`` old);
+3. every plant advances, sampled at each send, with what its loop sent held.
 
 The scenario's ``plant`` and ``interface`` choose what flies: the Qball model
 (``sim_vehicle.dynamics.Plant``, true state measured) or the cascaded autopilot
 (``sim_vehicle.cascaded.CascadedPlant``, its noisy estimate measured, its truth
 recorded); position setpoints (the paper's FL path) or the trajectory interface,
-whose reference is sampled ``STREAM_PER_STEP`` times per control period as the
-daemon's setpoint stream does.  What a trajectory controller shares is its
-estimate of where its vehicle is (``ControlOutput.share``), as in the daemon.
+whose reference the loop samples at every send, as the daemon's stream does.
+What a trajectory controller shares is its estimate of where its vehicle is
+(``ControlOutput.share``), as in the daemon.  The guards' counts
+(``GUARD_EVENTS``) are reported with the controller's events.
 """
 
 from __future__ import annotations
@@ -30,7 +33,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.config import CompanionConfig, TeamBusSettings, VehicleLinkSettings
+from companion.control_loop import ControlLoop, Setpoint
 from companion.lab.scenario import Scenario
+from companion.link.codec import LocalPosition
 from companion.control.feedback_lin import accel_for_setpoint
 from companion.control.controller import ControlOutput, EncirclementController, Mpc, TeammateReport, make_controller
 from companion.control.model import HorizontalState
@@ -39,7 +45,8 @@ from companion.control.polar import SingularPolarState, to_polar
 from sim_vehicle.cascaded import CascadedPlant, HorizontalTarget
 from sim_vehicle.dynamics import Disturbance, Plant
 
-STREAM_PER_STEP = 2  # setpoints per control period on the trajectory interface (the daemon's 20 Hz at 0.1 s)
+# The control loop's guards, reported with the controller's events.
+GUARD_EVENTS = ("setpoint_slew_limited", "setpoint_clipped", "setpoint_non_finite", "control_errors")
 
 
 @dataclass
@@ -95,6 +102,21 @@ def run(
     min_r = scenario.control.min_radius_m
 
     measured_shares = scenario.interface == "position"  # the trajectory interface shares its own estimate, after its step
+    # The daemon's control loop, per vehicle: its control tick on the vehicle clock and its
+    # setpoint stream with the guards (the hand-over's speed limit, the offset bound).  The plants
+    # are sampled at every send; teammates are what ``visible`` holds, as simulate's bus.
+    views = {s: _TeamView(s) for s in sysids}
+    loops: dict[int, ControlLoop] = {}
+    cfg = CompanionConfig(vehicle=VehicleLinkSettings(interface=scenario.interface), team=TeamBusSettings(), mission=mission,
+                          model=scenario.model, control=scenario.control, status_interval_s=5.0, source=scenario.source)
+    for s in sysids:
+        loop = ControlLoop(s, cfg, views[s])  # type: ignore[arg-type]  # _TeamView: the TeamTable it reads
+        loop.controller, loop.interface = controllers[s], scenario.interface
+        loop.encircling = True
+        loops[s] = loop
+    dt_ms = int(round(dt * 1000))
+    sample_ms = math.gcd(dt_ms, int(round(1000.0 / cfg.vehicle.setpoint_rate_hz)))
+    h = sample_ms / 1000.0
     for k in range(n_steps):
         t = k * dt
         now: dict[int, HorizontalState] = {}
@@ -107,24 +129,45 @@ def run(
         visible = shared_history[0] if shared_history else {}
         after: dict[int, TeammateReport] = {}
         for s in sysids:
-            out: ControlOutput = controllers[s].step(now[s], [r for o, r in visible.items() if o != s], t)
-            inputs[s][k] = (out.u_radial_m_s2, out.u_angular_rad_s2)
-            setpoints[s][k] = (out.setpoint_north_m, out.setpoint_east_m)
-            accel[s][k] = _commanded_accel(scenario, now[s], out)
-            modes[s][out.mode] = modes[s].get(out.mode, 0) + 1
-            if not measured_shares:
-                share = out.share if out.share is not None else _measured_share(now[s], mission, min_r)
-                if share is not None:
-                    after[s] = TeammateReport(s, *share, t)
-            _fly(scenario, plants[s], out, t, dt)
+            views[s].reports = [r for o, r in visible.items() if o != s]
+            for j in range(dt_ms // sample_ms):  # the vehicle's samples over this control period
+                m = now[s] if j == 0 else (plants[s].estimate if cascaded else plants[s].state)
+                t_ms = k * dt_ms + j * sample_ms
+                _, sp = loops[s].on_position(LocalPosition(s, t_ms, m.north_m, m.east_m, 0.0, m.vn_m_s, m.ve_m_s, 0.0), True)
+                if j == 0:  # this period's control step
+                    out: ControlOutput = loops[s].last_output
+                    inputs[s][k] = (out.u_radial_m_s2, out.u_angular_rad_s2)
+                    setpoints[s][k] = (out.setpoint_north_m, out.setpoint_east_m)
+                    accel[s][k] = _commanded_accel(scenario, now[s], out)
+                    modes[s][out.mode] = modes[s].get(out.mode, 0) + 1
+                    if not measured_shares:
+                        share = out.share if out.share is not None else _measured_share(now[s], mission, min_r)
+                        if share is not None:
+                            after[s] = TeammateReport(s, *share, t)
+                if sp is not None:
+                    _fly(scenario, plants[s], sp, h)
         if not measured_shares:
             shared_history.append(after)  # seen by the next step: a control period old, as over the bus
     for s in sysids:
         st = plants[s].state
         states[s][n_steps] = (st.north_m, st.east_m, st.vn_m_s, st.ve_m_s)
 
-    events = {s: dict(controllers[s].events) for s in sysids}
+    events = {s: dict(controllers[s].events) | {k: v for k, v in loops[s].stats.items() if k in GUARD_EVENTS} for s in sysids}
     return SimResult(scenario, np.arange(n_steps + 1) * dt, states, inputs, setpoints, accel, modes, events)
+
+
+class _TeamView:
+    """What a ControlLoop reads of its team (``TeamTable.fresh``, ``clear``): simulate's shares, already aged."""
+
+    def __init__(self, sysid: int) -> None:
+        self.sysid = sysid
+        self.reports: list[TeammateReport] = []
+
+    def fresh(self, now_s: float) -> list[TeammateReport]:
+        return self.reports
+
+    def clear(self) -> None:
+        self.reports = []
 
 
 def _measured_share(st: HorizontalState, mission, min_r: float) -> tuple[float, float, float] | None:
@@ -135,24 +178,14 @@ def _measured_share(st: HorizontalState, mission, min_r: float) -> tuple[float, 
     return p.angle_rad, p.rate_rad_s, p.radius_m
 
 
-def _fly(scenario: Scenario, plant, out: ControlOutput, t: float, dt: float) -> None:
-    """Advance one vehicle by a control period with what its controller sent."""
-    seg = out.trajectory
-    if seg is None:  # a position setpoint, held
-        if isinstance(plant, CascadedPlant):
-            plant.step(HorizontalTarget(out.setpoint_north_m, out.setpoint_east_m), dt)
-        else:
-            plant.step(out.setpoint_north_m, out.setpoint_east_m, dt)
-        return
-    h = dt / STREAM_PER_STEP
-    for j in range(STREAM_PER_STEP):  # the stream samples the reference
-        r = seg.at(t + j * h)
-        if isinstance(plant, CascadedPlant):
-            plant.step(HorizontalTarget(r.north_m, r.east_m, r.vn_m_s, r.ve_m_s, r.an_m_s2, r.ae_m_s2), h)
-        else:  # the Qball takes position, and velocity as damping (sim_vehicle.dynamics.EmulatedVehicle)
-            m = scenario.plant_model
-            plant.step(r.north_m + m.north.a1_per_s * r.vn_m_s / m.north.b_per_s2,
-                       r.east_m + m.east.a1_per_s * r.ve_m_s / m.east.b_per_s2, h)
+def _fly(scenario: Scenario, plant, sp: Setpoint, h_s: float) -> None:
+    """Advance one vehicle by ``h_s`` with the setpoint the control loop sent (held until the next)."""
+    if isinstance(plant, CascadedPlant):
+        plant.step(HorizontalTarget(sp.north_m, sp.east_m, sp.vn_m_s, sp.ve_m_s, sp.an_m_s2, sp.ae_m_s2), h_s)
+    else:  # the Qball takes position, and velocity as damping (sim_vehicle.dynamics.EmulatedVehicle)
+        m = scenario.plant_model
+        plant.step(sp.north_m + m.north.a1_per_s * sp.vn_m_s / m.north.b_per_s2,
+                   sp.east_m + m.east.a1_per_s * sp.ve_m_s / m.east.b_per_s2, h_s)
 
 
 def _commanded_accel(scenario: Scenario, st: HorizontalState, out: ControlOutput) -> float:
