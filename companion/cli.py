@@ -21,6 +21,8 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+from companion import paths
+
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: threads only cost
 
 log = logging.getLogger(__name__)
@@ -36,7 +38,7 @@ def _setup_logging(verbose: int) -> None:
     )
 
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "companion.yaml"
+DEFAULT_CONFIG = paths.DEFAULT_CONFIG
 
 
 def _run_until_signal(daemon) -> None:
@@ -292,19 +294,18 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--team-signing", action="store_true", help="sign the team bus (MAVLink 2) with a fresh key in the log dir")
     w.set_defaults(func=_cmd_swarm)
 
-    from companion import lab as _lab  # its constants only: the daemon never imports a lab tool
 
     q = sub.add_parser("sitl", help="fly real ArduCopter SITL or PX4 SIH vehicles with the daemons, judged from ground truth")
-    q.add_argument("kind", choices=_lab.SITL_KINDS)
+    q.add_argument("kind", choices=paths.SITL_KINDS)
     q.add_argument("--config", type=Path, default=None, dest="config_file", help="every daemon's config (default configs/sitl/KIND.yaml)")
-    q.add_argument("--starts", type=Path, default=_lab.REPO / "configs" / "scenarios" / "case2.yaml", help="scenario whose vehicles' starts are used")
+    q.add_argument("--starts", type=Path, default=paths.REPO / "configs" / "scenarios" / "case2.yaml", help="scenario whose vehicles' starts are used")
     q.add_argument("--vehicles", type=int, default=None, help="fly only the first N vehicles of the starts")
     q.add_argument("--duration-s", type=float, default=180.0, help="run time after engagement (vehicle seconds)")
     q.add_argument("--judge-s", type=float, default=80.0, help="judge the last this many seconds")
     q.add_argument("--speedup", type=float, default=4.0, help="ArduCopter SITL speed-up (PX4 SIH runs in real time)")
     q.add_argument("--first-instance", type=int, default=0, help="SITL instance of the first vehicle (sysid = instance + 1)")
     q.add_argument("--stock", action="store_true", help="PX4: the launcher's --stock (PX4's default parameters)")
-    q.add_argument("--autopilots", type=Path, default=_lab.DEFAULT_AUTOPILOTS, help="folder with the SITL launchers")
+    q.add_argument("--autopilots", type=Path, default=paths.DEFAULT_AUTOPILOTS, help="folder with the SITL launchers")
     q.add_argument("--event", action="append", default=[], help="T:kill|start|mode:SYSID[:ARG], e.g. 60:mode:1:LOITER")
     q.add_argument("--param", action="append", default=[], help="NAME=VALUE: set an autopilot parameter over the ground-station link after boot")
     q.add_argument("--log-dir", type=Path, default=None)

@@ -33,7 +33,7 @@ def flight_modules() -> list[str]:
 
 def is_forbidden(module: str) -> bool:
     top = module.split(".")[0]
-    return top in FORBIDDEN or module.startswith("companion.lab.") or module == "companion.control.mpc_cvxpy"
+    return top in FORBIDDEN or module == "companion.lab" or module.startswith("companion.lab.") or module in LAB_ONLY
 
 
 def test_the_daemon_and_everything_it_can_reach_import_no_lab_emulator_or_lab_dependency():

@@ -11,12 +11,3 @@ They need the ``lab`` extra (cvxpy, matplotlib) only for the reference MPC and t
 install runs ``companion --sysid N``, which imports none of this (tests/test_import_boundary.py).
 """
 
-import os
-from pathlib import Path
-
-# Light constants the ``companion`` CLI needs to build its parser (the daemon's path must not
-# import the lab's modules):
-REPO = Path(__file__).resolve().parents[2]
-SITL_KINDS = ("arducopter", "px4")
-# ../shared/autopilots beside the checkout; ENCIRCLE_AUTOPILOTS names another place (a clone elsewhere, CI).
-DEFAULT_AUTOPILOTS = Path(os.environ.get("ENCIRCLE_AUTOPILOTS") or REPO.parent / "shared" / "autopilots")

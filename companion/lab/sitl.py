@@ -56,12 +56,12 @@ from companion import autopilots, processes
 from companion.config import load_companion
 from companion.control.formation import TWO_PI, Member, ring_gaps
 from companion.geo import GeoPoint
-from companion.lab import DEFAULT_AUTOPILOTS, REPO, SITL_KINDS  # noqa: F401 (DEFAULT_AUTOPILOTS: the CLI's default, re-exported)
+from companion.paths import DEFAULT_AUTOPILOTS, REPO, SITL_KINDS  # noqa: F401 (DEFAULT_AUTOPILOTS: the CLI's default, re-exported)
 from companion.link.codec import M, Codec, GlobalPosition, Heartbeat, TrueState
 
 log = logging.getLogger(__name__)
 
-KINDS = SITL_KINDS  # the autopilots' folder: DEFAULT_AUTOPILOTS (companion.lab: ../shared/autopilots or $ENCIRCLE_AUTOPILOTS)
+KINDS = SITL_KINDS  # the autopilots' folder: DEFAULT_AUTOPILOTS (companion.paths: ../shared/autopilots or $ENCIRCLE_AUTOPILOTS)
 LAUNCHER = {"arducopter": "arducopter-sitl", "px4": "px4-sih"}
 HOME_ALT_M = 488.0  # the launchers' default home altitude
 RATE_WINDOW_S = 1.0
