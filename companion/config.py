@@ -334,6 +334,9 @@ class TeamBusSettings:
     port: Annotated[int, Range(ge=1, le=65535)] = 14660
     bind_address: str = "0.0.0.0"
     stale_after_s: Positive = 1.0  # a teammate unheard this long leaves N
+    # ... and stays a fixed obstacle for the separation cells where it was last heard (its daemon
+    # stopped: its vehicle holds there) this much longer, or until it is heard again [s].
+    lost_obstacle_s: Positive = 600.0
     # Test/bench knob: impair the bus (tx before the socket, rx before decoding).  Latency,
     # jitter and hold in wall ms (the daemon does not know an emulator's speedup); blackouts
     # on the vehicle clock (s since the vehicle booted).  See companion/link/impair.py.

@@ -161,7 +161,7 @@ class ControlLoop:
         share = None if p is None else (p.angle_rad, p.rate_rad_s, p.radius_m)
         if self.encircling and self.controller is not None:
             try:
-                out = self.controller.step(own, self.team.fresh(t), t)
+                out = self.controller.step(own, self.team.fresh(t) + self.team.lost(t), t)
             except Exception:  # never leave the vehicle without a setpoint
                 log.exception("control step failed: holding position")
                 self.stats["control_errors"] += 1

@@ -69,7 +69,7 @@ class Daemon:
         # MAVLink 2 signing per link (a key from the config, or none); each link its own link id.
         self.codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.vehicle_key, LINK_ID_VEHICLE)
         self.bus_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.team_key, LINK_ID_TEAM)
-        self.team = TeamTable(sysid, cfg.team.name, cfg.team.stale_after_s)
+        self.team = TeamTable(sysid, cfg.team.name, cfg.team.stale_after_s, cfg.team.lost_obstacle_s)
         self.join_team = join_team
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
         if self.tlog is not None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
+import dataclasses
 from dataclasses import dataclass
 
 from companion.control.settings import TeammateReport
@@ -36,10 +37,11 @@ class _Entry:
 
 
 class TeamTable:
-    def __init__(self, own_sysid: int, team_name: str, stale_after_s: float) -> None:
+    def __init__(self, own_sysid: int, team_name: str, stale_after_s: float, lost_obstacle_s: float = 600.0) -> None:
         self.own_sysid = own_sysid
         self.team_name = team_name
         self.stale_after_s = stale_after_s
+        self.lost_obstacle_s = lost_obstacle_s
         self._entries: dict[int, _Entry] = {}
         self.dropped: Counter[str] = Counter()
         self.accepted = 0
@@ -84,6 +86,15 @@ class TeamTable:
             log.warning("teammate %d lost at t %.2f s: nothing for %.1f s (team of %d)", s, now_s, self.stale_after_s, len(live) + 1)
         self._live = live
         return out
+
+    def lost(self, now_s: float) -> list[TeammateReport]:
+        """Teammates unheard for longer than ``stale_after_s`` but not ``lost_obstacle_s`` more, marked lost.
+
+        Its daemon stopped (or its vehicle is flown by its pilot): out of the formation, but the
+        separation cells keep it as a fixed obstacle where it was last heard (its vehicle holds).
+        """
+        return [dataclasses.replace(e.report, lost=True) for e in self._entries.values()
+                if self.stale_after_s < now_s - e.report.stamp_s <= self.stale_after_s + self.lost_obstacle_s]
 
     def size(self, now_s: float) -> int:
         """N: fresh teammates plus this vehicle."""

@@ -19,7 +19,8 @@ team:
   broadcast_address: 127.255.255.255  # on a real mesh: the subnet's broadcast address
   port: 14660
   bind_address: 0.0.0.0
-  stale_after_s: 1.0
+  stale_after_s: 1.0                  # a teammate unheard this long leaves N...
+  lost_obstacle_s: 600.0              # ...and stays an obstacle where it was last heard this much longer (or until heard again)
   # faults: {tx: {loss_pct: 20, latency_ms: 50}, rx: {}}   # test/bench knob only: impair the bus
   #   (README "Fault injection"); latency/jitter in wall ms, blackouts on the vehicle clock
   signing_key_file: null              # the team's 32-byte key (`companion keygen team.key`), mode 0600; null: unsigned bus

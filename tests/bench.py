@@ -159,6 +159,9 @@ class Bench:
         self.heartbeats: dict[int, Heartbeat] = {}
         self._gcs_codec = Codec(255, 190)
         self._downlink_up: dict[int, bool] = {}
+        # The smallest 3D distance between two vehicles of which at least one is flown by a daemon
+        # and both are off the ground, over every physics step: (metres, bench time, pair).
+        self.closest: tuple[float, float, tuple[int, int]] = (math.inf, 0.0, (0, 0))
 
     # -- vehicles -----------------------------------------------------------------
 
@@ -259,7 +262,16 @@ class Bench:
         for v in list(self.vehicles.values()):
             v.advance(v.t_s + PHYSICS_DT_S)
         self.clock.advance(PHYSICS_DT_S)
+        self._track_closest()
         await self._settle()
+
+    def _track_closest(self) -> None:
+        up = [(s, v.vehicle) for s, v in self.vehicles.items() if v.vehicle.down_m < -0.3]
+        for i, (s1, a) in enumerate(up):
+            for s2, b in up[i + 1:]:
+                d = math.dist((a.state.north_m, a.state.east_m, a.down_m), (b.state.north_m, b.state.east_m, b.down_m))
+                if d < self.closest[0]:
+                    self.closest = (d, self.clock.now(), (s1, s2))
 
     async def run_for(self, seconds: float) -> None:
         for _ in range(int(round(seconds / PHYSICS_DT_S))):

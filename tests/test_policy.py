@@ -21,6 +21,8 @@ from companion.link.codec import M, PositionTarget
 from companion.steptest import StepTestMission
 from tests.bench import Bench, angle_of, daemon_config, run
 
+MIN_SEPARATION_M = daemon_config().mission.min_separation_m  # 1 m: the shipped default
+
 PX4_LOITER = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
 
 
@@ -460,6 +462,7 @@ def test_a_killed_daemon_its_team_respreads_and_its_restart_rejoins_without_a_ju
         await b.run_until(lambda: b.mode(2) == "AUTO.LOITER", 10, "vehicle 2 to fail over to hold")
         t = await b.run_until(lambda: abs(gap_between(b, 1, 3) - math.pi) < 0.05, 30, "1 and 3 to re-spread to pi")
         assert t <= 30.0
+        await b.run_for(2 * math.pi / 0.15)  # a lap: both pass where vehicle 2 holds
         before = log()
         d2 = b.add_daemon(2)
         await b.run_until(phase_is(d2, "encircle"), 30, "the restarted daemon to fly")
@@ -473,4 +476,7 @@ def test_a_killed_daemon_its_team_respreads_and_its_restart_rejoins_without_a_ju
         assert math.hypot(sent[0].north_m - at.north_m, sent[0].east_m - at.east_m) <= 0.05
         assert max(math.hypot(q.north_m - p.north_m, q.east_m - p.east_m) for p, q in zip(sent, sent[1:])) <= 0.2 + 1e-3
         assert d2.stats.get("setpoint_slew_limited", 0) == 0  # the trajectory interface starts at the vehicle: smooth by construction
+        # vehicle 2 held on the circle while 1 and 3 re-spread past it: they kept their distance
+        # (the lost teammate stays an obstacle where it was last heard)
+        assert b.closest[0] >= MIN_SEPARATION_M, b.closest
     run(scenario)

@@ -91,7 +91,7 @@ def formation_reference(
     cap = settings.max_extrapolation_s
     members = [
         formation.Member(t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s)
-        for t in teammates if t.sysid != sysid
+        for t in teammates if t.sysid != sysid and not t.lost  # a lost teammate is only an obstacle (separation)
     ]
     own = formation.Member(sysid, angle_rad, rate_rad_s)
     nb = formation.neighbours(own, members)

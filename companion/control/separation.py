@@ -50,10 +50,21 @@ state; the trajectory interface constrains the displacement of its
 reference, which the vehicle follows with the estimated offset (the cell is
 built where the vehicle is estimated to be, as the team is told).
 
-What it does not cover: a teammate that does not share (its daemon stopped,
-it is flown by its pilot, not yet encircling) is not in any cell; a vehicle
-on its escape from the target (``min_radius_m``) or on the MPC's fallback
-input does not keep its cell for that step.
+A lost teammate (unheard for ``team.stale_after_s``: its daemon stopped and
+its vehicle holds, or the bus to it failed) leaves the formation but stays in
+the cells for ``team.lost_obstacle_s`` as a fixed point where it was last
+heard (the half-plane does not turn; uncertainty ``uncertainty_m_s`` x
+``lost_uncertainty_s``): the team, re-spread without it, goes round its
+vehicle instead of through it.  Without that, two vehicles flew within 2 cm
+of a teammate holding on the circle after its daemon was killed.  After a
+bus failure it is a phantom the vehicle goes round (safe, but the team is
+slowed there until the teammate is heard again).
+
+What it does not cover: a vehicle that has never shared (climbing, waiting
+for the pilot, flown by its pilot before it encircled) is in no cell: a
+newcomer taking off on the circle came within 0.44 m of a teammate passing
+over it; a vehicle on its escape from the target (``min_radius_m``) or on
+the MPC's fallback input does not keep its cell for that step.
 
 When it cannot be kept at all: N vehicles evenly spaced on a circle of radius
 R are 2 R sin(pi / N) apart, and the cells need D_c plus the margin again
@@ -149,11 +160,14 @@ def cell(
         if t.sysid == sysid:
             continue
         age = max(now_s - t.stamp_s, 0.0)
-        th = t.angle_rad + t.rate_rad_s * min(age, max_extrapolation_s)
+        if t.lost:  # its vehicle holds where it was last heard: a fixed point, as uncertain as a share just stale
+            th, rate_j, u_j = t.angle_rad, None, settings.uncertainty_m_s * min(age, settings.lost_uncertainty_s)
+        else:
+            th, rate_j, u_j = t.angle_rad + t.rate_rad_s * min(age, max_extrapolation_s), t.rate_rad_s, settings.uncertainty_m_s * age
         dx, dy = t.radius_m * math.cos(th) - xi, t.radius_m * math.sin(th) - yi
         d = math.hypot(dx, dy)
         if d < reach:
-            near.append((d, t.sysid, dx, dy, t.rate_rad_s, settings.uncertainty_m_s * age))
+            near.append((d, t.sysid, dx, dy, rate_j, u_j))
     if not near:
         return None
     near.sort()
@@ -167,7 +181,7 @@ def cell(
             nx, ny = s * ci, s * si
         radial.append(nx * ci + ny * si)
         along.append(-nx * si + ny * ci)
-        rate.append(0.5 * (rate_rad_s + rate_j))
+        rate.append(0.0 if rate_j is None else 0.5 * (rate_rad_s + rate_j))  # a fixed obstacle's half-plane does not turn
         room.append(0.5 * (d - d_c) - u_j)
         ids.append(j)
         dist.append(d)

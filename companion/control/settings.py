@@ -175,6 +175,9 @@ class SeparationSettings:
     max_neighbours: Annotated[int, Range(ge=1, le=50)] = 6
     # A share grows this uncertain per second of age [m/s] (a teammate's radial speed is not shared).
     uncertainty_m_s: NonNeg = 0.5
+    # A lost teammate (unheard for team.stale_after_s: its daemon stopped, its vehicle holds) stays
+    # in the cells as a fixed point, this uncertain: uncertainty_m_s x this many seconds [s].
+    lost_uncertainty_s: NonNeg = 1.0
     # Cost per metre that a cell is entered (an exact penalty: only what braking within the
     # limits cannot avoid, or starts closer than the separation, ever pays it).
     violation_weight: Positive = 1.0e4
@@ -213,5 +216,8 @@ class TeammateReport:
     rate_rad_s: float
     radius_m: float
     stamp_s: float  # on the same clock as the controller's ``now_s``
+    # Unheard for longer than the team's stale time (its daemon stopped: its vehicle holds where
+    # it was): out of the formation, but kept as a fixed obstacle by the separation cells.
+    lost: bool = False
 
 

@@ -166,6 +166,9 @@ class _TeamView:
     def fresh(self, now_s: float) -> list[TeammateReport]:
         return self.reports
 
+    def lost(self, now_s: float) -> list[TeammateReport]:
+        return []  # simulate loses no teammate
+
     def clear(self) -> None:
         self.reports = []
 

@@ -56,6 +56,30 @@ def test_only_the_nearest_teammates_within_reach_are_in_the_cell_and_an_old_shar
     assert old.room_m[0] == pytest.approx(fresh.room_m[0] - SEP.uncertainty_m_s * 0.4)
 
 
+def test_a_lost_teammate_is_a_fixed_obstacle_where_it_was_last_heard_and_out_of_the_formation():
+    """Its daemon stopped, its vehicle holds: the cell neither moves it on by its last rate nor turns
+    about the target with it, and it is as uncertain as a share just gone stale (not ever more)."""
+    from companion.control.controller import formation_reference
+    from companion.control.settings import ControllerSettings
+    from companion.link.codec import TeamShare
+    from companion.team import TeamTable
+
+    table = TeamTable(1, "encircle", stale_after_s=1.0, lost_obstacle_s=60.0)
+    assert table.on_share(TeamShare(2, "encircle", 1_000_000, 0.2, 0.15, 10.0), now_s=0.0)
+    assert [m.sysid for m in table.fresh(0.5)] == [2] and table.lost(0.5) == []
+    assert table.fresh(30.0) == [] and [m.sysid for m in table.lost(30.0)] == [2] and table.lost(30.0)[0].lost
+    assert table.lost(61.5) == []  # lost_obstacle_s after it went stale: forgotten
+    lost = table.lost(30.0)
+    c = cell_of(1, 10.0, 0.0, 0.15, lost, now=30.0)
+    d = math.dist(xy(10.0, 0.0), xy(10.0, 0.2))  # where it was heard, not 30 s x 0.15 rad/s on
+    assert c.distance_m == pytest.approx((d,))
+    assert c.rate_rad_s == (0.0,)  # the half-plane stays put
+    assert c.room_m == pytest.approx(((d - D_C) / 2 - SEP.uncertainty_m_s * SEP.lost_uncertainty_s,))
+    fr = formation_reference(1, 0.0, 0.15, lost, 30.0, MISSION, ControllerSettings(), 10.0)
+    assert fr.neighbours.n_vehicles == 1 and fr.rate_rad_s == pytest.approx(MISSION.rate_rad_s)  # alone in the formation
+    assert fr.cell is not None and fr.cell.sysids == (2,)  # but kept clear of
+
+
 def test_coincident_vehicles_split_along_the_radius_by_sysid():
     a = cell_of(1, 10.0, 0.5, 0.15, [TeammateReport(2, 0.5, 0.15, 10.0, 0.0)])
     b = cell_of(2, 10.0, 0.5, 0.15, [TeammateReport(1, 0.5, 0.15, 10.0, 0.0)])
