@@ -7,7 +7,7 @@ A daemon encircling (PX4, OFFBOARD) is fed positions; what it sends is decoded f
 * when either acts, the feed-forward is dropped (it would describe a motion the clipped position
   does not have).
 Stale telemetry (no position, no setpoint) is shown over real UDP in
-tests/integration/test_team_faults.py::test_telemetry_lost_stops_commanding_and_resumes_cleanly.
+tests/test_policy.py::test_telemetry_lost_stops_commanding_and_resumes_cleanly (on the fake clock).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The real autopilots: three ArduCopter SITL and three PX4 SIH, flown from the ground by unchanged daemons.
 
-Each test runs ``companion sitl`` (``companion/sitl.py``) in a network namespace of its own
+Each test runs ``companion sitl`` (``companion/lab/sitl.py``) in a network namespace of its own
 (``--isolate``: ``unshare -n``, loopback up), so the autopilots' well-known ports never meet a demo,
 another test or a developer's SITL.  Homes are placed around the latitude/longitude target at the
 Case 2 starts (each vehicle its own EKF origin); the daemons use the ``configs/sitl/`` files and do
