@@ -63,16 +63,18 @@ def out_at(n: float, e: float, trajectory=None) -> ControlOutput:
     return ControlOutput(n, e, 0.0, 0.0, None, None, 0.15, "mpc", "solved", trajectory=trajectory)
 
 
-def handed_over() -> tuple[Daemon, Codec]:
-    """Climbing on a hold at 2 m north, then encircling with a controller that asks for 2.5 m north."""
-    d, fc = encircling("position", Fixed(out_at(2.5, 0.0)))  # 0.5 m from the hold
+def handed_over(asks=lambda k: 2.5, samples: int = 40) -> tuple[Daemon, Codec]:
+    """Climbing on a hold at 2 m north, then encircling with a controller that asks for ``asks(k)`` m
+    north at sample k (every 20 ms; default 2.5 m: 0.5 m from the hold)."""
+    d, fc = encircling("position", Fixed(out_at(asks(0), 0.0)))
     d.engagement.set_phase(Phase.CLIMB)
     feed(d, fc, 1000, 2.0, 0.0)
     d.loop.hold(d.session.position, -2.0)
     for k in range(1, 4):
         feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
     d.engagement.set_phase(Phase.ENCIRCLE)
-    for k in range(4, 40):
+    for k in range(4, samples):
+        d.loop.controller.out = out_at(asks(k), 0.0)
         feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
     return d, fc
 
@@ -111,16 +113,7 @@ def test_position_interface_once_caught_up_the_speed_guard_stands_down_until_the
 
 def test_position_interface_in_a_hand_over_the_controllers_own_motion_passes_through_at_once():
     """Only the jump from the hold is blended out: a setpoint that moves on (a transit) is not held back."""
-    d, fc = encircling("position", Fixed(out_at(2.5, 0.0)))  # 0.5 m from the hold
-    d.engagement.set_phase(Phase.CLIMB)
-    feed(d, fc, 1000, 2.0, 0.0)
-    d.loop.hold(d.session.position, -2.0)
-    for k in range(1, 4):
-        feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
-    d.engagement.set_phase(Phase.ENCIRCLE)
-    for k in range(4, 60):
-        d.loop.controller.out = out_at(2.5 + 0.05 * k, 0.0)  # the controller's setpoint moves at 2.5 m/s
-        feed(d, fc, 1000 + 20 * k, 2.0, 0.0)
+    d, _ = handed_over(lambda k: 2.5 + 0.05 * k, 60)  # the controller's setpoint moves at 2.5 m/s
     offsets = []
     for sp in (sp for sp, _ in d.link.setpoints if sp.time_boot_ms >= 1080):
         k = (sp.time_boot_ms - 1000) // 20
