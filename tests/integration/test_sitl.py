@@ -139,6 +139,22 @@ def _positions(tlog: Path) -> list[tuple[float, float, float]]:
     return out
 
 
+def _passing_a_held_teammate(track: dict, held: int, movers, window) -> tuple[float, float]:
+    """(closest approach of ``movers`` to vehicle ``held`` [m], their largest radius error farther
+    than 3.5 m from it [m]) over ``window`` (run seconds), from one source's tracks, on a 0.1 s grid."""
+    import numpy as np
+
+    grid = np.arange(window[0], window[1], 0.1)
+    at = {s: np.stack([np.interp(grid, track[s]["t_run"], track[s][k]) for k in ("north", "east")], 1) for s in (held, *movers)}
+    closest, off = math.inf, 0.0
+    for s in movers:
+        d = np.linalg.norm(at[s] - at[held], axis=1)
+        r_err = np.abs(np.linalg.norm(at[s], axis=1) - 2.0)
+        closest = min(closest, float(d.min()))
+        off = max(off, float(r_err[d > 3.5].max(initial=0.0)))
+    return closest, off
+
+
 def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     """On three ArduCopter SITL (speedup 4), all times run seconds:
 
@@ -148,6 +164,10 @@ def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
       at the vehicle, and the three re-spread to 2pi/3.
     * 110: the pilot selects LOITER on vehicle 1: daemon 1 stops its setpoints and hands off; the
       copter stays in LOITER; 2 and 3 re-spread to pi without it.
+
+    A vehicle that stops sharing (2 from 40 s, 1 from 110 s) holds on the circle: the others go round
+    it (it is a lost teammate, an obstacle where it was last heard), at least the minimum separation
+    (1 m) away, swinging out by up to about 2.2 m on this 2 m circle, and fly the circle elsewhere.
     """
     result, tracks = fly(tmp_path, "arducopter", "--duration-s", "150", "--judge-s", "10", "--speedup", "4",
                          "--first-instance", "0", "--event", "40:kill:2", "--event", "70:start:2", "--event", "110:mode:1:LOITER")
@@ -161,6 +181,8 @@ def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     drift = max(math.hypot(n - at_kill[0], e - at_kill[1]) for t, n, e in zip(s2["t_run"], s2["north"], s2["east"]) if 41 <= t <= 70)
     assert drift < 1.5, drift  # it flies its last target's feed-forward out for GUID_TIMEOUT, then holds
     assert r([1, 3], (62, 70))["gap_err_max_rad"] < 0.1  # 1 and 3 alone: pi apart
+    closest, off = _passing_a_held_teammate(truth, 2, (1, 3), (41, 70))
+    assert closest >= 1.0 and off < 0.1, (closest, off)  # round vehicle 2 (it drifted up to 1.5 m after its daemon died)
     # the restart re-attaches
     logs = daemon_logs(tmp_path, "arducopter")
     second = logs["companion-2.log"].split("vehicle link")[-1]
@@ -181,8 +203,8 @@ def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     assert not [t for t, _, _ in _setpoints(tlog1) if t > seen + 0.25]  # nothing after the daemon saw LOITER
     assert {m for t, m, _ in result["mode_changes_run_s"]["1"] if 110 <= t <= 150} == {"LOITER"}  # and it stays there
     assert r([2, 3], (140, 150))["gap_err_max_rad"] < 0.1  # 2 and 3 without it: pi apart
-    assert all(v["radius_err_max_m"] < 0.1 for s, v in r([2, 3], (140, 150))["vehicles"].items())
-    assert truth  # the simulator's truth was heard too
+    closest, off = _passing_a_held_teammate(truth, 1, (2, 3), (111, 150))
+    assert closest >= 1.0 and off < 0.1, (closest, off)  # round vehicle 1 in the pilot's LOITER
 
 
 def test_arducopter_sitl_steptest_flies_both_axes_in_one_flight_and_identify_fits_them(tmp_path):
