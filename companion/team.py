@@ -12,10 +12,10 @@ Rejections are counted by reason in ``dropped``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import Counter
-import dataclasses
 from dataclasses import dataclass
 
 from companion.control.settings import TeammateReport
