@@ -266,7 +266,8 @@ class Bench:
         await self._settle()
 
     def _track_closest(self) -> None:
-        up = [(s, v.vehicle) for s, v in self.vehicles.items() if v.vehicle.down_m < -0.3]
+        flown = [(s, v.vehicle) for s, v in self.vehicles.items() if not isinstance(v, StandIn)]  # a stand-in does not fly
+        up = [(s, a) for s, a in flown if a.down_m < -0.3]
         for i, (s1, a) in enumerate(up):
             for s2, b in up[i + 1:]:
                 d = math.dist((a.state.north_m, a.state.east_m, a.down_m), (b.state.north_m, b.state.east_m, b.down_m))
