@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from companion import processes
 from companion.config import ConfigError, load_control, load_model
 from companion.lab.scenario import load_scenario
 from companion.control.controller import ControllerSettings
@@ -279,7 +280,7 @@ def test_sim_vehicle_wind_and_model_flags_reach_the_emulator(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--sysid", "1", "--gcs", "off",
                           "--offboard", f"127.0.0.1:{sock.getsockname()[1]}",
                           "--wind", "0.1,-0.2,0.05", "--model", str(model), "--autopilot", "ardupilot", "--origin=-33.9,151.2,40"],
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, preexec_fn=processes.die_with_parent)
     try:
         sock.recvfrom(65536)  # its first HEARTBEAT: it is up and handles SIGTERM
     finally:

@@ -40,6 +40,8 @@ import sys
 import time
 from pathlib import Path
 
+from companion import processes
+
 REPO = Path(__file__).resolve().parents[2]
 SUITE = "bookworm"  # Debian 12: Python 3.11, systemd 252, as on Raspberry Pi OS
 VARIANT = "minbase"
@@ -234,13 +236,6 @@ def _status(pid: int) -> dict[str, str]:
     return out
 
 
-def _poweroff_with_parent() -> None:
-    """In the nspawn child: SIGTERM (= power the container off) when the test process dies, even by SIGKILL."""
-    import ctypes
-
-    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
 def _pids() -> list[int]:
     return [int(d) for d in os.listdir("/proc") if d.isdigit()]
 
@@ -276,7 +271,7 @@ class Container:
                f"--machine={self.machine}", "--console=read-only"]
         with open(self.console, "wb") as f:
             self.popen = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                          start_new_session=True, preexec_fn=_poweroff_with_parent)
+                                          start_new_session=True, preexec_fn=processes.die_with_parent)  # SIGTERM powers it off
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.popen.poll() is not None:
