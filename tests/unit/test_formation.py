@@ -10,13 +10,18 @@ from companion.control.formation import Member, desired_rate, lyapunov, neighbou
 TWO_PI = 2 * math.pi
 
 
-@pytest.mark.parametrize("n", range(2, 13))
-def test_equal_spacing_is_an_equilibrium(n):
+def evenly_spaced_team(n: int) -> list[Member]:
+    """n vehicles exactly 2 pi / n apart from a random offset, their sysids shuffled (seeded by n)."""
     rng = random.Random(n)
     offset = rng.uniform(0, TWO_PI)
     ids = list(range(1, n + 1))
     rng.shuffle(ids)
-    team = [Member(ids[k], offset + k * TWO_PI / n, 0.15) for k in range(n)]
+    return [Member(ids[k], offset + k * TWO_PI / n, 0.15) for k in range(n)]
+
+
+@pytest.mark.parametrize("n", range(2, 13))
+def test_equal_spacing_is_an_equilibrium(n):
+    team = evenly_spaced_team(n)
     for me in team:
         nb = neighbours(me, team)
         assert nb.n_vehicles == n
@@ -86,11 +91,7 @@ from companion.control.formation import slot_errors, slots  # noqa: E402
 
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 20, 40])
 def test_slots_equal_spacing_is_an_equilibrium(n):
-    rng = random.Random(n)
-    offset = rng.uniform(0, TWO_PI)
-    ids = list(range(1, n + 1))
-    rng.shuffle(ids)
-    team = [Member(ids[k], offset + k * TWO_PI / n, 0.15) for k in range(n)]
+    team = evenly_spaced_team(n)
     for me in team:
         sl = slots(me, team, gain_per_s=0.5, max_correction_rad_s=0.15)
         assert sl.n_vehicles == n
