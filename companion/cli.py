@@ -140,7 +140,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
             raise _Usage(f"--param: expected NAME=NUMBER (a parameter name of at most 16 characters), got {item!r}")
     params = tuple(params)
     opts = sitl.SitlOptions(
-        kind=args.kind, config=args.config_file or sitl.REPO / "configs" / "sitl" / ("arducopter.yaml" if args.kind == "arducopter" else "px4-sih.yaml"),
+        kind=args.kind, config=args.config_file or paths.REPO / "configs" / "sitl" / ("arducopter.yaml" if args.kind == "arducopter" else "px4-sih.yaml"),
         starts=args.starts, duration_s=args.duration_s, judge_s=args.judge_s, speedup=args.speedup,
         first_instance=args.first_instance, stock=args.stock, log_dir=args.log_dir or Path("out") / f"sitl-{args.kind}",
         autopilots_dir=args.autopilots, events=events, n_vehicles=args.vehicles, params=params,

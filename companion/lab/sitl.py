@@ -56,12 +56,11 @@ from companion import autopilots, processes
 from companion.config import load_companion
 from companion.control.formation import TWO_PI, Member, ring_gaps
 from companion.geo import GeoPoint
-from companion.paths import DEFAULT_AUTOPILOTS, REPO, SITL_KINDS  # noqa: F401 (DEFAULT_AUTOPILOTS: the CLI's default, re-exported)
+from companion.paths import DEFAULT_AUTOPILOTS, REPO, SITL_KINDS
 from companion.link.codec import M, Codec, GlobalPosition, Heartbeat, TrueState
 
 log = logging.getLogger(__name__)
 
-KINDS = SITL_KINDS  # the autopilots' folder: DEFAULT_AUTOPILOTS (companion.paths: ../shared/autopilots or $ENCIRCLE_AUTOPILOTS)
 LAUNCHER = {"arducopter": "arducopter-sitl", "px4": "px4-sih"}
 HOME_ALT_M = 488.0  # the launchers' default home altitude
 RATE_WINDOW_S = 1.0
@@ -148,8 +147,8 @@ class SitlRun:
     def __init__(self, opts: SitlOptions) -> None:
         from companion.lab.scenario import load_scenario
 
-        if opts.kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS}, got {opts.kind!r}")
+        if opts.kind not in SITL_KINDS:
+            raise ValueError(f"kind must be one of {SITL_KINDS}, got {opts.kind!r}")
         self.opts = opts
         self.launcher = launcher(opts.autopilots_dir, opts.kind)
         self.cfg = load_companion(opts.config)
