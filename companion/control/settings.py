@@ -88,6 +88,66 @@ class Target:
 
 
 @dataclass(frozen=True)
+class TargetMotion:
+    """The target's velocity and acceleration now, in the local NED frame (zeros: a fixed target).
+
+    The controllers' ``target_motion``, set by their caller before each step together with
+    ``mission`` (whose target is where the target is at that step): the polar state is taken
+    relative to the target, and its motion is the reference's feed-forward.
+    """
+
+    vn_m_s: float = 0.0
+    ve_m_s: float = 0.0
+    an_m_s2: float = 0.0
+    ae_m_s2: float = 0.0
+
+
+FIXED_TARGET = TargetMotion()
+
+
+@dataclass(frozen=True)
+class MissionLimits:
+    """What a live mission update (``companion.mission``) may ask for; anything else is refused, saying why."""
+
+    radius_min_m: Positive = 1.0
+    radius_max_m: Positive = 30.0
+    rate_max_rad_s: Positive = 0.5  # |rate|; either direction
+    speed_max_m_s: Positive = 3.0  # radius x |rate|: the speed along the circle
+    # A new target (or a followed one) at most this far from the configured target [m] (a fence).
+    target_max_distance_m: Positive = 500.0
+
+
+@dataclass(frozen=True)
+class TransitionSettings:
+    """How the team moves from one mission to the next (a retarget, a new radius or rate).
+
+    The circle's centre, radius and rate each move to their new values along a smooth
+    profile within these limits (``companion.mission``): the team keeps circling, spaced,
+    while its circle moves.
+    """
+
+    target_speed_m_s: Positive = 1.0
+    target_accel_m_s2: Positive = 0.5
+    radius_speed_m_s: Positive = 0.25
+    rate_accel_rad_s2: Positive = 0.05
+
+
+@dataclass(frozen=True)
+class FollowSettings:
+    """A moving target: another MAVLink system's FOLLOW_TARGET or GLOBAL_POSITION_INT."""
+
+    # Follow this system id from the start (null: the fixed ``target``; a live update can set it).
+    sysid: Annotated[int, Range(ge=1, le=255)] | None = None
+    # Unheard this long [s]: the target is stale; until then its last fix is extrapolated.
+    timeout_s: Annotated[float, Range(gt=0.0, le=60.0)] = 3.0
+    # A stale target: "hold_circle" circles where it was last (its motion stopped smoothly);
+    # "stop": stop encircling and hold where each vehicle is.
+    on_stale: Literal["hold_circle", "stop"] = "hold_circle"
+    # The target's velocity from its fixes (when the message carries none) is low-passed so [s].
+    velocity_time_constant_s: Positive = 1.0
+
+
+@dataclass(frozen=True)
 class Mission:
     """What the team is asked to do: circle ``target`` at ``radius_m`` and ``rate_rad_s``."""
 
@@ -97,6 +157,11 @@ class Mission:
     # No two vehicles closer than this, in transit and on the circle [m] (companion.control.separation);
     # 0: no separation kept (the paper's formulation).  Every teammate must fly the same value.
     min_separation_m: NonNeg = 1.0
+    # Live missions (companion.mission): the bounds of an update, how the team moves to it, a
+    # moving target.  Every teammate must fly the same values.
+    limits: MissionLimits = field(default_factory=MissionLimits)
+    transition: TransitionSettings = field(default_factory=TransitionSettings)
+    follow: FollowSettings = field(default_factory=FollowSettings)
 
 
 @dataclass(frozen=True)
