@@ -24,7 +24,8 @@ from companion.control.controller import make_controller
 from companion.daemon import Daemon, Phase
 from companion.link import codec
 from companion.link.codec import (
-    MAX_LOCAL_POSITION_M, MAX_LOCAL_SPEED_M_S, M, Codec, GpsOrigin, Heartbeat, LocalPosition, PositionTarget, TeamShare,
+    MAX_LOCAL_POSITION_M, MAX_LOCAL_SPEED_M_S, TEAM_MISSION_MAX_SEQ, M, Codec, FollowTarget, GlobalPosition, GpsOrigin,
+    Heartbeat, LatLon, LocalPosition, ParamSet, ParamValue, PositionTarget, TeamMission, TeamShare,
 )
 from companion.team import MAX_ANGLE_RAD, MAX_RADIUS_M, MAX_RATE_RAD_S, TeamTable
 from tests.conftest import CONFIGS
@@ -53,8 +54,18 @@ def check_decoded(msgs: list) -> None:
     for m in msgs:
         if isinstance(m, LocalPosition):
             assert position_ok(m), m
-        elif isinstance(m, GpsOrigin):
+        elif isinstance(m, (GpsOrigin, GlobalPosition)):
             assert -90 <= m.lat_deg <= 90 and -180 <= m.lon_deg <= 180, m
+        elif isinstance(m, FollowTarget):
+            assert m.lat_deg is None or (-90 <= m.lat_deg <= 90 and -180 <= m.lon_deg <= 180), m
+            assert all(math.isfinite(v) for v in (m.vel_ned_m_s or ()) + (m.acc_ned_m_s2 or ())), m
+        elif isinstance(m, (ParamSet, ParamValue)):
+            assert math.isfinite(m.value), m
+        elif isinstance(m, TeamMission):
+            assert math.isfinite(m.rate_rad_s) and m.radius_m > 0 and 0 <= m.seq <= TEAM_MISSION_MAX_SEQ, m
+            assert 1 <= m.origin_sysid <= 255 and 0 <= m.follow_sysid <= 255, m
+            if isinstance(m.target, LatLon):
+                assert -90 <= m.target.lat_deg <= 90 and -180 <= m.target.lon_deg <= 180, m
 
 
 # -- the codec ------------------------------------------------------------------------
@@ -97,6 +108,31 @@ def test_local_position_values_out_of_the_codec_are_finite_and_in_range(t_ms, va
     check_decoded(msgs)
     if not sane:
         assert c.rx_errors["non_finite"] + c.rx_errors["position_out_of_range"] == 1
+
+
+int32s = st.one_of(st.integers(-2**31, 2**31 - 1), st.sampled_from([2**31 - 1, -2**31, 0, 900000000, -1800000000, 900000001]))
+
+
+@settings(max_examples=1500)
+@given(st.integers(0, 255), st.lists(any_floats, min_size=4, max_size=4), int32s, int32s, st.integers(0, 255))
+def test_team_missions_out_of_the_codec_are_sane_or_counted(frame_kind, params, x, y, current):
+    """Any COMMAND_INT MAV_CMD_USER_1 to (0, 0): a sane TeamMission, or nothing and one reason counted."""
+    frame = Codec(2, 191).command_int(0, 0, M.MAV_CMD_USER_1, frame_kind, *params, x, y, 0.0, current=current)
+    c = Codec(SYSID, 191)
+    msgs = c.decode(frame)
+    check_decoded(msgs)
+    assert len(msgs) + sum(c.rx_errors.values()) == 1 and all(k.startswith("mission_") for k in c.rx_errors)
+
+
+@settings(max_examples=1000)
+@given(st.integers(0, 255), int32s, int32s, st.lists(any_floats, min_size=7, max_size=7))
+def test_follow_targets_out_of_the_codec_are_sane_or_counted(caps, lat, lon, vals):
+    b = Codec(200, 1)
+    frame = b._pack(b.mav.follow_target_encode(1, caps, lat, lon, vals[0], vals[1:4], vals[4:7], [1, 0, 0, 0], [0] * 3, [0] * 3, 0))
+    c = Codec(SYSID, 191)
+    msgs = c.decode(frame)
+    check_decoded(msgs)
+    assert len(msgs) + sum(c.rx_errors.values()) == 1
 
 
 def test_every_hostile_frame_is_malformed_or_carries_content_to_drop():

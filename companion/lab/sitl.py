@@ -351,7 +351,7 @@ class SitlRun:
         ok = True
         for s in self.sysids:
             for name, value in self.opts.params:
-                ok &= self._send_to_vehicle(s, lambda c: c._pack(c.mav.param_set_encode(s, 1, name.encode(), float(value), 9)))
+                ok &= self._send_to_vehicle(s, lambda c: c.param_set(s, 1, name, value, M.MAV_PARAM_TYPE_REAL32))
         return ok
 
     def send_mode(self, sysid: int, mode: str) -> None:
