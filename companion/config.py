@@ -228,11 +228,14 @@ def offboard_port(sysid: int, base: int = 14540) -> int:
     return base + sysid - 1
 
 
+GCS_PORT_BASE = 14600  # gcs.url's {gcs_port}: 14600 + sysid - 1
+
+
 def expand_address(template: str, sysid: int, file: str | Path, key: str) -> str:
     try:
-        return template.format(offboard_port=offboard_port(sysid), sysid=sysid)
+        return template.format(offboard_port=offboard_port(sysid), gcs_port=offboard_port(sysid, GCS_PORT_BASE), sysid=sysid)
     except (KeyError, ValueError, IndexError) as exc:
-        raise ConfigError(file, key, f"bad placeholder in {template!r} (use {{offboard_port}} or {{sysid}}): {exc}") from None
+        raise ConfigError(file, key, f"bad placeholder in {template!r} (use {{offboard_port}}, {{gcs_port}} or {{sysid}}): {exc}") from None
 
 
 def parse_host_port(text: str, file: str | Path, key: str) -> tuple[str, int]:
@@ -334,6 +337,9 @@ class TeamBusSettings:
     port: Annotated[int, Range(ge=1, le=65535)] = 14660
     bind_address: str = "0.0.0.0"
     stale_after_s: Positive = 1.0  # a teammate unheard this long leaves N
+    # The mission flown (after a live update) is shared at once, then this often, so a vehicle
+    # that missed an update catches up [s] (companion.operator).
+    mission_share_s: Annotated[float, Range(ge=0.05, le=60.0)] = 1.0
     # ... and stays a fixed obstacle for the separation cells where it was last heard (its daemon
     # stopped: its vehicle holds there) this much longer, or until it is heard again [s].
     lost_obstacle_s: Positive = 600.0
@@ -347,9 +353,26 @@ class TeamBusSettings:
 
 
 @dataclass(frozen=True)
+class GcsLinkSettings:
+    """A link for ground stations and scripts (``companion mission``), beside the vehicle link.
+
+    What they may ask (``companion.operator``): the ENC_* parameters, MAV_CMD_DO_ORBIT,
+    MAV_CMD_DO_FOLLOW.  The same requests also arrive through the vehicle link when the
+    autopilot routes its ground station's messages to this companion (component 191).
+    """
+
+    # pymavlink-style, e.g. "udpin:0.0.0.0:{gcs_port}" ({gcs_port} = 14600 + sysid - 1); null: no GCS link.
+    url: str | None = None
+    # MAVLink 2 signing on this link: a 32-byte key file (mode 0600); unsigned or wrongly signed
+    # requests are then dropped and counted.  null: not signed.  Relative to this file.
+    signing_key_file: str | None = None
+
+
+@dataclass(frozen=True)
 class _CompanionFile:
     vehicle: VehicleLinkSettings = field(default_factory=VehicleLinkSettings)
     team: TeamBusSettings = field(default_factory=TeamBusSettings)
+    gcs: GcsLinkSettings = field(default_factory=GcsLinkSettings)
     mission: Mission = field(default_factory=Mission)
     model: Any = None
     control: Any = None
@@ -367,6 +390,8 @@ class CompanionConfig:
     source: str
     team_key: bytes | None = field(default=None, repr=False)  # from team.signing_key_file
     vehicle_key: bytes | None = field(default=None, repr=False)  # from vehicle.signing_key_file
+    gcs: GcsLinkSettings = field(default_factory=GcsLinkSettings)
+    gcs_key: bytes | None = field(default=None, repr=False)  # from gcs.signing_key_file
 
 
 def load_companion(path: str | Path) -> CompanionConfig:
@@ -377,22 +402,27 @@ def load_companion(path: str | Path) -> CompanionConfig:
         raise ConfigError(path, "team.name", f"expected 1-10 printable ASCII characters, got {name!r}")
     from companion.link.transport import LinkError, parse_url
 
-    try:
-        parse_url(raw.vehicle.url.replace("{offboard_port}", "14540").replace("{sysid}", "1"))
-    except LinkError as exc:
-        raise ConfigError(path, "vehicle.url", str(exc)) from None
+    for key, url in (("vehicle.url", raw.vehicle.url), ("gcs.url", raw.gcs.url)):
+        if url is None:
+            continue
+        try:
+            parse_url(url.replace("{offboard_port}", "14540").replace("{gcs_port}", "14600").replace("{sysid}", "1"))
+        except LinkError as exc:
+            raise ConfigError(path, key, str(exc)) from None
     model = section_or_file(raw.model if raw.model is not None else "qball.yaml", path, path, "model", VehicleModel, "model")
     control = section_or_file(raw.control if raw.control is not None else "control.yaml", path, path, "control", ControllerSettings, "control")
     from companion.link.signing import load_key
 
     keys = {}
-    for key, value in (("team.signing_key_file", raw.team.signing_key_file), ("vehicle.signing_key_file", raw.vehicle.signing_key_file)):
+    for key, value in (("team.signing_key_file", raw.team.signing_key_file), ("vehicle.signing_key_file", raw.vehicle.signing_key_file),
+                       ("gcs.signing_key_file", raw.gcs.signing_key_file)):
         if value is not None:
             if not value:
                 raise ConfigError(path, key, "expected a path to a key file, or null for no signing")
             keys[key] = load_key(path.parent / value, path, key)  # an absolute value stays as it is
     return CompanionConfig(raw.vehicle, raw.team, raw.mission, model, control, raw.status_interval_s, str(path),
-                           team_key=keys.get("team.signing_key_file"), vehicle_key=keys.get("vehicle.signing_key_file"))
+                           team_key=keys.get("team.signing_key_file"), vehicle_key=keys.get("vehicle.signing_key_file"),
+                           gcs=raw.gcs, gcs_key=keys.get("gcs.signing_key_file"))
 
 
 def companion_yaml(
@@ -406,12 +436,13 @@ def companion_yaml(
     team_faults: dict | None = None,
     team_signing_key_file: str | None = None,
     broadcast_address: str = TeamBusSettings.broadcast_address,
+    gcs: dict | None = None,
     **vehicle: Any,
 ) -> str:
     """The text of a daemon config (the schema above), for tools that generate one per vehicle
     (``companion swarm``, the benchmarks, the tests). ``model``/``control``: a path or a mapping;
     ``team_faults``: ``team.faults`` ({tx: {...}, rx: {...}}, wall time); ``broadcast_address``: the
-    team bus's (one host's by default, a subnet's across machines)."""
+    team bus's (one host's by default, a subnet's across machines); ``gcs``: the ``gcs:`` section."""
     team: dict[str, Any] = {"name": TeamBusSettings.name, "broadcast_address": broadcast_address, "port": team_port}
     if team_signing_key_file is not None:
         team["signing_key_file"] = team_signing_key_file
@@ -424,6 +455,8 @@ def companion_yaml(
     }
     if mission is not None:
         data["mission"] = mission
+    if gcs is not None:
+        data["gcs"] = gcs
     if team_faults:
         data["team"]["faults"] = team_faults
     return yaml.safe_dump(data, sort_keys=False)

@@ -32,6 +32,7 @@ from companion.control.model import HorizontalState
 from companion.control.polar import SingularPolarState, to_polar
 from companion.link import codec
 from companion.link.codec import LocalPosition
+from companion.mission import MissionSpec, MissionTrack, Now, ToLocal
 from companion.team import TeamTable
 
 log = logging.getLogger(__name__)
@@ -70,8 +71,11 @@ class ControlLoop:
         self.stats: Counter[str] = stats if stats is not None else Counter()
         self.dt_ms = int(round(cfg.control.mpc.dt_s * 1000))
         self.stream_ms = int(round(1000.0 / cfg.vehicle.setpoint_rate_hz))
-        self.mission = cfg.mission  # its target in the local frame once placed (lat/lon targets)
-        self.target_placed = not cfg.mission.target.geodetic
+        # The live mission (companion.mission): the spec the team agreed on, its transitions and a
+        # followed target; what to fly at each control tick is ``live.at(t)``.
+        self.live = MissionTrack(cfg.mission)
+        self.now: Now | None = None  # the mission at the last control tick
+        self._target_hold = False  # holding because the followed target is stale (follow.on_stale: stop) or unheard
         self.controller = None  # the control core, loaded by the engagement once the vehicle is engaged
         self.interface = "position"  # what the controller's setpoints are: position | trajectory
         self.position_mask = codec.TYPE_MASK_POSITION  # the autopilot profile's position-only mask
@@ -114,12 +118,23 @@ class ControlLoop:
         self._next_control_ms = self._next_stream_ms = None
         self.team.clear()  # their arrival stamps are on the old clock
 
-    def place_target(self, north_m: float, east_m: float) -> None:
-        """A lat/lon target, placed in this vehicle's local frame (``Engagement``)."""
-        self.mission = dataclasses.replace(self.cfg.mission, target=dataclasses.replace(self.cfg.mission.target, north_m=north_m, east_m=east_m))
-        if self.controller is not None:
-            self.controller.mission = self.mission
-        self.target_placed = True
+    @property
+    def target_placed(self) -> bool:
+        """The mission's target is known in this vehicle's frame (a lat/lon one needs the GPS origin)."""
+        return self.live.placed
+
+    @property
+    def mission(self):
+        """The mission to fly now (the configuration's with the live target, radius and rate)."""
+        return self.now.mission if self.now is not None else self.cfg.mission
+
+    def set_origin(self, to_local: ToLocal, to_geodetic: ToLocal | None = None) -> None:
+        """This vehicle's GPS origin is known (``Engagement``): lat/lon targets and fixes can be placed."""
+        self.live.set_origin(to_local, to_geodetic)
+
+    def fly_spec(self, spec: MissionSpec, t_s: float) -> None:
+        """Fly a new mission from ``t_s`` (vehicle time), moving to it smoothly."""
+        self.live.set(spec, t_s)
 
     # -- per position sample -----------------------------------------------------
 
@@ -148,18 +163,22 @@ class ControlLoop:
         t = t_ms / 1000.0
         self.stats["control_ticks"] += 1
         own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)
-        tgt = self.mission.target
         p = None  # nothing true to share while a lat/lon target is not placed in our frame yet
+        now = self.now = self.live.at(t) if self.target_placed else None
+        if now is not None and self.encircling and self._hold_for_target(now, pos):
+            return None
         # Only a vehicle that encircles is a teammate: one climbing, waiting, or flown by its pilot
         # would be spaced around as if it circled with the team.
-        if self.encircling and self.target_placed:
-            try:
-                p = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tgt.north_m, tgt.east_m,
+        if self.encircling and now is not None:
+            tgt, mo = now.mission.target, now.motion
+            try:  # about the target, relative to its motion
+                p = to_polar(own.north_m, own.east_m, own.vn_m_s - mo.vn_m_s, own.ve_m_s - mo.ve_m_s, tgt.north_m, tgt.east_m,
                              min_radius_m=self.cfg.control.min_radius_m)
             except SingularPolarState:
                 pass
         share = None if p is None else (p.angle_rad, p.rate_rad_s, p.radius_m)
-        if self.encircling and self.controller is not None:
+        if self.encircling and self.controller is not None and now is not None:
+            self.controller.mission, self.controller.target_motion = now.mission, now.motion
             try:
                 out = self.controller.step(own, self.team.fresh(t) + self.team.lost(t), t)
             except Exception:  # never leave the vehicle without a setpoint
@@ -175,6 +194,22 @@ class ControlLoop:
                 if out.share is not None and p is not None:
                     share = out.share  # the trajectory interface: where the vehicle is, without the EKF's noise
         return None if share is None else Share(t_ms, *share)
+
+    def _hold_for_target(self, now: Now, pos: LocalPosition) -> bool:
+        """Hold where the vehicle is while the mission says so (a stale followed target, ``follow.on_stale: stop``)."""
+        if now.hold:
+            if not self._target_hold:
+                self._target_hold = True
+                self.stats["target_hold"] += 1
+                self.trajectory = None
+                self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
+            return True
+        if self._target_hold:  # the target is back: fly again, from the hold (the hand-over guard blends)
+            self._target_hold = False
+            self._handing_over, self._blend = True, None
+            if self.controller is not None:
+                self.controller.reset()
+        return False
 
     def setpoint_now(self, pos: LocalPosition) -> Setpoint | None:
         """What to send now, guarded; None when nothing is commanded."""

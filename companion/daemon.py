@@ -36,15 +36,16 @@ from companion.config import CompanionConfig, expand_address
 from companion.control_loop import ControlLoop, Setpoint
 from companion.engagement import EncircleMission, Engagement, Mission, Outcome, Phase  # noqa: F401 (Phase re-exported)
 from companion.link import codec
-from companion.link.codec import M, Codec, LocalPosition, TeamShare
+from companion.link.codec import M, Codec, FollowTarget, GlobalPosition, LocalPosition, TeamMission, TeamShare
 from companion.link.transport import Link, TeamBus, TlogWriter, UdpLink, make_link
+from companion.operator import MissionDesk
 from companion.sdnotify import ControlHealth, Notifier
 from companion.team import TeamTable
 from companion.vehicle import VEHICLE_DROPS, Stopped, VehicleSession
 
 log = logging.getLogger(__name__)
 
-LINK_ID_VEHICLE, LINK_ID_TEAM = 0, 1  # MAVLink 2 signing link ids of the daemon's two links
+LINK_ID_VEHICLE, LINK_ID_TEAM, LINK_ID_GCS = 0, 1, 2  # MAVLink 2 signing link ids of the daemon's links
 
 
 def process_age_s() -> float:
@@ -69,6 +70,8 @@ class Daemon:
         # MAVLink 2 signing per link (a key from the config, or none); each link its own link id.
         self.codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.vehicle_key, LINK_ID_VEHICLE)
         self.bus_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.team_key, LINK_ID_TEAM)
+        self.gcs_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.gcs_key, LINK_ID_GCS)
+        self.gcs_url = None if cfg.gcs.url is None else expand_address(cfg.gcs.url, sysid, cfg.source, "gcs.url")
         self.team = TeamTable(sysid, cfg.team.name, cfg.team.stale_after_s, cfg.team.lost_obstacle_s)
         self.join_team = join_team
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
@@ -76,6 +79,7 @@ class Daemon:
             self.codec.on_frame = self.tlog.write
         self.link: Link | None = None
         self.bus: TeamBus | None = None
+        self.gcs_link: Link | None = None
         self.stats: Counter[str] = Counter()
         self.session = VehicleSession(sysid, cfg.vehicle, self.codec, self._send, self.clock, self.should_exit, self.stats)
         self.loop = ControlLoop(sysid, cfg, self.team, self.stats)
@@ -83,6 +87,9 @@ class Daemon:
         self.engagement = Engagement(cfg, self.session, self.loop, self.mission, self._send_setpoint)
         self.session.on_position = self._on_position
         self.session.on_reboot = self.loop.reset_deadlines
+        # Live missions: a ground station's updates (GCS link, or routed by the autopilot), the team's agreement.
+        self.desk = MissionDesk(sysid, self.loop, self.team, lambda: self.session.vehicle_time_s, cfg.team.mission_share_s)
+        self.session.on_other = lambda msg: self.desk.on_message(msg, self.codec, self._send)
         self.tick_cpu_us_max = 0.0  # CPU time of the slowest control tick (preemption excluded)
         self.first_setpoint_wall_s: float | None = None
         self.outcome: Outcome | None = None
@@ -122,6 +129,8 @@ class Daemon:
             self.tick_cpu_us_max = max(self.tick_cpu_us_max, (time.thread_time_ns() - cpu0) / 1000.0)
         if share is not None and self.bus is not None:
             self.bus.send(self.bus_codec.team_share(self.cfg.team.name, share.time_boot_ms * 1000, share.angle_rad, share.rate_rad_s, share.radius_m))
+        if self.bus is not None and self.desk.share_due(pos.time_boot_ms / 1000.0):
+            self.bus.send(self.desk.team_mission_frame(self.bus_codec))
         if sp is not None:
             self._send_setpoint(sp)
 
@@ -131,12 +140,27 @@ class Daemon:
     def _on_bus_data(self, data: bytes, stream: bool) -> None:
         t = self.session.vehicle_time_s
         for msg in self.bus_codec.decode(data):
-            if not isinstance(msg, TeamShare):
-                self.team.dropped["not_a_share"] += 1  # nothing else belongs on the team bus
-            elif t is None:
+            if t is None:
                 self.team.dropped["no_clock_yet"] += 1
-            else:
+            elif isinstance(msg, TeamShare):
                 self.team.on_share(msg, t)
+            elif isinstance(msg, TeamMission):
+                self.desk.on_team_mission(msg)
+            elif isinstance(msg, (GlobalPosition, FollowTarget)) and self.desk.on_target_fix(msg):
+                pass  # the followed target, heard on the team's network
+            else:
+                self.team.dropped["not_a_share"] += 1  # nothing else belongs on the team bus
+
+    def _on_gcs_data(self, data: bytes, stream: bool) -> None:
+        assert self.gcs_link is not None
+        send = self._send_gcs
+        for msg in (self.gcs_codec.decode_stream(data) if stream else self.gcs_codec.decode(data)):
+            if not self.desk.on_message(msg, self.gcs_codec, send):
+                self.stats["gcs_ignored"] += 1
+
+    def _send_gcs(self, frame: bytes) -> None:
+        if self.gcs_link is not None:
+            self.gcs_link.send(frame)
 
     # -- periodic ------------------------------------------------------------------
 
@@ -148,6 +172,8 @@ class Daemon:
         interval = 1.0 / self.cfg.vehicle.heartbeat_rate_hz
         while not self.should_exit.is_set():
             self._send(self.codec.heartbeat(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
+            if self.gcs_link is not None and self.gcs_link.connected:  # so a ground station sees this component
+                self.gcs_link.send(self.gcs_codec.heartbeat(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
             await self._every(interval)
 
     async def _status_loop(self) -> None:
@@ -201,6 +227,12 @@ class Daemon:
         out, t = self.loop.last_output, self.vehicle_time_s
         n = self.team.size(t) if t is not None else 1
         parts = [f"phase {self.phase.value}", f"team {n}"]
+        now = self.loop.now
+        if now is not None and now.spec.seq > 0:
+            m = now.mission
+            follow = f" following {now.spec.follow_sysid}" if now.spec.follow_sysid else ""
+            parts.append(f"mission {now.spec.seq} (from {now.spec.origin_sysid}): r {m.radius_m:.2f} m rate {m.rate_rad_s:+.3f} rad/s"
+                         f"{follow}{' (target stale)' if now.stale else ''}{' (moving to it)' if now.transition else ''}")
         if out is not None and out.polar is not None:
             p, nb = out.polar, out.neighbours
             parts.append(f"r {p.radius_m:.3f} m rate {p.rate_rad_s:.4f} rad/s")
@@ -215,6 +247,7 @@ class Daemon:
         drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}
         drops |= {f"vehicle_{k}": self.stats[k] for k in VEHICLE_DROPS if self.stats[k]}
         drops |= {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
+        drops |= {f"gcs_{k}": v for k, v in self.gcs_codec.rx_errors.items()}
         if isinstance(self.link, UdpLink) and self.link.rx_other_peer:
             drops["vehicle_other_sender"] = self.link.rx_other_peer
         if drops:
@@ -238,6 +271,8 @@ class Daemon:
             "vehicle_rx_errors": dict(self.codec.rx_errors),
             "vehicle_other_sender": self.link.rx_other_peer if isinstance(self.link, UdpLink) else 0,
             "bus_rx_errors": dict(self.bus_codec.rx_errors),
+            "gcs_rx_errors": dict(self.gcs_codec.rx_errors),
+            "mission": dict(self.desk.counts, seq=self.desk.spec.seq, origin=self.desk.spec.origin_sysid),
             "bus_faults": self.bus.fault_counts() if self.bus is not None else {},
             "controller_events": dict(ctrl.events) if ctrl is not None else {},
             "tick_cpu_us_max": round(self.tick_cpu_us_max, 1),
@@ -280,6 +315,11 @@ class Daemon:
                      t.name, t.broadcast_address, t.port, _signing(self.bus_codec))
         else:
             log.info("companion %d: vehicle link %s (%s; not joining the team)", self.sysid, self.url, _signing(self.codec))
+        if self.gcs_url is not None:
+            if self.gcs_link is None:
+                self.gcs_link = make_link(self.gcs_url, self._on_gcs_data)
+            await self.gcs_link.open()
+            log.info("ground station link %s (%s)", self.gcs_url, _signing(self.gcs_codec))
         if self.notifier.enabled:
             self.notifier.notify("READY=1", f"STATUS=phase {self.phase.value}")
             wd = self.notifier.watchdog_interval_s
@@ -310,6 +350,8 @@ class Daemon:
             self.link.close()
             if self.bus is not None:
                 self.bus.close()
+            if self.gcs_link is not None:
+                self.gcs_link.close()
             if self.tlog is not None:
                 self.tlog.close()
             print("companion stats " + json.dumps(self.final_stats()), file=sys.stderr, flush=True)

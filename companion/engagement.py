@@ -192,8 +192,11 @@ class Engagement:
                  loop.interface, " (position + velocity + acceleration)" if loop.interface == "trajectory" else "")
         self.set_phase(Phase.WAIT_POSITION)
         await self._request_position_stream()
-        if self.cfg.mission.target.geodetic:
+        m = self.cfg.mission
+        if m.target.geodetic or m.follow.sysid is not None:
             await self._resolve_target()
+        elif s.origin is None:  # not needed to start; a live update to a lat/lon target (or to follow) will need it
+            s.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         return Outcome.RETRY
 
     # -- start-up ------------------------------------------------------------------
@@ -253,7 +256,8 @@ class Engagement:
     async def _resolve_target(self) -> None:
         """A geodetic target: ask for GPS_GLOBAL_ORIGIN until it comes; the target is then known locally."""
         s, v = self.session, self.cfg.vehicle
-        self.set_phase(Phase.WAIT_ORIGIN, "the target is given as latitude/longitude")
+        self.set_phase(Phase.WAIT_ORIGIN, "the target is given as latitude/longitude" if self.cfg.mission.target.geodetic
+                       else "the target to follow comes as latitude/longitude")
         self._place_target()  # an origin heard before the profile was known; later ones: _on_origin
         placed = lambda: self.loop.target_placed  # noqa: E731
         for attempt in range(1, v.command_retries + 1):
@@ -272,12 +276,16 @@ class Engagement:
         self._place_target()
 
     def _place_target(self) -> None:
-        """A lat/lon target in this vehicle's local frame, with its autopilot's own projection."""
+        """This vehicle's frame from its GPS origin, with its autopilot's own projection: lat/lon targets and fixes placed."""
         o, tgt, pr = self.session.origin, self.cfg.mission.target, self.session.profile
-        if o is None or pr is None or not tgt.geodetic:
+        if o is None or pr is None:
             return
-        n, e = geo.PROJECTIONS[pr.projection].forward(o.lat_deg, o.lon_deg, tgt.lat_deg, tgt.lon_deg)
-        self.loop.place_target(n, e)
+        proj = geo.PROJECTIONS[pr.projection]
+        self.loop.set_origin(lambda lat_deg, lon_deg: proj.forward(o.lat_deg, o.lon_deg, lat_deg, lon_deg),
+                             lambda north_m, east_m: proj.inverse(o.lat_deg, o.lon_deg, north_m, east_m))
+        if not tgt.geodetic:
+            return
+        n, e = proj.forward(o.lat_deg, o.lon_deg, tgt.lat_deg, tgt.lon_deg)
         log.info("target %.7f, %.7f is %.2f m north, %.2f m east of this vehicle's origin %.7f, %.7f (%s projection)",
                  tgt.lat_deg, tgt.lon_deg, n, e, o.lat_deg, o.lon_deg, pr.projection)
 

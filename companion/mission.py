@@ -48,7 +48,7 @@ from typing import Callable
 
 from companion.control.settings import FIXED_TARGET, Mission, SeparationSettings, Target, TargetMotion
 
-ToLocal = Callable[[float, float], "tuple[float, float]"]  # (lat_deg, lon_deg) -> (north_m, east_m), this vehicle's frame
+ToLocal = Callable[[float, float], "tuple[float, float]"]  # (lat_deg, lon_deg) -> (north_m, east_m), this vehicle's frame (and back)
 
 MAX_SEQ = 2**24 - 1  # the team bus carries the sequence number as a float32: exact up to here
 
@@ -335,9 +335,10 @@ class Now:
 class MissionTrack:
     """The mission at any time: the spec flown, the blends from the previous one, the followed target."""
 
-    def __init__(self, config: Mission, to_local: ToLocal | None = None) -> None:
+    def __init__(self, config: Mission, to_local: ToLocal | None = None, to_geodetic: ToLocal | None = None) -> None:
         self.config = config
         self.to_local = to_local
+        self.to_geodetic = to_geodetic
         self.spec = from_config(config)
         self.track = TargetTrack(config.follow.timeout_s, config.follow.velocity_time_constant_s)
         self._blends: tuple[Blend, Blend, Blend, Blend] | None = None  # north, east, radius, rate
@@ -347,9 +348,9 @@ class MissionTrack:
 
     # -- inputs ----------------------------------------------------------------
 
-    def set_origin(self, to_local: ToLocal) -> None:
+    def set_origin(self, to_local: ToLocal, to_geodetic: ToLocal | None = None) -> None:
         """This vehicle's frame is known (GPS origin): geodetic targets and fixes can be placed."""
-        self.to_local = to_local
+        self.to_local, self.to_geodetic = to_local, to_geodetic
         self.placed = True
 
     def set(self, spec: MissionSpec, t_s: float) -> None:

@@ -75,6 +75,8 @@ class VehicleSession:
         self.pin_peer: Callable[[], None] | None = None  # the link's: this datagram came from the flight controller
         self.on_position: Callable[[LocalPosition], None] | None = None
         self.on_origin: Callable[[GpsOrigin], None] | None = None
+        # Every other message on the vehicle link (a ground station's, routed by the autopilot).
+        self.on_other: Callable[[object], None] | None = None
         self.on_reboot: Callable[[], None] | None = None  # the vehicle's clock went back
         self.on_autopilot_changed: Callable[[], None] | None = None
 
@@ -123,6 +125,8 @@ class VehicleSession:
                 if msg.sysid == self.sysid:
                     # printable only: a newline or escape in the text must not forge log lines
                     log.info("vehicle says: %s", "".join(c if c.isprintable() else "?" for c in msg.text))
+            elif self.on_other is not None:
+                self.on_other(msg)
 
     def _on_ack(self, msg: CommandAck) -> None:
         if not (msg.target_system in (0, self.sysid) and msg.sysid == self.sysid):

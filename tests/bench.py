@@ -44,6 +44,7 @@ class _Pipe:
         self.bench, self.deliver, self.record = bench, deliver, record
         self.up = True  # False: the far end is gone (a killed process): datagrams vanish
         self.rx_other_peer = 0
+        self.connected = True
 
     # the daemon's Link API
     async def open(self) -> None:

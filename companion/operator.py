@@ -1,0 +1,340 @@
+"""What an operator can ask of the companion in flight, and the team's agreement on it.  No I/O.
+
+A ground station (QGroundControl's parameter editor, ``companion mission``, a script) talks to
+this companion's component (its vehicle's sysid, component 191) over the GCS link
+(``gcs.url``) or through the vehicle link, when the autopilot routes its ground station's
+messages to it.  The messages (their fields: ``companion.link.codec``):
+
+* PARAM_REQUEST_LIST / PARAM_REQUEST_READ -> PARAM_VALUE: ``ENC_RADIUS`` [m], ``ENC_RATE``
+  [rad/s, signed: positive clockwise seen from above], ``ENC_FOLLOW`` [sysid, 0: none],
+  ``ENC_MIS_SEQ`` (read-only: the mission's sequence number);
+* PARAM_SET of one of them -> PARAM_VALUE with the new value, or PARAM_ERROR
+  (VALUE_OUT_OF_RANGE, READ_ONLY, DOES_NOT_EXIST) and PARAM_VALUE with the value kept, and a
+  STATUSTEXT that says why;
+* COMMAND_INT MAV_CMD_DO_ORBIT: a new centre (lat/lon in a global frame, north/east in
+  MAV_FRAME_LOCAL_NED), radius (its sign the direction) and speed along the circle, NaN /
+  INT32_MAX keeping the current one; all of it or nothing;
+* COMMAND_LONG / COMMAND_INT MAV_CMD_DO_FOLLOW: follow system param1 (0: stop, circling
+  where the target is now).
+  Both answered with COMMAND_ACK (ACCEPTED, DENIED with a STATUSTEXT saying why, UNSUPPORTED).
+
+Signing: each link's codec accepts only frames signed with its key when it has one, so an
+unsigned or wrongly signed update never reaches this module (the codec counts it).
+
+An accepted update is the next mission (``companion.mission.propose``): this vehicle flies it
+and shares it on the team bus (``MissionDesk.share_due``), where every teammate flies the
+newest it hears (``on_team_mission``).  The desk also takes the followed system's positions
+(GLOBAL_POSITION_INT, FOLLOW_TARGET) from whichever link brings them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from typing import Callable
+
+from companion.control.settings import Target
+from companion.control_loop import ControlLoop
+from companion.link import codec
+from companion.link.codec import (
+    M, Codec, Command, FollowTarget, GlobalPosition, LatLon, NorthEast, ParamRequestList, ParamRequestRead, ParamSet, TeamMission,
+)
+from companion.mission import Change, Fix, MissionSpec, Refused, check, propose
+from companion.team import TeamTable
+
+log = logging.getLogger(__name__)
+
+Send = Callable[[bytes], None]
+OUR_COMPONENT = codec.MAV_COMP_ID_ONBOARD_COMPUTER
+
+
+class MissionDesk:
+    def __init__(self, sysid: int, loop: ControlLoop, team: TeamTable, vehicle_time_s: Callable[[], float | None],
+                 rebroadcast_s: float = 1.0) -> None:
+        self.sysid = sysid
+        self.loop = loop
+        self.team = team
+        self.config = loop.cfg.mission
+        self.separation = loop.cfg.control.separation
+        self.vehicle_time_s = vehicle_time_s
+        self.rebroadcast_s = rebroadcast_s
+        self.counts: Counter[str] = Counter()
+        self._next_share_s: float | None = None
+        self._refused_from: dict[tuple[int, int, int], str] = {}  # a teammate's mission refused once: said once
+        self._wire = Codec(sysid, OUR_COMPONENT)  # the team bus's format, unsigned: to fly what teammates read
+
+    @property
+    def spec(self) -> MissionSpec:
+        return self.loop.live.spec
+
+    # -- the parameters -----------------------------------------------------------
+
+    def _param_values(self) -> dict[str, float]:
+        s = self.spec
+        return {codec.PARAM_ENC_RADIUS: s.radius_m, codec.PARAM_ENC_RATE: s.rate_rad_s,
+                codec.PARAM_ENC_FOLLOW: float(s.follow_sysid or 0), codec.PARAM_ENC_MIS_SEQ: float(s.seq)}
+
+    def _param_value(self, cd: Codec, index: int) -> bytes:
+        p = codec.MISSION_PARAMS[index]
+        return cd.param_value(p.name, self._param_values()[p.name], p.param_type, len(codec.MISSION_PARAMS), index)
+
+    @staticmethod
+    def _param_index(name: str) -> int | None:
+        return next((i for i, p in enumerate(codec.MISSION_PARAMS) if p.name == name), None)
+
+    # -- intake -----------------------------------------------------------------------
+
+    def _for_us(self, target_system: int, target_component: int, broadcast_ok: bool = False) -> bool:
+        if broadcast_ok:
+            return target_system in (0, self.sysid) and target_component in (0, OUR_COMPONENT)
+        return target_system == self.sysid and target_component == OUR_COMPONENT
+
+    def on_message(self, msg: object, cd: Codec, send: Send) -> bool:
+        """A message from a ground station link (or routed by the autopilot); True if it was ours to handle."""
+        if isinstance(msg, ParamRequestList):
+            if not self._for_us(msg.target_system, msg.target_component, broadcast_ok=True):
+                return False
+            for i in range(len(codec.MISSION_PARAMS)):
+                send(self._param_value(cd, i))
+            self.counts["param_lists"] += 1
+            return True
+        if isinstance(msg, ParamRequestRead):
+            if not self._for_us(msg.target_system, msg.target_component):
+                return False
+            i = msg.param_index if msg.param_index >= 0 else self._param_index(msg.param_id)
+            if i is None or not 0 <= i < len(codec.MISSION_PARAMS):
+                send(cd.param_error(msg.sysid, msg.compid, msg.param_id, msg.param_index, M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+            else:
+                send(self._param_value(cd, i))
+            return True
+        if isinstance(msg, ParamSet):
+            if not self._for_us(msg.target_system, msg.target_component):
+                return False
+            self._param_set(msg, cd, send)
+            return True
+        if isinstance(msg, Command):
+            if not self._for_us(msg.target_system, msg.target_component):
+                return False
+            self._command(msg, cd, send)
+            return True
+        if isinstance(msg, (GlobalPosition, FollowTarget)):
+            return self.on_target_fix(msg)
+        return False
+
+    def _param_set(self, msg: ParamSet, cd: Codec, send: Send) -> None:
+        i = self._param_index(msg.param_id)
+        if i is None:
+            self.counts["update_refused"] += 1
+            send(cd.param_error(msg.sysid, msg.compid, msg.param_id, -1, M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+            send(cd.statustext(f"no parameter {msg.param_id}", M.MAV_SEVERITY_WARNING))
+            return
+        name = codec.MISSION_PARAMS[i].name
+        if codec.MISSION_PARAMS[i].read_only:
+            self._refuse_param(cd, send, msg, i, M.MAV_PARAM_ERROR_READ_ONLY, f"{name} is read-only")
+            return
+        v = msg.value
+        if name == codec.PARAM_ENC_RADIUS:
+            change = Change(radius_m=v)
+        elif name == codec.PARAM_ENC_RATE:
+            change = Change(rate_rad_s=v)
+        else:
+            if not (math.isfinite(v) and v == int(v) and 0 <= v <= 255):
+                self._refuse_param(cd, send, msg, i, M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, f"{name}: expected a system id 0-255, got {v:g}")
+                return
+            change = self._follow_change(int(v))
+        why = self._update(change, f"{name} = {v:g} from {msg.sysid}/{msg.compid}")
+        if why is not None:
+            self._refuse_param(cd, send, msg, i, M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, why)
+            return
+        send(self._param_value(cd, i))
+
+    def _refuse_param(self, cd: Codec, send: Send, msg: ParamSet, index: int, error: int, why: str) -> None:
+        self.counts["update_refused"] += 1
+        send(cd.param_error(msg.sysid, msg.compid, msg.param_id, index, error))
+        send(self._param_value(cd, index))  # the value kept (what a GCS without PARAM_ERROR reads as a refusal)
+        send(cd.statustext(_short(f"refused: {why}"), M.MAV_SEVERITY_WARNING))
+
+    def _command(self, msg: Command, cd: Codec, send: Send) -> None:
+        if msg.command == M.MAV_CMD_DO_ORBIT:
+            try:
+                change = self._orbit_change(msg)
+            except ValueError as exc:
+                why = str(exc)
+            else:
+                why = self._update(change, f"DO_ORBIT from {msg.sysid}/{msg.compid}")
+        elif msg.command == M.MAV_CMD_DO_FOLLOW:
+            p = msg.params[0]
+            if not (math.isfinite(p) and p == int(p) and 0 <= p <= 255):
+                why = f"DO_FOLLOW param1: expected a system id 0-255, got {p:g}"
+            else:
+                why = self._update(self._follow_change(int(p)), f"DO_FOLLOW {int(p)} from {msg.sysid}/{msg.compid}")
+        else:
+            self.counts["command_unsupported"] += 1
+            send(cd.command_ack(msg.command, M.MAV_RESULT_UNSUPPORTED, msg.sysid, msg.compid))
+            return
+        if why is None:
+            send(cd.command_ack(msg.command, M.MAV_RESULT_ACCEPTED, msg.sysid, msg.compid))
+            return
+        self.counts["update_refused"] += 1
+        send(cd.command_ack(msg.command, M.MAV_RESULT_DENIED, msg.sysid, msg.compid))
+        send(cd.statustext(_short(f"refused: {why}"), M.MAV_SEVERITY_WARNING))
+
+    def _orbit_change(self, msg: Command) -> Change:
+        """DO_ORBIT: param1 radius (sign: direction; NaN keep), param2 speed along the circle (NaN keep), x/y the centre."""
+        radius_p, speed_p = msg.params[0], msg.params[1]
+        where = msg.location()  # ValueError: why it cannot be read
+        target = None
+        if isinstance(where, LatLon):
+            target = Target(lat_deg=where.lat_deg, lon_deg=where.lon_deg)
+        elif isinstance(where, NorthEast):
+            target = Target(north_m=where.north_m, east_m=where.east_m)
+        cur = self.spec
+        radius = rate = None
+        direction = math.copysign(1.0, cur.rate_rad_s) if cur.rate_rad_s != 0.0 else 1.0
+        if not math.isnan(radius_p):
+            if radius_p == 0.0 or not math.isfinite(radius_p):
+                raise ValueError(f"DO_ORBIT radius: expected a non-zero radius (its sign the direction) or NaN, got {radius_p:g}")
+            radius, direction = abs(radius_p), math.copysign(1.0, radius_p)
+        r = radius if radius is not None else cur.radius_m
+        if not math.isnan(speed_p):
+            if not (math.isfinite(speed_p) and speed_p >= 0.0):
+                raise ValueError(f"DO_ORBIT speed: expected a speed >= 0 m/s or NaN, got {speed_p:g}")
+            rate = direction * speed_p / r
+        elif radius is not None and direction * cur.rate_rad_s < 0.0:
+            rate = -cur.rate_rad_s  # the radius's sign turned the direction, the speed about the target kept
+        change = Change(radius_m=radius, rate_rad_s=rate, target=target)
+        if change.empty:
+            raise ValueError("DO_ORBIT asks for no change")
+        return change
+
+    def _follow_change(self, sysid: int) -> Change:
+        if sysid == 0:  # stop following: circle where the target is now, as every teammate will
+            if self.spec.follow_sysid is None:
+                return Change(follow_sysid=0)
+            tgt = self.loop.mission.target
+            to_geo = self.loop.live.to_geodetic
+            if to_geo is not None:
+                lat, lon = to_geo(tgt.north_m, tgt.east_m)
+                return Change(follow_sysid=0, target=Target(lat_deg=lat, lon_deg=lon))
+            return Change(follow_sysid=0, target=Target(north_m=tgt.north_m, east_m=tgt.east_m))
+        if sysid == self.sysid:
+            return Change(follow_sysid=-1)  # refused by check: not a system id to follow
+        return Change(follow_sysid=sysid)
+
+    def _update(self, change: Change, what: str) -> str | None:
+        """Apply one operator update: None if flown, else why not (nothing applied)."""
+        t = self.vehicle_time_s()
+        if t is None:
+            return "no vehicle clock yet (no position from the vehicle)"
+        if change.follow_sysid == -1:
+            return f"a vehicle cannot follow itself (system {self.sysid})"
+        n, to_local = self.team.size(t), self.loop.live.to_local
+        try:
+            spec = self._as_shared(propose(self.spec, change, self.sysid, self.config, self.separation, n, to_local))
+            check(spec, self.config, self.separation, n, to_local)  # still within the bounds as the team reads it
+        except Refused as exc:
+            log.warning("refused %s: %s", what, exc)
+            return str(exc)
+        self._fly(spec, t, f"accepted {what}")
+        self.counts["update_accepted"] += 1
+        return None
+
+    def _fly(self, spec: MissionSpec, t: float, why: str) -> None:
+        self.loop.fly_spec(spec, t)
+        self._next_share_s = t  # share it now
+        log.info("%s: %s", why, spec.describe())
+
+    def _as_shared(self, spec: MissionSpec) -> MissionSpec:
+        """``spec`` as teammates will read it from the bus (float32 radius and rate, the positions' integer
+        units): the vehicle that accepts an update flies exactly what its team does."""
+        frame = self._frame(self._wire, spec)
+        (m,) = self._wire.decode(frame)
+        return self._spec_of(m)
+
+    @staticmethod
+    def _spec_of(m: TeamMission) -> MissionSpec:
+        target = (Target(lat_deg=m.target.lat_deg, lon_deg=m.target.lon_deg) if isinstance(m.target, LatLon)
+                  else Target(north_m=m.target.north_m, east_m=m.target.east_m))
+        return MissionSpec(m.seq, m.origin_sysid, target, m.radius_m, m.rate_rad_s, m.follow_sysid or None)
+
+    # -- the team -----------------------------------------------------------------------
+
+    def on_team_mission(self, m: TeamMission) -> None:
+        """A teammate's mission: fly it if it is newer and within this vehicle's bounds."""
+        t = self.vehicle_time_s()
+        if m.sysid == self.sysid:
+            return
+        cur = self.spec
+        if t is None or m.key <= (cur.seq, cur.origin_sysid):
+            return
+        spec = self._spec_of(m)
+        if spec.follow_sysid == self.sysid:
+            why = "it asks this vehicle to follow itself"
+        else:
+            try:
+                check(spec, self.config, self.separation, self.team.size(t), self.loop.live.to_local)
+                why = None
+            except Refused as exc:
+                why = str(exc)
+        if why is not None:
+            self.counts["team_mission_refused"] += 1
+            if self._refused_from.get((m.sysid, m.seq, m.origin_sysid)) is None:
+                self._refused_from[(m.sysid, m.seq, m.origin_sysid)] = why
+                log.error("teammate %d shares mission %d (from %d) this vehicle may not fly: %s; keeping mission %d",
+                          m.sysid, m.seq, m.origin_sysid, why, cur.seq)
+            return
+        self.counts["team_mission_taken"] += 1
+        self._fly(spec, t, f"teammate {m.sysid} shares a newer mission")
+
+    def share_due(self, t_s: float) -> bool:
+        """Whether to share the mission on the team bus now (at once after a change, then every ``rebroadcast_s``)."""
+        if self.spec.seq == 0:
+            return False  # the configuration's: every vehicle has its own
+        if self._next_share_s is None or t_s >= self._next_share_s or t_s < self._next_share_s - 2 * self.rebroadcast_s:
+            self._next_share_s = t_s + self.rebroadcast_s
+            return True
+        return False
+
+    def team_mission_frame(self, cd: Codec) -> bytes:
+        return self._frame(cd, self.spec)
+
+    @staticmethod
+    def _frame(cd: Codec, s: MissionSpec) -> bytes:
+        t = s.target
+        target = LatLon(t.lat_deg, t.lon_deg) if t.geodetic else NorthEast(t.north_m, t.east_m)
+        return cd.team_mission(seq=s.seq, origin_sysid=s.origin_sysid, radius_m=s.radius_m, rate_rad_s=s.rate_rad_s,
+                               follow_sysid=s.follow_sysid or 0, target=target)
+
+    # -- the followed target ------------------------------------------------------------------
+
+    def on_target_fix(self, msg: GlobalPosition | FollowTarget) -> bool:
+        """A position of the followed system (from any link); True if it was the followed one."""
+        follow = self.spec.follow_sysid
+        if follow is None or msg.sysid != follow:
+            return False
+        t, to_local = self.vehicle_time_s(), self.loop.live.to_local
+        if t is None or to_local is None:
+            self.counts["target_fix_unplaced"] += 1
+            return True
+        if isinstance(msg, GlobalPosition):
+            n, e = to_local(msg.lat_deg, msg.lon_deg)
+            fix = Fix(t, n, e, msg.vn_m_s, msg.ve_m_s)
+        else:
+            if msg.lat_deg is None or msg.lon_deg is None:
+                self.counts["target_fix_no_position"] += 1
+                return True
+            n, e = to_local(msg.lat_deg, msg.lon_deg)
+            v, a = msg.vel_ned_m_s, msg.acc_ned_m_s2
+            fix = Fix(t, n, e, None if v is None else v[0], None if v is None else v[1],
+                      None if a is None else a[0], None if a is None else a[1])
+        if self.loop.live.on_fix(fix):
+            self.counts["target_fixes"] += 1
+        else:
+            self.counts["target_fix_out_of_order"] += 1
+        return True
+
+
+def _short(text: str) -> str:
+    """STATUSTEXT carries 50 characters."""
+    return text if len(text) <= 50 else text[:49] + "~"

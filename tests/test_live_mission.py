@@ -1,0 +1,201 @@
+"""Live missions on a fake clock (tests/bench.py): a ground station changes the mission of one
+daemon; the whole team agrees on it over the team bus and re-forms.  Real daemons, real
+emulated vehicles, real MAVLink bytes; the ground station's link is a pipe into one daemon's
+GCS intake."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import pytest
+
+from companion.link import codec
+from companion.link.codec import M, Codec, CommandAck, ParamError, ParamValue, StatusText
+from tests.bench import CFG, Bench, _Pipe, run
+
+THREE = ((1, 0), (2, 150), (3, 210))
+KEY = bytes(range(32))
+
+
+@pytest.fixture
+def log(caplog):
+    caplog.set_level(logging.INFO)
+    return lambda: "\n".join(f"{r.levelname} {r.name}: {r.getMessage()}" for r in caplog.records)
+
+
+class Gcs:
+    """A ground station on one daemon's GCS link: what it sends goes into the daemon, what comes back is kept."""
+
+    def __init__(self, b: Bench, sysid: int, key: bytes | None = None, gcs_sysid: int = 255) -> None:
+        self.d = b.daemons[sysid]
+        self.sysid = sysid
+        self.codec = Codec(gcs_sysid, 190, key)
+        self.replies: list = []
+        rx = Codec(0, 0, key)
+        self.d.gcs_link = _Pipe(b, lambda data: self.replies.extend(rx.decode(data)))
+
+    def send(self, frame: bytes) -> None:
+        self.d._on_gcs_data(frame, False)
+
+    def param_set(self, name: str, value: float) -> None:
+        ptype = next(p.param_type for p in codec.MISSION_PARAMS if p.name == name)
+        self.send(self.codec.param_set(self.sysid, 191, name, value, ptype))
+
+    def orbit(self, radius: float = math.nan, speed: float = math.nan, frame: int = M.MAV_FRAME_LOCAL_NED,
+              x: int = codec.INT32_MAX, y: int = codec.INT32_MAX) -> None:
+        self.send(self.codec.command_int(self.sysid, 191, M.MAV_CMD_DO_ORBIT, frame, radius, speed, math.nan, math.nan, x, y, 0.0))
+
+    def of(self, kind):
+        return [m for m in self.replies if isinstance(m, kind)]
+
+
+def _team(b: Bench, cfg=None):
+    for s, deg in THREE:
+        b.add_vehicle(s, 2 * math.cos(math.radians(deg)), 2 * math.sin(math.radians(deg)))
+    return {s: b.add_daemon(s, cfg) for s, _ in THREE}
+
+
+def _polar(b: Bench, s: int, centre=(0.0, 0.0)) -> tuple[float, float]:
+    st = b.vehicles[s].vehicle.state
+    dn, de = st.north_m - centre[0], st.east_m - centre[1]
+    return math.hypot(dn, de), math.atan2(de, dn)
+
+
+def formed(b: Bench, radius_m: float, centre=(0.0, 0.0), radius_tol_m: float = 0.05, gap_tol_rad: float = 0.05):
+    def ok() -> bool:
+        pol = {s: _polar(b, s, centre) for s, _ in THREE}
+        if any(abs(r - radius_m) > radius_tol_m for r, _ in pol.values()):
+            return False
+        angles = sorted(a % (2 * math.pi) for _, a in pol.values())
+        gaps = [(angles[(i + 1) % 3] - angles[i]) % (2 * math.pi) for i in range(3)]
+        return all(abs(g - 2 * math.pi / 3) < gap_tol_rad for g in gaps)
+    return ok
+
+
+async def settled(b: Bench, pred, timeout_s: float, what: str, hold_s: float = 10.0) -> float:
+    """Fly until ``pred()`` has held for ``hold_s``; the bench time from now until it first held for good."""
+    t0 = b.clock.now()
+    since: list[float | None] = [None]
+
+    def held() -> bool:
+        if not pred():
+            since[0] = None
+            return False
+        if since[0] is None:
+            since[0] = b.clock.now()
+        return b.clock.now() - since[0] >= hold_s
+
+    await b.run_until(held, timeout_s + hold_s, what)
+    return since[0] - t0
+
+
+async def _engaged_and_formed(b: Bench, ds) -> None:
+    await b.run_until(lambda: all(d.phase.value == "encircle" for d in ds.values()), 60, "three engaged")
+    await settled(b, formed(b, 2.0), 60, "the team formed on the configured circle")
+
+
+def test_a_radius_set_on_one_daemon_is_flown_by_the_whole_team(log):
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        gcs = Gcs(b, 1)
+        gcs.param_set(codec.PARAM_ENC_RADIUS, 3.0)
+        (v,) = gcs.of(ParamValue)
+        assert (v.param_id, v.value) == (codec.PARAM_ENC_RADIUS, 3.0) and not gcs.of(ParamError)
+        await b.run_until(lambda: all(d.desk.spec.seq == 1 and d.desk.spec.radius_m == 3.0 for d in ds.values()), 2, "the team to agree")
+        assert all(d.desk.spec.origin_sysid == 1 for d in ds.values())
+        t = await settled(b, formed(b, 3.0), 60, "the team re-formed on the 3 m circle")
+        assert b.closest[0] >= CFG.mission.min_separation_m
+        print(f"re-formed on r 3 m in {t:.1f} s")
+    run(scenario)
+
+
+def test_an_update_outside_the_bounds_is_refused_saying_why_and_nothing_changes(log):
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        gcs = Gcs(b, 2)
+        gcs.param_set(codec.PARAM_ENC_RADIUS, 100.0)
+        (err,) = gcs.of(ParamError)
+        assert (err.param_id, err.error) == (codec.PARAM_ENC_RADIUS, M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
+        (kept,) = gcs.of(ParamValue)
+        assert kept.value == 2.0
+        assert any("mission.limits" in s.text for s in gcs.of(StatusText))
+        gcs.orbit(radius=3.0, speed=5.0)  # 5 m/s along a 3 m circle: above speed_max_m_s, radius included
+        (ack,) = gcs.of(CommandAck)
+        assert (ack.command, ack.result) == (M.MAV_CMD_DO_ORBIT, M.MAV_RESULT_DENIED)
+        gcs.param_set(codec.PARAM_ENC_MIS_SEQ, 7)
+        assert gcs.of(ParamError)[-1].error == M.MAV_PARAM_ERROR_READ_ONLY
+        await b.run_for(3.0)
+        assert all(d.desk.spec.seq == 0 for d in ds.values()) and formed(b, 2.0)()
+        assert ds[2].desk.counts["update_refused"] == 3
+    run(scenario)
+
+
+def test_a_10_m_retarget_moves_the_formed_team_within_the_transition_limits(log):
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        gcs = Gcs(b, 3)
+        gcs.orbit(x=int(10 * codec.LOCAL_E4), y=0)
+        (ack,) = gcs.of(CommandAck)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        await b.run_until(lambda: all(d.desk.spec.seq == 1 for d in ds.values()), 2, "the team to agree")
+        t = await settled(b, formed(b, 2.0, centre=(10.0, 0.0)), 90, "re-formed about the new target")
+        assert b.closest[0] >= CFG.mission.min_separation_m
+        print(f"re-formed 10 m away in {t:.1f} s")
+    run(scenario)
+
+
+def test_two_ground_stations_at_once_end_in_one_mission_on_every_vehicle(log):
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        g1, g2 = Gcs(b, 1, gcs_sysid=250), Gcs(b, 2, gcs_sysid=251)
+        g1.param_set(codec.PARAM_ENC_RADIUS, 3.0)
+        g2.param_set(codec.PARAM_ENC_RADIUS, 2.5)  # in the same instant, before either is shared
+        assert g1.of(ParamValue)[0].value == 3.0 and g2.of(ParamValue)[0].value == 2.5
+        await b.run_until(lambda: len({(d.desk.spec.seq, d.desk.spec.origin_sysid, d.desk.spec.radius_m) for d in ds.values()}) == 1
+                          and ds[1].desk.spec.seq == 1, 3, "one mission everywhere")
+        assert ds[1].desk.spec.radius_m == 2.5 and ds[1].desk.spec.origin_sysid == 2  # the higher origin wins
+        await settled(b, formed(b, 2.5), 60, "re-formed on the winner's circle")
+    run(scenario)
+
+
+def test_a_vehicle_that_missed_the_update_catches_up_from_its_teammates(log):
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        deaf = ds[3]._on_bus_data
+        ds[3]._on_bus_data = lambda data, stream: None  # vehicle 3 hears nothing on the bus for a while
+        Gcs(b, 1).param_set(codec.PARAM_ENC_RATE, -0.1)
+        await b.run_for(0.5)
+        assert ds[2].desk.spec.seq == 1 and ds[3].desk.spec.seq == 0
+        ds[3]._on_bus_data = deaf
+        t = await b.run_until(lambda: ds[3].desk.spec.seq == 1, 3, "vehicle 3 to catch up from a re-broadcast")
+        assert t <= CFG.team.mission_share_s + 0.2
+        assert ds[3].desk.counts["team_mission_taken"] == 1 and ds[3].desk.spec == ds[1].desk.spec and ds[3].desk.spec.rate_rad_s == pytest.approx(-0.1)
+        await settled(b, formed(b, 2.0), 60, "formed, turning the other way")
+        a0 = _polar(b, 1)[1]
+        await b.run_for(2.0)
+        rate = ((_polar(b, 1)[1] - a0 + math.pi) % (2 * math.pi) - math.pi) / 2.0
+        assert rate == pytest.approx(-0.1, abs=0.01)
+    run(scenario)
+
+
+def test_with_signing_on_an_unsigned_or_wrongly_signed_update_is_dropped_and_counted(log):
+    cfg = dataclasses.replace(CFG, gcs_key=KEY)
+
+    async def scenario(b: Bench):
+        ds = _team(b, cfg)
+        await _engaged_and_formed(b, ds)
+        Gcs(b, 1).param_set(codec.PARAM_ENC_RADIUS, 3.0)
+        Gcs(b, 1, key=bytes(32)).param_set(codec.PARAM_ENC_RADIUS, 3.0)
+        assert ds[1].gcs_codec.rx_errors["unsigned"] == 1 and ds[1].gcs_codec.rx_errors["bad_signature"] == 1
+        good = Gcs(b, 1, key=KEY)
+        good.param_set(codec.PARAM_ENC_RADIUS, 3.0)
+        assert good.of(ParamValue)[0].value == 3.0
+        await b.run_until(lambda: all(d.desk.spec.radius_m == 3.0 for d in ds.values()), 2, "the signed update flown")
+    run(scenario)
