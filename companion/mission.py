@@ -36,7 +36,9 @@ acceleration within ``mission.transition``.  The team keeps circling, spaced, wh
 circle moves, so a 10 m retarget is a moving target for a few seconds.  A followed target
 unheard for ``follow.timeout_s`` is stale: ``hold_circle`` brings its motion smoothly to a
 stop where it was extrapolated to; ``stop`` tells the caller to stop encircling (and hold)
-until the target is heard again.
+until the target is heard again.  Until a newly followed target's first fix the team circles the
+mission's target (where it was), and a target not heard within ``follow.timeout_s`` of being
+followed is stale too.
 """
 
 from __future__ import annotations
@@ -328,7 +330,7 @@ class Now:
     motion: TargetMotion  # the target's velocity and acceleration now (the feed-forward)
     spec: MissionSpec
     stale: bool = False  # the followed target is stale
-    hold: bool = False  # stop encircling and hold (a stale target with follow.on_stale: stop; a target never heard)
+    hold: bool = False  # stop encircling and hold (a stale target with follow.on_stale: stop)
     transition: bool = False  # still moving from the previous mission
 
 
@@ -343,7 +345,8 @@ class MissionTrack:
         self.track = TargetTrack(config.follow.timeout_s, config.follow.velocity_time_constant_s)
         self._blends: tuple[Blend, Blend, Blend, Blend] | None = None  # north, east, radius, rate
         self._frozen: tuple[float, float] | None = None  # a stale target's stop point (hold_circle)
-        self._was_stale = config.follow.sysid is not None  # a followed target not heard yet is stale
+        self._was_stale = config.follow.sysid is not None  # a followed target not heard yet: its first fix blends onto it
+        self._follow_since: float | None = None  # following since (a target not heard this long after is stale)
         self.placed = not (config.target.geodetic or config.follow.sysid is not None)  # a local fixed target needs nothing
 
     # -- inputs ----------------------------------------------------------------
@@ -362,6 +365,7 @@ class MissionTrack:
             self.track = TargetTrack(self.config.follow.timeout_s, self.config.follow.velocity_time_constant_s)
             self._frozen = None
             self._was_stale = spec.follow_sysid is not None  # not heard yet: its first fix blends the circle onto it
+            self._follow_since = t_s
         if before is None:
             self._blends = None
             return
@@ -388,9 +392,12 @@ class MissionTrack:
             n, e = local_of(spec.target, self.to_local)
             return n, e, 0.0, 0.0, 0.0, 0.0, False, False
         x = self.track.at(t_s)
-        if x is None:  # never heard: stale from the start (hold_circle: about the spec's target until the first fix)
+        if x is None:  # not heard yet: circle the spec's target meanwhile; stale once unheard for the timeout
+            if self._follow_since is None:
+                self._follow_since = t_s
             n, e = local_of(spec.target, self.to_local)
-            return n, e, 0.0, 0.0, 0.0, 0.0, True, self.config.follow.on_stale == "stop"
+            stale = t_s - self._follow_since > self.track.timeout_s
+            return n, e, 0.0, 0.0, 0.0, 0.0, stale, stale and self.config.follow.on_stale == "stop"
         if self.track.fresh(t_s):
             return (*x, False, False)
         # stale

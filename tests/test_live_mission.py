@@ -13,6 +13,7 @@ import pytest
 
 from companion.link import codec
 from companion.link.codec import M, Codec, CommandAck, ParamError, ParamValue, StatusText
+from companion.geo import GeoPoint
 from tests.bench import CFG, Bench, _Pipe, run
 
 THREE = ((1, 0), (2, 150), (3, 210))
@@ -198,4 +199,128 @@ def test_with_signing_on_an_unsigned_or_wrongly_signed_update_is_dropped_and_cou
         good.param_set(codec.PARAM_ENC_RADIUS, 3.0)
         assert good.of(ParamValue)[0].value == 3.0
         await b.run_until(lambda: all(d.desk.spec.radius_m == 3.0 for d in ds.values()), 2, "the signed update flown")
+    run(scenario)
+
+
+# -- a moving target -------------------------------------------------------------------
+
+ORIGIN = GeoPoint()  # the emulators' EKF origin (the bench's vehicles share it)
+
+
+class Beacon:
+    """A moving target on the team's network: GLOBAL_POSITION_INT (or FOLLOW_TARGET) of a path, to every daemon's bus intake."""
+
+    def __init__(self, b: Bench, path, sysid: int = 200, message: str = "global") -> None:
+        self.b, self.path, self.message = b, path, message
+        self.codec = Codec(sysid, 1)
+        self.on = True
+
+    def where(self, t_s: float) -> tuple[float, float, float, float]:
+        return self.path(t_s)
+
+    async def fly(self, seconds: float, rate_hz: float = 5.0) -> None:
+        """Run the bench for ``seconds``, sending a fix every 1/rate_hz while on."""
+        for _ in range(int(round(seconds * rate_hz))):
+            if self.on:
+                t = self.b.clock.now()
+                n, e, vn, ve = self.path(t)
+                lat, lon = ORIGIN.offset(n, e, "px4").lat_deg, ORIGIN.offset(n, e, "px4").lon_deg
+                frame = (self.codec.global_position(int(t * 1000), lat, lon, 490.0, 2.0, vn, ve, 0.0) if self.message == "global"
+                         else self.codec.follow_target(int(t * 1000), lat, lon, 490.0, (vn, ve, 0.0)))
+                for s, d in self.b.daemons.items():
+                    if self.b.alive(s):
+                        d._on_bus_data(frame, False)
+            await self.b.run_for(1.0 / rate_hz)
+
+
+def _line_from(t0: float, north0: float = 0.0, vn: float = 0.3):
+    return lambda t: (north0 + vn * (t - t0), 0.0, vn, 0.0)
+
+
+def _errors(b: Bench, centre) -> tuple[float, float]:
+    """The worst radius error [m] and gap error [rad] about ``centre`` now."""
+    pol = {s: _polar(b, s, centre) for s, _ in THREE}
+    angles = sorted(a % (2 * math.pi) for _, a in pol.values())
+    gaps = [(angles[(i + 1) % 3] - angles[i]) % (2 * math.pi) for i in range(3)]
+    return max(abs(r - 2.0) for r, _ in pol.values()), max(abs(g - 2 * math.pi / 3) for g in gaps)
+
+
+@pytest.mark.parametrize("message", ["global", "follow"])
+def test_the_team_follows_a_target_moving_in_a_line_after_do_follow(log, message):
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        t0 = b.clock.now()
+        beacon = Beacon(b, _line_from(t0), message=message)
+        await beacon.fly(1.0)
+        gcs = Gcs(b, 2)
+        gcs.send(gcs.codec.command_long(2, 191, M.MAV_CMD_DO_FOLLOW, 200))
+        assert gcs.of(CommandAck)[0].result == M.MAV_RESULT_ACCEPTED
+        await beacon.fly(30.0)
+        assert all(d.desk.spec.follow_sysid == 200 for d in ds.values())
+        worst_r = worst_gap = 0.0
+        for _ in range(20):  # the next 20 s, every second
+            await beacon.fly(1.0)
+            n, e, _, _ = beacon.where(b.clock.now())
+            r_err, g_err = _errors(b, (n, e))
+            worst_r, worst_gap = max(worst_r, r_err), max(worst_gap, g_err)
+        print(f"following ({message}): radius error {worst_r:.4f} m, gap error {worst_gap:.4f} rad")
+        assert worst_r < 0.05 and worst_gap < 0.05
+        assert b.closest[0] >= CFG.mission.min_separation_m
+    run(scenario)
+
+
+@pytest.mark.parametrize("on_stale", ["hold_circle", "stop"])
+def test_a_stale_target_the_team_circles_where_it_stopped_or_holds(log, on_stale):
+    cfg = dataclasses.replace(CFG, mission=dataclasses.replace(CFG.mission, follow=dataclasses.replace(CFG.mission.follow, on_stale=on_stale)))
+
+    async def scenario(b: Bench):
+        ds = _team(b, cfg)
+        await _engaged_and_formed(b, ds)
+        beacon = Beacon(b, _line_from(b.clock.now()))
+        await beacon.fly(1.0)
+        Gcs(b, 1).send(Codec(255, 190).command_long(1, 191, M.MAV_CMD_DO_FOLLOW, 200))
+        await beacon.fly(20.0)
+        beacon.on = False
+        t_last = b.clock.now()
+        await beacon.fly(cfg.mission.follow.timeout_s + 20.0)
+        assert all(d.loop.now.stale for d in ds.values())
+        if on_stale == "hold_circle":
+            centre = ds[1].loop.now.mission.target
+            assert abs(centre.north_m - beacon.where(t_last)[0]) < 1.5  # stopped near where it was last heard going
+            assert all(d.loop.now.motion.vn_m_s == 0.0 for d in ds.values())
+            await settled(b, formed(b, 2.0, centre=(centre.north_m, centre.east_m)), 30, "circling where the target stopped", hold_s=5.0)
+        else:
+            assert all(d.stats["target_hold"] == 1 for d in ds.values())
+            before = {s: (b.vehicles[s].vehicle.state.north_m, b.vehicles[s].vehicle.state.east_m) for s, _ in THREE}
+            await beacon.fly(5.0)
+            moved = max(math.dist(before[s], (b.vehicles[s].vehicle.state.north_m, b.vehicles[s].vehicle.state.east_m)) for s, _ in THREE)
+            assert moved < 0.05, "holding"
+            beacon.on = True
+            beacon.path = _line_from(b.clock.now(), north0=ds[1].loop.now.mission.target.north_m, vn=0.0)
+            await beacon.fly(2.0)
+            assert not any(d.loop.now.hold for d in ds.values())
+    run(scenario)
+
+
+def test_do_follow_0_circles_where_the_target_is_on_every_vehicle(log):
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        beacon = Beacon(b, _line_from(b.clock.now()))
+        await beacon.fly(1.0)
+        gcs = Gcs(b, 3)
+        gcs.send(gcs.codec.command_long(3, 191, M.MAV_CMD_DO_FOLLOW, 200))
+        await beacon.fly(15.0)
+        gcs.send(gcs.codec.command_long(3, 191, M.MAV_CMD_DO_FOLLOW, 0))
+        assert gcs.of(CommandAck)[-1].result == M.MAV_RESULT_ACCEPTED
+        stop_at = beacon.where(b.clock.now())
+        await beacon.fly(2.0)
+        specs = {d.desk.spec for d in ds.values()}
+        assert len(specs) == 1
+        (spec,) = specs
+        assert spec.follow_sysid is None and spec.target.geodetic
+        n, e = ORIGIN.ned_of(GeoPoint(spec.target.lat_deg, spec.target.lon_deg), "px4")
+        assert math.dist((n, e), stop_at[:2]) < 0.2
+        await settled(b, formed(b, 2.0, centre=(n, e)), 40, "circling where the target was", hold_s=5.0)
     run(scenario)

@@ -130,7 +130,8 @@ def _line(t: float) -> tuple[float, float]:
 @pytest.mark.parametrize("with_velocity", [True, False])
 def test_a_followed_target_is_extrapolated_between_fixes(with_velocity):
     track = MissionTrack(FOLLOW, to_local=lambda lat, lon: (0.0, 0.0))
-    assert track.at(0.0).stale  # never heard: circles the configured target meanwhile
+    first = track.at(0.0)
+    assert not first.stale and (first.mission.target.north_m, first.mission.target.east_m) == (0.0, 0.0)  # not heard yet: the configured target
     for k in range(0, 60):  # 5 Hz for 12 s
         t = 0.2 * k
         n, e = _line(t)
@@ -159,7 +160,7 @@ def test_a_stale_target_with_hold_circle_stops_smoothly_where_it_was_extrapolate
 def test_a_stale_target_with_stop_says_hold_and_a_fresh_fix_flies_again():
     cfg = dataclasses.replace(FOLLOW, follow=dataclasses.replace(FOLLOW.follow, on_stale="stop"))
     track = MissionTrack(cfg, to_local=lambda lat, lon: (0.0, 0.0))
-    assert track.at(0.0).hold  # never heard
+    assert not track.at(0.0).hold and track.at(2.5).hold  # not heard within the timeout: stale
     track.on_fix(Fix(1.0, 5.0, 0.0, 0.3, 0.0))
     assert not track.at(1.1).hold
     assert track.at(3.5).hold
