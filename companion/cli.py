@@ -68,24 +68,24 @@ def _run_daemon(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from companion.lab import report, simulate
+    from companion.lab import live, report, simulate
     from companion.lab.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     if args.duration_s is not None and not args.duration_s > 0:
         raise _Usage("--duration-s: expected a positive number of seconds")
     res = simulate.run(sc, duration_s=args.duration_s)
-    series = report.team_series(res.t_s, res.states, sc.mission)
     lim = sc.control.mpc.limits
     req = sc.requirements.for_duration(float(res.t_s[-1]), sc.duration_s)
-    rep = report.evaluate(
-        series, sc.mission, req, res.inputs, res.accel_cmd, (lim.u_radial_m_s2, lim.u_angular_rad_s2)
-    )
+    series, rep, end = live.judge(sc, res.t_s, res.states, req, res.applied, res.inputs, res.accel_cmd,
+                                  (lim.u_radial_m_s2, lim.u_angular_rad_s2))
     duration = float(res.t_s[-1])
     print(f"scenario {sc.name}: {len(sc.vehicles)} vehicles, {duration:g} s simulated, control period {sc.control.mpc.dt_s:g} s")
-    if sc.faults.active:
+    if any(live.team_bus_rx(sc, v).blackouts for v in sc.vehicles):
+        print("faults: in-process only the team bus's blackouts (the rest applies to companion swarm)")
+    elif sc.faults.active:
         print("faults: not simulated in-process (they apply to companion swarm)")
-    print(report.format_table(rep, sc.mission))
+    print(report.format_table(rep, end))
     events = {s: e for s, e in res.events.items() if e}
     if events:
         print(f"controller events: {events}")
@@ -93,7 +93,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         report.write_csv(args.csv, res.t_s, res.states)
         print(f"wrote {args.csv}")
     if args.plot:
-        report.plot(args.plot, series, res.states, sc.mission, f"{sc.name}: {sc.description.strip()}"[:110])
+        report.plot(args.plot, series, res.states, f"{sc.name}: {sc.description.strip()}"[:110])
         print(f"wrote {args.plot}")
     return EXIT_OK if rep.passed else EXIT_FAILED
 

@@ -3,6 +3,20 @@
 Works on any run laid on one time grid (the in-process simulation, or a
 networked swarm's telemetry resampled), so every entry point judges runs the
 same way.
+
+The judge measures every vehicle against a ``Reference``: where the target
+truly is at each sample (its position and velocity: the radius is taken from
+it, the angular rate from the velocity relative to it) and the radius and rate
+the mission asks for then.  For a fixed target and a fixed mission that is the
+mission's target, radius and rate at every sample.  A run that changes its
+mission (``companion.lab.live``) also gets, per change, its **time to re-form**:
+from the change (the moment the ground station's update reached its vehicle)
+until every vehicle is within ``REFORM`` of the new mission (radius within
+0.05 m of the target's true position, angular rate within 0.01 rad/s, every gap
+within 0.05 rad of 2pi/N) and stays there for good, that is up to the next
+change or the end of the run; "never" when it is not there at the end of that
+interval.  The transition the daemons fly (``mission.transition``) is part of
+it: a 10 m retarget takes the seconds the circle needs to move.
 """
 
 from __future__ import annotations
@@ -21,26 +35,51 @@ from companion.control.formation import TWO_PI, Member, lyapunov, ring_gaps
 
 CSV_COLUMNS = ("t_s", "sysid", "north_m", "east_m", "vn_m_s", "ve_m_s")
 
+# Re-formed after a mission change: every vehicle this close to the new mission, for good.
+REFORM = Requirements(after_s=0.0, radius_tol_m=0.05, rate_tol_rad_s=0.01, gap_tol_rad=0.05)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Where the team must be at each sample of a run (see the module docstring); arrays of (T,)."""
+
+    north_m: np.ndarray  # the target's true position
+    east_m: np.ndarray
+    vn_m_s: np.ndarray  # ... and velocity
+    ve_m_s: np.ndarray
+    radius_m: np.ndarray  # the mission's radius and rate in force
+    rate_rad_s: np.ndarray
+    changes: tuple[tuple[float, str], ...] = ()  # (run time, what) of each mission change
+
+    @staticmethod
+    def fixed(mission: Mission, n: int) -> "Reference":
+        full = lambda x: np.full(n, float(x))  # noqa: E731
+        return Reference(full(mission.target.north_m), full(mission.target.east_m), full(0.0), full(0.0),
+                         full(mission.radius_m), full(mission.rate_rad_s))
+
 
 @dataclass(frozen=True)
 class TeamSeries:
-    """Polar quantities of every vehicle over time."""
+    """Polar quantities of every vehicle over time, about the reference's target."""
 
     t_s: np.ndarray  # (T,)
     sysids: tuple[int, ...]
     radius_m: np.ndarray  # (V, T)
     angle_rad: np.ndarray  # (V, T), wrapped to [0, 2pi)
-    rate_rad_s: np.ndarray  # (V, T)
+    rate_rad_s: np.ndarray  # (V, T): relative to the target's motion
     gap_ahead_rad: np.ndarray  # (V, T): angle forward (+angle) to the next vehicle
     lyapunov: np.ndarray  # (T,): eq. (16)
+    reference: Reference  # what the team was asked for at each sample
 
 
-def team_series(t_s: np.ndarray, states: Mapping[int, np.ndarray], mission: Mission) -> TeamSeries:
+def team_series(t_s: np.ndarray, states: Mapping[int, np.ndarray], mission: Mission, reference: Reference | None = None) -> TeamSeries:
+    """The team about ``reference``'s target (default: the mission's fixed target, radius and rate)."""
+    ref = Reference.fixed(mission, len(t_s)) if reference is None else reference
     sysids = tuple(states)
-    px = np.array([states[s][:, 0] - mission.target.north_m for s in sysids])
-    py = np.array([states[s][:, 1] - mission.target.east_m for s in sysids])
-    vx = np.array([states[s][:, 2] for s in sysids])
-    vy = np.array([states[s][:, 3] for s in sysids])
+    px = np.array([states[s][:, 0] - ref.north_m for s in sysids])
+    py = np.array([states[s][:, 1] - ref.east_m for s in sysids])
+    vx = np.array([states[s][:, 2] - ref.vn_m_s for s in sysids])
+    vy = np.array([states[s][:, 3] - ref.ve_m_s for s in sysids])
     r = np.hypot(px, py)
     with np.errstate(divide="ignore", invalid="ignore"):
         rate = np.where(r > 1e-9, (px * vy - py * vx) / np.maximum(r, 1e-9) ** 2, 0.0)
@@ -52,7 +91,35 @@ def team_series(t_s: np.ndarray, states: Mapping[int, np.ndarray], mission: Miss
         for m, g in ring_gaps(members):
             gaps[sysids.index(m.sysid), k] = g
         lyap[k] = lyapunov([float(a) for a in ang[:, k]])
-    return TeamSeries(np.asarray(t_s), sysids, r, ang, rate, gaps, lyap)
+    return TeamSeries(np.asarray(t_s), sysids, r, ang, rate, gaps, lyap, ref)
+
+
+def _errors(series: TeamSeries) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """|radius error|, |rate error|, |gap error| per vehicle and sample (V, T), against the reference."""
+    ref = series.reference
+    n = len(series.sysids)
+    e_r = np.abs(series.radius_m - ref.radius_m)
+    e_w = np.abs(series.rate_rad_s - ref.rate_rad_s)
+    e_g = np.abs(series.gap_ahead_rad - TWO_PI / n) if n > 1 else np.zeros_like(e_r)
+    return e_r, e_w, e_g
+
+
+def reform_times(series: TeamSeries, bounds: Requirements = REFORM) -> tuple[float | None, ...]:
+    """Per mission change of the reference, its time to re-form [s] (module docstring), None: never."""
+    e_r, e_w, e_g = _errors(series)
+    ok = np.all((e_r <= bounds.radius_tol_m) & (e_w <= bounds.rate_tol_rad_s) & (e_g <= bounds.gap_tol_rad), axis=0)
+    t = series.t_s
+    starts = [c for c, _ in series.reference.changes]
+    out: list[float | None] = []
+    for i, c in enumerate(starts):
+        end = starts[i + 1] if i + 1 < len(starts) else math.inf
+        idx = np.nonzero((t >= c) & (t < end))[0]
+        if idx.size == 0 or not ok[idx[-1]]:
+            out.append(None)
+            continue
+        bad = idx[~ok[idx]]
+        out.append(0.0 if bad.size == 0 else float(t[bad[-1] + 1] - c))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -79,6 +146,8 @@ class RunReport:
     lyapunov_initial: float
     lyapunov_final: float
     limits_checked: bool = True
+    reform_s: tuple[float | None, ...] = ()  # per mission change (series.reference.changes)
+    changes: tuple[str, ...] = ()
 
     @property
     def passed(self) -> bool:
@@ -87,21 +156,18 @@ class RunReport:
 
 def evaluate(
     series: TeamSeries,
-    mission: Mission,
+    mission: Mission,  # (unused: the series' reference is what the run was asked for)
     req: Requirements,
     inputs: Mapping[int, np.ndarray] | None = None,
     accel_cmd: Mapping[int, np.ndarray] | None = None,
     u_limits: tuple[float, float] | None = None,
 ) -> RunReport:
-    n = len(series.sysids)
-    gap_d = TWO_PI / n
     late = series.t_s >= req.after_s
     out = []
     limits_ok = True
+    errors = _errors(series)
     for i, s in enumerate(series.sysids):
-        e_r = np.abs(series.radius_m[i] - mission.radius_m)
-        e_w = np.abs(series.rate_rad_s[i] - mission.rate_rad_s)
-        e_g = np.abs(series.gap_ahead_rad[i] - gap_d) if n > 1 else np.zeros_like(e_r)
+        e_r, e_w, e_g = (e[i] for e in errors)
         ok_t = (e_r <= req.radius_tol_m) & (e_w <= req.rate_tol_rad_s) & (e_g <= req.gap_tol_rad)
         bad = np.nonzero(~ok_t)[0]
         if bad.size == 0:
@@ -127,7 +193,8 @@ def evaluate(
                 settle, pu1, pu2, peak_acc, passed,
             )
         )
-    return RunReport(tuple(out), req, limits_ok, float(series.lyapunov[0]), float(series.lyapunov[-1]), u_limits is not None)
+    return RunReport(tuple(out), req, limits_ok, float(series.lyapunov[0]), float(series.lyapunov[-1]), u_limits is not None,
+                     reform_times(series), tuple(what for _, what in series.reference.changes))
 
 
 def format_table(rep: RunReport, mission: Mission) -> str:
@@ -154,6 +221,13 @@ def format_table(rep: RunReport, mission: Mission) -> str:
             f"{v.final_gap_error_rad:13.5f} {v.max_gap_error_rad:11.5f} {settle} {peaks} "
             f"{'yes' if v.passed else 'NO':>3}"
         )
+    if rep.changes:
+        b = REFORM
+        rows.append(f"time to re-form after each change: until every vehicle is within {b.radius_tol_m:g} m of the radius about the "
+                    f"target's true position, {b.rate_tol_rad_s:g} rad/s of the rate and {b.gap_tol_rad:g} rad of 2pi/N, "
+                    "for good (up to the next change or the end)")
+        for what, t in zip(rep.changes, rep.reform_s):
+            rows.append(f"  {what}: " + ("never" if t is None else f"re-formed in {t:.1f} s"))
     rows.append(
         f"Lyapunov V (eq. 16): {rep.lyapunov_initial:.4g} -> {rep.lyapunov_final:.4g}; "
         + (f"input limits {'respected' if rep.limits_ok else 'EXCEEDED'}; " if rep.limits_checked else "")
@@ -174,8 +248,9 @@ def write_csv(path: str | Path, t_s: np.ndarray, states: Mapping[int, np.ndarray
                 w.writerow((f"{t:.3f}", s, *(f"{x:.6f}" for x in arr[k])))
 
 
-def plot(path: str | Path, series: TeamSeries, states: Mapping[int, np.ndarray], mission: Mission, title: str) -> None:
-    """One PNG in the spirit of the paper's Figs. 3-8."""
+def plot(path: str | Path, series: TeamSeries, states: Mapping[int, np.ndarray], title: str) -> None:
+    """One PNG in the spirit of the paper's Figs. 3-8 (the circle about the reference's target at the end; a
+    moving target's path dashed; the mission changes as vertical lines)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -184,16 +259,21 @@ def plot(path: str | Path, series: TeamSeries, states: Mapping[int, np.ndarray],
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(2, 2, figsize=(12, 9))
-    tgt = mission.target
+    ref = series.reference
     th = np.linspace(0, TWO_PI, 361)
     a = ax[0, 0]
-    a.plot(tgt.east_m + mission.radius_m * np.sin(th), tgt.north_m + mission.radius_m * np.cos(th), "k:", lw=1, label="R_D")
+    a.plot(ref.east_m[-1] + ref.radius_m[-1] * np.sin(th), ref.north_m[-1] + ref.radius_m[-1] * np.cos(th), "k:", lw=1, label="R_D")
+    points = np.unique(np.column_stack([ref.north_m, ref.east_m]), axis=0)
+    if len(points) > 10:  # a moving target
+        a.plot(ref.east_m, ref.north_m, color="orange", lw=1.5, ls="--", label="target's path")
+    elif len(points) > 1:  # retargeted: where it was before
+        a.plot(points[:, 1], points[:, 0], "D", mfc="none", color="orange", ms=9, label="earlier targets")
     for i, s in enumerate(series.sysids):
         st = states[s]
         (line,) = a.plot(st[:, 1], st[:, 0], lw=1, label=f"UAV {s}")
         a.plot(st[0, 1], st[0, 0], "o", color=line.get_color(), ms=5)
         a.plot(st[-1, 1], st[-1, 0], "D", color=line.get_color(), ms=7)
-    a.plot(tgt.east_m, tgt.north_m, "D", color="orange", ms=9, label="target")
+    a.plot(ref.east_m[-1], ref.north_m[-1], "D", color="orange", ms=9, label="target (end)" if len(points) > 1 else "target")
     a.set_xlabel("east [m]")
     a.set_ylabel("north [m]")
     a.set_aspect("equal")
@@ -202,16 +282,16 @@ def plot(path: str | Path, series: TeamSeries, states: Mapping[int, np.ndarray],
     a = ax[0, 1]
     for i, s in enumerate(series.sysids):
         a.plot(series.t_s, series.radius_m[i], lw=1, label=f"UAV {s}")
-    a.axhline(mission.radius_m, color="k", ls=":", lw=1)
+    a.plot(series.t_s, ref.radius_m, color="k", ls=":", lw=1)
     a.set_xlabel("t [s]")
-    a.set_ylabel("radius [m]")
+    a.set_ylabel("radius about the target [m]")
     a.set_title("radius of encirclement")
     a = ax[1, 0]
     for i, s in enumerate(series.sysids):
         a.plot(series.t_s, series.rate_rad_s[i], lw=1, label=f"UAV {s}")
-    a.axhline(mission.rate_rad_s, color="k", ls=":", lw=1)
+    a.plot(series.t_s, ref.rate_rad_s, color="k", ls=":", lw=1)
     a.set_xlabel("t [s]")
-    a.set_ylabel("angular rate [rad/s]")
+    a.set_ylabel("angular rate about the target [rad/s]")
     a.set_title("angular rate")
     a = ax[1, 1]
     for i, s in enumerate(series.sysids):
@@ -222,6 +302,9 @@ def plot(path: str | Path, series: TeamSeries, states: Mapping[int, np.ndarray],
     a.set_ylabel("separation to next vehicle [rad]")
     a.set_title("angular separation")
     a.legend(fontsize=8)
+    for a in (ax[0, 1], ax[1, 0], ax[1, 1]):
+        for t, _ in ref.changes:
+            a.axvline(t, color="grey", ls="--", lw=0.8)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

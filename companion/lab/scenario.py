@@ -3,6 +3,24 @@
 Loaded with the same rules as every config (``companion.config``): validated
 once, unknown keys rejected, errors naming file and key.  Used by
 ``companion simulate`` and ``companion swarm``; the daemon never needs it.
+
+A scenario may also script a live mission (issue 11):
+
+* ``mission_changes``: updates a ground station sends during the run, each at
+  ``at_s`` (run time: 0 is the moment the team is engaged) to one vehicle
+  (``via``, default the first), which shares it with the team:
+  ``{at_s: 40, radius_m: 3.0, via: 1}``, ``{at_s: 80, rate_rad_s: -0.1}``,
+  ``{at_s: 120, target: {north_m: 10, east_m: 0}}``, ``{at_s: 160, follow: 200}``
+  (``follow: 0`` stops following: the team circles where the target is then).
+  Each is checked at load as the daemon checks it (``companion.mission.propose``,
+  against ``mission.limits`` and the separation the team needs), in order: one
+  the daemon would refuse is refused here, naming it.
+* ``vehicles[i].team_bus_rx``: that vehicle's team-bus receive side, in place
+  of ``faults.team_bus``, e.g. a blackout around a change so that it misses
+  the update and catches up from a re-broadcast (``companion simulate`` applies
+  its blackouts to the shares and the mission it hears; ``companion swarm``
+  gives it to that daemon as ``team.faults.rx``, whose blackouts are on the
+  vehicle clock: the emulator's, which starts a few seconds before engagement).
 """
 
 from __future__ import annotations
@@ -20,6 +38,7 @@ from companion.control.model import VehicleModel
 from companion.control.settings import ControllerSettings, Mission, Target
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults, VehicleLinkFaults
+from companion.mission import Change, MissionSpec, Refused, from_config, propose
 from sim_vehicle.cascaded import CascadedSettings
 from sim_vehicle.dynamics import Disturbance
 
@@ -72,6 +91,36 @@ class VehicleSpec:
     # Where this vehicle's EKF origin is, from the common frame's origin (GPS vehicles
     # do not share one local frame); its local positions are offset by this.
     origin_offset: Offset = field(default_factory=Offset)
+    # This vehicle's team-bus receive side, in place of faults.team_bus (see the module docstring).
+    team_bus_rx: LinkFaults | None = None
+
+
+@dataclass(frozen=True)
+class MissionChangeSpec:
+    """One scripted live update (``mission_changes[i]``); None keeps the current value."""
+
+    at_s: NonNeg  # run time (0: the team engaged)
+    radius_m: Positive | None = None
+    rate_rad_s: float | None = None
+    target: Target | None = None  # north_m/east_m in the common frame, or lat_deg/lon_deg
+    follow: Annotated[int, Range(ge=0, le=255)] | None = None  # a system to follow; 0: stop following
+    via: Annotated[int, Range(ge=1, le=255)] | None = None  # the vehicle whose ground station sends it (default: the first)
+
+    def change(self) -> Change:
+        return Change(self.radius_m, self.rate_rad_s, self.target, self.follow)
+
+    def describe(self) -> str:
+        parts = []
+        if self.radius_m is not None:
+            parts.append(f"radius {self.radius_m:g} m")
+        if self.rate_rad_s is not None:
+            parts.append(f"rate {self.rate_rad_s:+g} rad/s")
+        if self.target is not None:
+            t = self.target
+            parts.append(f"target {t.lat_deg:.7f}, {t.lon_deg:.7f}" if t.geodetic else f"target N {t.north_m:g} E {t.east_m:g} m")
+        if self.follow is not None:
+            parts.append(f"follow {self.follow}" if self.follow else "stop following")
+        return f"t {self.at_s:g} s via {self.via}: " + ", ".join(parts)
 
 
 @dataclass(frozen=True)
@@ -147,6 +196,7 @@ class _ScenarioFile:
     # trajectory (position + velocity + acceleration), or default: the one that fits the plant
     # (position for the Qball model, trajectory for the cascaded autopilot).
     interface: Literal["position", "trajectory"] | None = None
+    mission_changes: tuple[MissionChangeSpec, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -171,9 +221,18 @@ class Scenario:
     plant: PlantKind = "qball"  # companion swarm only
     cascaded: CascadedSettings = field(default_factory=CascadedSettings)
     interface: str = "position"  # the daemons' vehicle.interface (companion swarm)
+    mission_changes: tuple[MissionChangeSpec, ...] = ()  # in time order, each with its via
 
     def autopilot_of(self, v: VehicleSpec) -> str:
         return v.autopilot or self.autopilot
+
+    def to_local(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """A latitude/longitude in the common frame (about ``origin``)."""
+        return self.origin.ned_of(GeoPoint(lat_deg, lon_deg))
+
+    def to_geodetic(self, north_m: float, east_m: float) -> tuple[float, float]:
+        p = self.origin.offset(north_m, east_m)
+        return p.lat_deg, p.lon_deg
 
 
 DEFAULT_MODEL = "../qball.yaml"
@@ -204,6 +263,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if mission.target.geodetic:  # placed in the common frame (simulate, judging); each daemon places it in its own
         n, e = raw.origin.ned_of(GeoPoint(mission.target.lat_deg, mission.target.lon_deg))
         mission = dataclasses.replace(mission, target=dataclasses.replace(mission.target, north_m=n, east_m=e))
+    changes = _checked_changes(raw, path, mission, control)
     return Scenario(
         name=raw.name,
         description=raw.description,
@@ -225,7 +285,42 @@ def load_scenario(path: str | Path) -> Scenario:
         plant=raw.plant,
         cascaded=raw.cascaded,
         interface=raw.interface or ("position" if raw.plant == "qball" else "trajectory"),
+        mission_changes=changes,
     )
+
+
+# Refused.field (companion.mission) -> the key of a mission change that asked for it
+_CHANGE_KEYS = {"radius": "radius_m", "rate": "rate_rad_s", "target": "target", "follow": "follow"}
+
+
+def _checked_changes(raw: _ScenarioFile, path: Path, mission: Mission, control: ControllerSettings) -> tuple[MissionChangeSpec, ...]:
+    """The scripted changes with their ``via``, each checked in turn as the daemon would check it."""
+    sysids = [v.sysid for v in raw.vehicles]
+    origin = raw.origin
+    to_local = lambda lat, lon: origin.ned_of(GeoPoint(lat, lon))  # noqa: E731
+    spec: MissionSpec = from_config(mission)
+    out = []
+    before = 0.0
+    for i, c in enumerate(raw.mission_changes):
+        key = f"mission_changes[{i}]"
+        if c.via is None:
+            c = dataclasses.replace(c, via=sysids[0])
+        elif c.via not in sysids:
+            raise ConfigError(path, f"{key}.via", f"expected the sysid of one of the vehicles ({', '.join(map(str, sysids))}), got {c.via}")
+        if c.at_s >= raw.duration_s:
+            raise ConfigError(path, f"{key}.at_s", f"expected a time before duration_s ({raw.duration_s:g} s), got {c.at_s:g}")
+        if c.at_s < before:
+            raise ConfigError(path, f"{key}.at_s", f"expected the changes in time order: {c.at_s:g} s is before the one before it ({before:g} s)")
+        before = c.at_s
+        if c.follow is not None and c.follow in sysids:
+            raise ConfigError(path, f"{key}.follow", f"system {c.follow} is one of the team's vehicles")
+        try:
+            spec = propose(spec, c.change(), c.via, mission, control.separation, len(sysids), to_local)
+        except Refused as exc:
+            raise ConfigError(path, f"{key}.{_CHANGE_KEYS[exc.field]}" if exc.field in _CHANGE_KEYS else key,
+                              f"the daemon would refuse it: {exc}") from None
+        out.append(c)
+    return tuple(out)
 
 
 

@@ -23,10 +23,24 @@ whose reference the loop samples at every send, as the daemon's stream does.
 What a trajectory controller shares is its estimate of where its vehicle is
 (``ControlOutput.share``), as in the daemon.  The guards' counts
 (``GUARD_EVENTS``) are reported with the controller's events.
+
+A scripted live mission (``Scenario.mission_changes``, ``companion.lab.live``):
+at the first control step at or after a change's ``at_s`` its vehicle (``via``)
+proposes it (``companion.mission.propose``, as its daemon would on a ground
+station's update) and flies it (``ControlLoop.fly_spec``); the mission then
+reaches every teammate as the daemons' team bus carries it: shared at once and
+re-broadcast every ``team.mission_share_s``, each teammate flying it from the
+first share it hears.  A vehicle hears nothing on the bus (teammates' shares
+nor missions) while its ``team_bus_rx`` is blacked out: its teammates age,
+leave its formation after ``team.stale_after_s`` (kept as obstacles, as the
+daemon's ``TeamTable`` does) and return with their next share; the loss,
+latency and other faults are not simulated.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -35,6 +49,8 @@ import numpy as np
 
 from companion.config import CompanionConfig, TeamBusSettings, VehicleLinkSettings
 from companion.control_loop import ControlLoop, Setpoint
+from companion.lab import live
+from companion.lab.live import Applied
 from companion.lab.scenario import Scenario
 from companion.link.codec import LocalPosition
 from companion.control.feedback_lin import accel_for_setpoint
@@ -42,8 +58,12 @@ from companion.control.controller import ControlOutput, EncirclementController, 
 from companion.control.model import HorizontalState
 from companion.control.mpc import MpcSettings
 from companion.control.polar import SingularPolarState, to_polar
+from companion.control.settings import Target
+from companion.mission import MissionSpec, Now, Refused, propose
 from sim_vehicle.cascaded import CascadedPlant, HorizontalTarget
 from sim_vehicle.dynamics import Disturbance, Plant
+
+log = logging.getLogger(__name__)
 
 # The control loop's guards, reported with the controller's events.
 GUARD_EVENTS = ("setpoint_slew_limited", "setpoint_clipped", "setpoint_non_finite", "control_errors")
@@ -61,6 +81,7 @@ class SimResult:
     accel_cmd: dict[int, np.ndarray]  # sysid -> (T-1,): |Cartesian acceleration| the setpoint commanded
     modes: dict[int, dict[str, int]] = field(default_factory=dict)
     events: dict[int, dict[str, int]] = field(default_factory=dict)
+    applied: tuple[Applied, ...] = ()  # the scripted mission changes, as applied
 
 
 def run(
@@ -105,31 +126,37 @@ def run(
     # The daemon's control loop, per vehicle: its control tick on the vehicle clock and its
     # setpoint stream with the guards (the hand-over's speed limit, the offset bound).  The plants
     # are sampled at every send; teammates are what ``visible`` holds, as simulate's bus.
-    views = {s: _TeamView(s) for s in sysids}
+    team = TeamBusSettings()
+    views = {s: _TeamView(s, team.stale_after_s, team.lost_obstacle_s) for s in sysids}
     loops: dict[int, ControlLoop] = {}
-    cfg = CompanionConfig(vehicle=VehicleLinkSettings(interface=scenario.interface), team=TeamBusSettings(), mission=mission,
+    cfg = CompanionConfig(vehicle=VehicleLinkSettings(interface=scenario.interface), team=team, mission=mission,
                           model=scenario.model, control=scenario.control, status_interval_s=5.0, source=scenario.source)
     for s in sysids:
         loop = ControlLoop(s, cfg, views[s])  # type: ignore[arg-type]  # _TeamView: the TeamTable it reads
         loop.controller, loop.interface = controllers[s], scenario.interface
+        loop.set_origin(scenario.to_local, scenario.to_geodetic)  # the common frame is every vehicle's
         loop.encircling = True
         loops[s] = loop
+    rx = {v.sysid: live.team_bus_rx(scenario, v) for v in scenario.vehicles}
+    script = _Script(scenario, loops, views, rx, team.mission_share_s)
     dt_ms = int(round(dt * 1000))
     sample_ms = math.gcd(dt_ms, int(round(1000.0 / cfg.vehicle.setpoint_rate_hz)))
     h = sample_ms / 1000.0
     for k in range(n_steps):
         t = k * dt
+        script.step(t)
         now: dict[int, HorizontalState] = {}
         for s in sysids:
             st = plants[s].state  # the truth is recorded; a cascaded autopilot's controller reads its estimate
             now[s] = plants[s].estimate if cascaded else st
             states[s][k] = (st.north_m, st.east_m, st.vn_m_s, st.ve_m_s)
         if measured_shares:
-            shared_history.append({s: TeammateReport(s, *sh, t) for s in sysids if (sh := _measured_share(now[s], mission, min_r))})
+            shared_history.append({s: TeammateReport(s, *sh, t) for s in sysids if (sh := _measured_share(now[s], loops[s].live.at(t), min_r))})
         visible = shared_history[0] if shared_history else {}
         after: dict[int, TeammateReport] = {}
         for s in sysids:
-            views[s].reports = [r for o, r in visible.items() if o != s]
+            if not live.blacked_out(rx[s], t):
+                views[s].heard(r for o, r in visible.items() if o != s)
             for j in range(dt_ms // sample_ms):  # the vehicle's samples over this control period
                 m = now[s] if j == 0 else (plants[s].estimate if cascaded else plants[s].state)
                 t_ms = k * dt_ms + j * sample_ms
@@ -141,7 +168,7 @@ def run(
                     accel[s][k] = _commanded_accel(scenario, now[s], out)
                     modes[s][out.mode] = modes[s].get(out.mode, 0) + 1
                     if not measured_shares:
-                        share = out.share if out.share is not None else _measured_share(now[s], mission, min_r)
+                        share = out.share if out.share is not None else _measured_share(now[s], loops[s].now, min_r)
                         if share is not None:
                             after[s] = TeammateReport(s, *share, t)
                 if sp is not None:
@@ -153,29 +180,86 @@ def run(
         states[s][n_steps] = (st.north_m, st.east_m, st.vn_m_s, st.ve_m_s)
 
     events = {s: dict(controllers[s].events) | {k: v for k, v in loops[s].stats.items() if k in GUARD_EVENTS} for s in sysids}
-    return SimResult(scenario, np.arange(n_steps + 1) * dt, states, inputs, setpoints, accel, modes, events)
+    return SimResult(scenario, np.arange(n_steps + 1) * dt, states, inputs, setpoints, accel, modes, events, tuple(script.applied))
 
 
 class _TeamView:
-    """What a ControlLoop reads of its team (``TeamTable.fresh``, ``clear``): simulate's shares, already aged."""
+    """What a ControlLoop reads of its team (``TeamTable.fresh``, ``lost``, ``size``, ``clear``): the shares
+    simulate delivered, stamped when they were shared, fresh for ``stale_after_s`` and then kept as lost
+    teammates for ``lost_obstacle_s`` more, as the daemon's table keeps them."""
 
-    def __init__(self, sysid: int) -> None:
+    def __init__(self, sysid: int, stale_after_s: float, lost_obstacle_s: float) -> None:
         self.sysid = sysid
-        self.reports: list[TeammateReport] = []
+        self.stale_after_s, self.lost_obstacle_s = stale_after_s, lost_obstacle_s
+        self.reports: dict[int, TeammateReport] = {}
+
+    def heard(self, reports) -> None:
+        for r in reports:
+            self.reports[r.sysid] = r
 
     def fresh(self, now_s: float) -> list[TeammateReport]:
-        return self.reports
+        return [r for r in self.reports.values() if now_s - r.stamp_s <= self.stale_after_s]
 
     def lost(self, now_s: float) -> list[TeammateReport]:
-        return []  # simulate loses no teammate
+        return [dataclasses.replace(r, lost=True) for r in self.reports.values()
+                if self.stale_after_s < now_s - r.stamp_s <= self.stale_after_s + self.lost_obstacle_s]
+
+    def size(self, now_s: float) -> int:
+        return 1 + len(self.fresh(now_s))
 
     def clear(self) -> None:
-        self.reports = []
+        self.reports = {}
 
 
-def _measured_share(st: HorizontalState, mission, min_r: float) -> tuple[float, float, float] | None:
+class _Script:
+    """The scenario's mission changes, applied on their vehicle and carried to the team as the bus carries them
+    (module docstring)."""
+
+    def __init__(self, sc: Scenario, loops: dict[int, ControlLoop], views: dict[int, _TeamView], rx, share_s: float) -> None:
+        self.sc, self.loops, self.views, self.rx, self.share_s = sc, loops, views, rx, share_s
+        self.todo = list(sc.mission_changes)
+        self.applied: list[Applied] = []
+        self.pending: dict[int, list[tuple[float, MissionSpec]]] = {s: [] for s in loops}  # (next share it may hear, mission)
+
+    def step(self, t: float) -> None:
+        while self.todo and self.todo[0].at_s <= t + 1e-9:
+            self._apply(self.todo.pop(0), t)
+        for s, queue in self.pending.items():
+            keep = []
+            for t_share, spec in queue:
+                if t_share > t + 1e-9:
+                    keep.append((t_share, spec))
+                elif live.blacked_out(self.rx[s], t):
+                    keep.append((t_share + self.share_s, spec))  # missed: the next re-broadcast
+                elif spec.newer_than(self.loops[s].live.spec):
+                    self.loops[s].fly_spec(spec, t)
+            queue[:] = keep
+
+    def _apply(self, c, t: float) -> None:
+        loop = self.loops[c.via]
+        change = c.change()
+        if c.follow == 0 and loop.live.spec.follow_sysid is not None:  # stop following: circle where the target is now (MissionDesk)
+            tgt = loop.mission.target
+            change = dataclasses.replace(change, target=Target(north_m=tgt.north_m, east_m=tgt.east_m))
+        try:
+            spec = propose(loop.live.spec, change, c.via, self.sc.mission, self.sc.control.separation,
+                           self.views[c.via].size(t), self.sc.to_local)
+        except Refused as exc:
+            log.warning("%s refused: %s", c.describe(), exc)
+            self.applied.append(Applied(c, t, None, str(exc)))
+            return
+        loop.fly_spec(spec, t)
+        self.applied.append(Applied(c, t, spec))
+        for s in self.loops:
+            if s != c.via:
+                self.pending[s].append((t, spec))
+
+
+def _measured_share(st: HorizontalState, now: Now, min_r: float) -> tuple[float, float, float] | None:
+    """What the daemon's control loop shares on the position interface: the polar state about the live target, relative to its motion."""
+    tgt, mo = now.mission.target, now.motion
     try:
-        p = to_polar(st.north_m, st.east_m, st.vn_m_s, st.ve_m_s, mission.target.north_m, mission.target.east_m, min_radius_m=min_r)
+        p = to_polar(st.north_m, st.east_m, st.vn_m_s - mo.vn_m_s, st.ve_m_s - mo.ve_m_s, tgt.north_m, tgt.east_m, min_radius_m=min_r)
     except SingularPolarState:
         return None  # nothing meaningful to share this step
     return p.angle_rad, p.rate_rad_s, p.radius_m

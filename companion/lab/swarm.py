@@ -41,7 +41,7 @@ import numpy as np
 import yaml
 
 from companion import autopilots, processes
-from companion.lab import report
+from companion.lab import live, report
 from companion.config import TeamBusSettings, companion_yaml, offboard_port
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults
@@ -413,13 +413,12 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
         _print_log_tails(sw)
         return 1
     t_s, states = _resample(gcs, sysids, t0, t1, sc.control.mpc.dt_s)
-    series = report.team_series(t_s, states, sc.mission)
     req = sc.swarm_requirements.for_duration(t1 - t0, sc.duration_s).scaled(opts.tolerance_scale)
-    rep = report.evaluate(series, sc.mission, req)
+    series, rep, end = live.judge(sc, t_s, states, req)
     kinds = autopilots_of(sc, opts)
     print(f"scenario {sc.name}: {len(sysids)} vehicles over MAVLink/UDP ({', '.join(f'{s} {kinds[s]}' for s in sysids)}), "
           f"{t1 - t0:g} s after engagement, speedup {opts.speedup:g}")
-    print(report.format_table(rep, sc.mission))
+    print(report.format_table(rep, end))
     stats = _final_stats(sw)
     for st in stats:
         if st["process"].startswith("companion"):
@@ -435,7 +434,7 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
         report.write_csv(csv_path, t_s, states)
         print(f"wrote {csv_path}")
     if plot_path:
-        report.plot(plot_path, series, states, sc.mission, f"{sc.name} over MAVLink (speedup {opts.speedup:g})")
+        report.plot(plot_path, series, states, f"{sc.name} over MAVLink (speedup {opts.speedup:g})")
         print(f"wrote {plot_path}")
     print(f"process logs in {opts.log_dir}")
     return 0 if rep.passed else 1

@@ -1,0 +1,90 @@
+"""A scenario's live mission as a run flies it: the scripted changes, and what the team is asked for at each instant.
+
+Shared by ``companion simulate`` and ``companion swarm`` so that both judge a run the same way:
+
+* ``Applied``: one scripted change (``Scenario.mission_changes``) as the run applied it: the run
+  time its vehicle (``via``) was given it, the mission it made, and the answer (in process the
+  outcome of ``companion.mission.propose``; over MAVLink the ground station's COMMAND_ACK or
+  PARAM_VALUE).
+* ``reference``: the ``companion.lab.report.Reference`` of a run: at each sample the target's true
+  position and velocity and the radius and rate of the mission in force (the last change applied
+  at or before that sample).
+* ``judge``: the series, the report (with the time to re-form after each change) and the mission
+  at the end of the run, for the table's header.
+
+A vehicle's team-bus receive side (``team_bus_rx``) is the scenario's ``faults.team_bus`` unless
+the vehicle names its own; ``blacked_out`` says whether it hears nothing at a given time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from companion.control.settings import Mission
+from companion.lab import report
+from companion.lab.scenario import MissionChangeSpec, Requirements, Scenario, VehicleSpec
+from companion.link.impair import LinkFaults
+from companion.mission import MissionSpec, from_config, local_of
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Applied:
+    """One scripted change as the run applied it."""
+
+    change: MissionChangeSpec
+    t_s: float  # run time its vehicle was given it
+    spec: MissionSpec | None  # the mission it made (target in the common frame); None: refused
+    result: str = "accepted"  # accepted, or why not (in process); the ACK's result over MAVLink
+
+    @property
+    def accepted(self) -> bool:
+        return self.spec is not None
+
+    def describe(self) -> str:
+        return self.change.describe() + ("" if self.accepted else f" ({self.result})")
+
+
+def team_bus_rx(sc: Scenario, v: VehicleSpec) -> LinkFaults:
+    """What the vehicle's team-bus receive side suffers: its own ``team_bus_rx``, else the scenario's."""
+    return v.team_bus_rx if v.team_bus_rx is not None else sc.faults.team_bus
+
+
+def blacked_out(faults: LinkFaults, t_s: float) -> bool:
+    return any(b.start_s <= t_s < b.end_s for b in faults.blackouts)
+
+
+def reference(sc: Scenario, t_s: np.ndarray, applied: Sequence[Applied] = ()) -> report.Reference:
+    """What the team was asked for at each of ``t_s`` (run time)."""
+    n = len(t_s)
+    north, east, vn, ve, radius, rate = (np.empty(n) for _ in range(6))
+    specs = [(0.0, from_config(sc.mission))] + [(a.t_s, a.spec) for a in applied if a.spec is not None]
+    starts = np.array([t for t, _ in specs])
+    which = np.searchsorted(starts, t_s, side="right") - 1
+    for i, (_, spec) in enumerate(specs):
+        at = np.maximum(which, 0) == i
+        tn, te = local_of(spec.target, sc.to_local)
+        north[at], east[at], vn[at], ve[at] = tn, te, 0.0, 0.0
+        radius[at], rate[at] = spec.radius_m, spec.rate_rad_s
+    return report.Reference(north, east, vn, ve, radius, rate, tuple((a.t_s, a.describe()) for a in applied))
+
+
+def mission_at_end(sc: Scenario, ref: report.Reference) -> Mission:
+    """The scenario's mission with the target, radius and rate the reference ends with (the table's header)."""
+    target = dataclasses.replace(sc.mission.target, north_m=float(ref.north_m[-1]), east_m=float(ref.east_m[-1]), lat_deg=None, lon_deg=None)
+    return dataclasses.replace(sc.mission, target=target, radius_m=float(ref.radius_m[-1]), rate_rad_s=float(ref.rate_rad_s[-1]))
+
+
+def judge(sc: Scenario, t_s: np.ndarray, states: Mapping[int, np.ndarray], req: Requirements, applied: Sequence[Applied] = (),
+          inputs=None, accel_cmd=None, u_limits=None) -> tuple[report.TeamSeries, report.RunReport, Mission]:
+    """The run judged against its reference: (series, report, the mission at the end)."""
+    ref = reference(sc, t_s, applied)
+    series = report.team_series(t_s, states, sc.mission, ref)
+    end = mission_at_end(sc, ref)
+    return series, report.evaluate(series, end, req, inputs, accel_cmd, u_limits), end
