@@ -24,11 +24,33 @@ team:
   # faults: {tx: {loss_pct: 20, latency_ms: 50}, rx: {}}   # test/bench knob only: impair the bus
   #   (README "Fault injection"); latency/jitter in wall ms, blackouts on the vehicle clock
   signing_key_file: null              # the team's 32-byte key (`companion keygen team.key`), mode 0600; null: unsigned bus
+  mission_share_s: 1.0                # the mission flown after a live update, shared this often (a missed update catches up)
+gcs:
+  # Ground stations and scripts (`companion mission`) change the mission in flight here, or through
+  # the vehicle link when the autopilot routes its GCS's messages to component 191 (README "Live missions").
+  url: "udpin:127.0.0.1:{gcs_port}"   # {gcs_port} = 14600 + sysid - 1; this host only (a radio or router: 0.0.0.0); null: none
+  signing_key_file: null              # a 32-byte key, mode 0600: unsigned or wrongly signed updates dropped (null: unsigned)
 mission:
   target: {north_m: 0.0, east_m: 0.0}
   radius_m: 2.0
   rate_rad_s: 0.15
   min_separation_m: 1.0   # no two vehicles closer [m] (the whole team flies the same value); 0: not kept
+  limits:                 # what a live update may ask (outside: refused, saying why)
+    radius_min_m: 1.0
+    radius_max_m: 30.0
+    rate_max_rad_s: 0.5
+    speed_max_m_s: 3.0    # radius x |rate|
+    target_max_distance_m: 500.0   # a new or followed target at most this far from the target above
+  transition:             # how the team moves to a new mission: centre, radius and rate, each smoothly
+    target_speed_m_s: 1.0
+    target_accel_m_s2: 0.5
+    radius_speed_m_s: 0.25
+    rate_accel_rad_s2: 0.05
+  follow:                 # a moving target: another system's GLOBAL_POSITION_INT or FOLLOW_TARGET
+    sysid: null           # follow it from the start (null: the fixed target; `companion mission --follow` in flight)
+    timeout_s: 3.0        # unheard this long: stale
+    on_stale: hold_circle # hold_circle: circle where it stopped; stop: stop encircling and hold
+    velocity_time_constant_s: 1.0
 model: qball.yaml
 control: control.yaml
 status_interval_s: 5
