@@ -9,6 +9,14 @@ With ``disturbance_observer.enabled`` each step first updates the input
 disturbance estimate (``companion.control.disturbance``) from the time since
 the previous step (``now_s`` differences: the real elapsed time, whether or
 not the caller skipped ticks) and hands it to the MPC, which cancels it.
+
+A moving target: the caller sets ``mission`` (the target where it is at
+``now_s``) and ``target_motion`` (its velocity and acceleration now) before
+each step.  The polar state is the vehicle's relative to the target
+(``polar_about_target``), the MPC plans that relative motion, and the FL adds
+the target's acceleration to the relative one it asks for (see
+``companion.control.feedback_lin``).  The default ``FIXED_TARGET`` is the
+stationary target.
 """
 
 from __future__ import annotations
@@ -26,7 +34,7 @@ from companion.control.feedback_lin import fl_setpoint
 from companion.control.model import HorizontalState, VehicleModel
 from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference, MpcSolution
 from companion.control.polar import PolarState, SingularPolarState, to_polar
-from companion.control.settings import ControllerSettings, Mission, Target, TeammateReport  # noqa: F401 (re-exported)
+from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, Target, TargetMotion, TeammateReport  # noqa: F401 (re-exported)
 
 
 @dataclass(frozen=True)
@@ -131,6 +139,16 @@ def solve_with_cell(mpc: Mpc, x0: np.ndarray, fr: FormationReference, disturbanc
     return sol
 
 
+def polar_about_target(own: HorizontalState, mission: Mission, motion: TargetMotion, min_radius_m: float) -> PolarState:
+    """The vehicle's polar state relative to the (moving) target: position and velocity relative (v - v_T).
+
+    Raises ``SingularPolarState`` within ``min_radius_m`` of the target.
+    """
+    t = mission.target
+    return to_polar(own.north_m, own.east_m, own.vn_m_s - motion.vn_m_s, own.ve_m_s - motion.ve_m_s,
+                    t.north_m, t.east_m, min_radius_m=min_radius_m)
+
+
 def escape_output(own: HorizontalState, mission: Mission) -> ControlOutput:
     """On (or next to) the target: a position setpoint radially out to the circle.
 
@@ -156,6 +174,7 @@ class EncirclementController:
     ) -> None:
         self.sysid = sysid
         self.mission = mission
+        self.target_motion: TargetMotion = FIXED_TARGET  # the caller's, with ``mission``, before each step
         self.model = model
         self.settings = settings
         self.mpc: Mpc = mpc if mpc is not None else cell_mpc(settings)
@@ -177,14 +196,11 @@ class EncirclementController:
     def step(self, own: HorizontalState, teammates: Sequence[TeammateReport], now_s: float) -> ControlOutput:
         if not own.is_finite():
             raise ValueError(f"non-finite vehicle state {own!r}")
-        m, s = self.mission, self.settings
+        m, s, tm = self.mission, self.settings, self.target_motion
         elapsed_s = math.nan if self._last_step_s is None else now_s - self._last_step_s
         self._last_step_s = now_s
         try:
-            polar = to_polar(
-                own.north_m, own.east_m, own.vn_m_s, own.ve_m_s,
-                m.target.north_m, m.target.east_m, min_radius_m=s.min_radius_m,
-            )
+            polar = polar_about_target(own, m, tm, s.min_radius_m)
         except SingularPolarState:
             if self.observer is not None:
                 self.observer.reset()  # no FL input applied: nothing to compare with next time
@@ -209,7 +225,7 @@ class EncirclementController:
         sp_n, sp_e = fl_setpoint(
             self.model, own.north_m, own.east_m, own.vn_m_s, own.ve_m_s,
             polar, sol.u_radial_m_s2, sol.u_angular_rad_s2,
-            hold_s=self.dt_s if s.sampled_fl else None,
+            hold_s=self.dt_s if s.sampled_fl else None, target_motion=tm,
         )
         return ControlOutput(
             sp_n, sp_e, sol.u_radial_m_s2, sol.u_angular_rad_s2, polar, nb, rate_ref,

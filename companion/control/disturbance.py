@@ -53,6 +53,15 @@ leaves a 0.006 / 0.009 / 0.017 m radius error at 0.3 / 0.5 / 1 s
 and soon exceeds any sensible clamp: identify the model
 (``companion identify``) rather than raise the clamp.
 
+A moving target
+---------------
+The polar state is the vehicle's relative to the target (position and
+velocity relative) and the FL adds the target's acceleration to the relative
+one (``companion.control.feedback_lin``), so the relative motion follows
+``u``: the target's own motion is no disturbance.  What the caller's
+``target_motion`` gets wrong -- the lag of a filtered velocity, a manoeuvre
+between two reports -- does look like one, and is cancelled like wind.
+
 Reset
 -----
 Back to zero, with nothing pending, on ``reset()`` (the controller calls it

@@ -2,7 +2,7 @@ r"""Exact feedback linearization of the per-axis second-order model in polar for
 
 Derivation
 ----------
-Per axis (x = north, y = east; the target at (x_t, y_t) is stationary)::
+Per axis (x = north, y = east; the target at (x_t, y_t), stationary for now)::
 
     xddot = -a1x*xdot - a0x*x + bx*Xd
     yddot = -a1y*ydot - a0y*y + by*Yd
@@ -35,6 +35,20 @@ the linear model the LMPC predicts with.  Note that x and y are the
 offset from the target), so the target position enters through
 x = x_t + r cos th.
 
+A moving target
+---------------
+With the target at p_T(t) (velocity v_T, acceleration a_T), the polar state
+is that of the *relative* motion, p - p_T = r*e_r, with the relative
+velocity v - v_T.  The same two lines then give the relative acceleration,
+and the vehicle's absolute acceleration is
+
+    (ax, ay) = (the relative acceleration above) + a_T,
+
+inverted through the axis models with the vehicle's absolute state as
+before: rddot = u1 and thddot = u2 exactly again, now about the moving
+target.  ``target_motion`` (``TargetMotion``) carries v_T and a_T; the
+default, ``FIXED_TARGET``, is the stationary case.
+
 Sampled-data correction (``hold_s``)
 ------------------------------------
 The map above is exact *instantaneously*.  In flight the setpoint is held
@@ -57,6 +71,7 @@ import math
 
 from companion.control.model import VehicleModel
 from companion.control.polar import PolarState
+from companion.control.settings import FIXED_TARGET, TargetMotion
 
 
 def cartesian_accel(p: PolarState, u_radial_m_s2: float, u_angular_rad_s2: float) -> tuple[float, float]:
@@ -103,13 +118,17 @@ def fl_setpoint(
     u_radial_m_s2: float,
     u_angular_rad_s2: float,
     hold_s: float | None = None,
+    target_motion: TargetMotion = FIXED_TARGET,
 ) -> tuple[float, float]:
     """Position setpoint (Xd = north, Yd = east) realizing the virtual inputs (u1, u2).
 
-    ``polar`` must be the polar state of (north, east, vn, ve) about the target.
+    (north, east, vn, ve) is the vehicle's absolute state; ``polar`` must be its polar state
+    relative to the target (position and velocity relative: v - v_T).  The target's
+    acceleration is added to the relative one (see "A moving target").
     ``hold_s``: see ``setpoint_for_accel``.
     """
     an, ae = cartesian_accel(polar, u_radial_m_s2, u_angular_rad_s2)
+    an, ae = an + target_motion.an_m_s2, ae + target_motion.ae_m_s2
     return setpoint_for_accel(model, north_m, east_m, vn_m_s, ve_m_s, an, ae, hold_s)
 
 
@@ -139,14 +158,18 @@ def polar_accel(
     setpoint_east_m: float,
     target_north_m: float = 0.0,
     target_east_m: float = 0.0,
+    target_motion: TargetMotion = FIXED_TARGET,
 ) -> tuple[float, float]:
-    """Forward model: (rddot, thddot) produced by a setpoint at this state (r > 0)."""
+    """Forward model: (rddot, thddot) about the (moving) target produced by a setpoint at this state (r > 0)."""
     an, ae = accel_for_setpoint(model, north_m, east_m, vn_m_s, ve_m_s, setpoint_north_m, setpoint_east_m)
+    tm = target_motion
+    an, ae = an - tm.an_m_s2, ae - tm.ae_m_s2
+    vn, ve = vn_m_s - tm.vn_m_s, ve_m_s - tm.ve_m_s
     px, py = north_m - target_north_m, east_m - target_east_m
     r = math.hypot(px, py)
     c, s = px / r, py / r
-    rdot = c * vn_m_s + s * ve_m_s
-    thdot = (px * ve_m_s - py * vn_m_s) / (r * r)
+    rdot = c * vn + s * ve
+    thdot = (px * ve - py * vn) / (r * r)
     rddot = an * c + ae * s + r * thdot * thdot
     thddot = (-an * s + ae * c - 2.0 * rdot * thdot) / r
     return rddot, thddot

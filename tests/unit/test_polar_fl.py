@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from companion.control.feedback_lin import fl_setpoint, polar_accel
 from companion.control.model import AxisModel, HorizontalState, VehicleModel
 from companion.control.polar import SingularPolarState, from_polar, to_polar, wrap_2pi, wrap_pi
+from companion.control.settings import TargetMotion
 from sim_vehicle.dynamics import Plant
 
 coef = st.floats(0.3, 4.0)
@@ -26,6 +27,22 @@ def test_fl_is_exact(model, n, e, vn, ve, tn, te, u1, u2):
     rdd, thdd = polar_accel(model, n, e, vn, ve, sp_n, sp_e, tn, te)
     assert rdd == pytest.approx(u1, abs=1e-9)
     assert thdd == pytest.approx(u2, abs=1e-9)
+
+
+@given(models, pos, pos, vel, vel, pos, pos, vel, vel, st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), u1s, u2s)
+def test_fl_about_a_moving_target_is_exact(model, n, e, vn, ve, tn, te, tvn, tve, tan, tae, u1, u2):
+    """The polar state relative to the target (velocity v - v_T), the target's acceleration added: the
+    relative motion about the moving target follows (u1, u2) exactly."""
+    assume(math.hypot(n - tn, e - te) > 0.05)
+    motion = TargetMotion(tvn, tve, tan, tae)
+    p = to_polar(n, e, vn - tvn, ve - tve, tn, te)
+    sp_n, sp_e = fl_setpoint(model, n, e, vn, ve, p, u1, u2, target_motion=motion)
+    rdd, thdd = polar_accel(model, n, e, vn, ve, sp_n, sp_e, tn, te, motion)
+    assert rdd == pytest.approx(u1, abs=1e-9)
+    assert thdd == pytest.approx(u2, abs=1e-9)
+    # the target's motion is what makes the difference: ignored, the same inputs ask for other setpoints
+    if math.hypot(tan, tae) > 0.1:
+        assert (sp_n, sp_e) != pytest.approx(fl_setpoint(model, n, e, vn, ve, p, u1, u2), abs=1e-6)
 
 
 @given(models, pos, pos, vel, vel, u1s, u2s, st.floats(0.01, 0.2))
