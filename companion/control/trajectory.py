@@ -47,6 +47,24 @@ offsets -- not where its reference is.  When the vehicle is farther than
 pilot) or the steps stop for ``max_gap_s``, the reference restarts from the
 measured state (counted).
 
+A moving target
+---------------
+The caller sets ``mission`` (the target where it is now) and
+``target_motion`` (its velocity and acceleration now) before each step.
+Everything polar is relative to the target: the reference's (r, theta, rdot,
+thdot) is the relative motion the MPC plans, the restart from the vehicle
+takes its position and velocity relative to the target, and the shares are
+angles and rates about it.  A segment carries the target's motion at
+``t0_s``: sampled later, its centre has moved by v_T tau + a_T tau^2 / 2 and
+its velocity and acceleration gain the target's (v_T + a_T tau, a_T), so the
+autopilot gets the whole feed-forward.  The next step takes the reference's
+absolute state where the segment put it and re-expresses it about the target
+as reported then (the setpoints stay continuous; a target that strayed from
+the extrapolation shows as a small change of the relative state).  The
+offsets are measured between absolute positions, so their fixed part is
+still fixed in the local frame and their turning part turns with the angle
+about the target.
+
 Pure: no sockets, clocks or logging; ``step(own, teammates, now_s)``.
 """
 
@@ -60,11 +78,13 @@ from typing import Sequence
 
 import numpy as np
 
-from companion.control.controller import ControlOutput, Mpc, cell_mpc, escape_output, formation_reference, solve_with_cell
+from companion.control.controller import (
+    ControlOutput, Mpc, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell,
+)
 from companion.control.model import HorizontalState
 from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference
 from companion.control.polar import SingularPolarState, to_polar, wrap_2pi
-from companion.control.settings import ControllerSettings, Mission, TeammateReport
+from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, TargetMotion, TeammateReport
 
 
 @dataclass(frozen=True)
@@ -81,7 +101,11 @@ class Sample:
 
 @dataclass(frozen=True)
 class PolarSegment:
-    """A reference about the target: its polar state at ``t0_s`` and the inputs held from then on."""
+    """A reference about the target: its polar state at ``t0_s`` and the inputs held from then on.
+
+    The polar state is relative to the target (its centre, at ``target_*_m`` at ``t0_s``), which
+    moves on from there with ``target_motion`` (its velocity and acceleration at ``t0_s``).
+    """
 
     t0_s: float
     target_north_m: float
@@ -92,9 +116,10 @@ class PolarSegment:
     rate_rad_s: float
     u_radial_m_s2: float = 0.0
     u_angular_rad_s2: float = 0.0
+    target_motion: TargetMotion = FIXED_TARGET
 
     def polar_at(self, t_s: float) -> tuple[float, float, float, float]:
-        """(r, theta, rdot, thdot) at ``t_s``: the double integrators advanced exactly."""
+        """(r, theta, rdot, thdot) relative to the target at ``t_s``: the double integrators advanced exactly."""
         tau = t_s - self.t0_s
         u1, u2 = self.u_radial_m_s2, self.u_angular_rad_s2
         return (
@@ -105,16 +130,20 @@ class PolarSegment:
         )
 
     def at(self, t_s: float) -> Sample:
-        """Position, velocity and acceleration of the reference at ``t_s``."""
+        """Position, velocity and acceleration of the reference at ``t_s`` (absolute: the target's motion added)."""
         r, th, rd, w = self.polar_at(t_s)
         c, s = math.cos(th), math.sin(th)
         vt = r * w
         a_r = self.u_radial_m_s2 - r * w * w
         a_t = r * self.u_angular_rad_s2 + 2.0 * rd * w
+        tm, tau = self.target_motion, t_s - self.t0_s
+        tvn, tve = tm.vn_m_s + tm.an_m_s2 * tau, tm.ve_m_s + tm.ae_m_s2 * tau
+        tn = self.target_north_m + (tm.vn_m_s + 0.5 * tm.an_m_s2 * tau) * tau
+        te = self.target_east_m + (tm.ve_m_s + 0.5 * tm.ae_m_s2 * tau) * tau
         return Sample(
-            self.target_north_m + r * c, self.target_east_m + r * s,
-            rd * c - vt * s, rd * s + vt * c,
-            a_r * c - a_t * s, a_r * s + a_t * c,
+            tn + r * c, te + r * s,
+            rd * c - vt * s + tvn, rd * s + vt * c + tve,
+            a_r * c - a_t * s + tm.an_m_s2, a_r * s + a_t * c + tm.ae_m_s2,
         )
 
 
@@ -197,6 +226,7 @@ class TrajectoryController:
     def __init__(self, sysid: int, mission: Mission, settings: ControllerSettings = ControllerSettings(), mpc: Mpc | None = None) -> None:
         self.sysid = sysid
         self.mission = mission
+        self.target_motion: TargetMotion = FIXED_TARGET  # the caller's, with ``mission``, before each step
         self.settings = settings
         self.mpc: Mpc = mpc if mpc is not None else cell_mpc(settings)
         self.events: Counter[str] = Counter()
@@ -217,10 +247,10 @@ class TrajectoryController:
     def step(self, own: HorizontalState, teammates: Sequence[TeammateReport], now_s: float) -> ControlOutput:
         if not own.is_finite():
             raise ValueError(f"non-finite vehicle state {own!r}")
-        m, s, ts = self.mission, self.settings, self.settings.trajectory
+        m, s, ts, tm = self.mission, self.settings, self.settings.trajectory, self.target_motion
         tn, te = m.target.north_m, m.target.east_m
         try:
-            polar = to_polar(own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, tn, te, min_radius_m=s.min_radius_m)
+            polar = polar_about_target(own, m, tm, s.min_radius_m)
         except SingularPolarState:
             self.reset()
             return self._escape(own)
@@ -240,11 +270,12 @@ class TrajectoryController:
             self.events[f"reference_{restart}"] += 1
             est.reset()
             pn, pe, vn, ve = own.north_m, own.east_m, own.vn_m_s, own.ve_m_s
-        # The reference circles the target moved by minus the fixed offset (its own centre).
+        # The reference circles the target moved by minus the fixed offset (its own centre);
+        # (pn, pe, vn, ve) is absolute, its polar state relative to that centre (v - v_T).
         cn, ce = est.fixed_m
         centre_n, centre_e = tn - cn, te - ce
         try:
-            rp = to_polar(pn, pe, vn, ve, centre_n, centre_e, min_radius_m=s.min_radius_m)
+            rp = to_polar(pn, pe, vn - tm.vn_m_s, ve - tm.ve_m_s, centre_n, centre_e, min_radius_m=s.min_radius_m)
         except SingularPolarState:
             self.reset()
             return self._escape(own)
@@ -263,7 +294,7 @@ class TrajectoryController:
         x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = rp.radius_m, rp.angle_rad, rp.radial_speed_m_s, rp.rate_rad_s, fr.separation_rad
         sol = solve_with_cell(self.mpc, x0, fr, None, self.events)
         self.reference = seg = PolarSegment(now_s, centre_n, centre_e, rp.radius_m, rp.angle_rad, rp.radial_speed_m_s,
-                                            rp.rate_rad_s, sol.u_radial_m_s2, sol.u_angular_rad_s2)
+                                            rp.rate_rad_s, sol.u_radial_m_s2, sol.u_angular_rad_s2, tm)
         return ControlOutput(
             pn, pe, sol.u_radial_m_s2, sol.u_angular_rad_s2, polar, nb, rate_ref,
             mode="mpc" if sol.ok else "fallback", status=sol.status,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,7 +12,7 @@ from hypothesis import strategies as st
 
 from companion.control.formation import TWO_PI, Member, ring_gaps
 from companion.control.model import HorizontalState
-from companion.control.settings import ControllerSettings, Mission, Target, TeammateReport, TrajectorySettings
+from companion.control.settings import ControllerSettings, Mission, Target, TargetMotion, TeammateReport, TrajectorySettings
 from companion.control.trajectory import OffsetEstimator, PolarSegment, TrajectoryController
 
 MISSION = Mission(Target(0.0, 0.0), radius_m=2.0, rate_rad_s=0.15)
@@ -30,6 +31,27 @@ def test_a_sample_is_exact_kinematics_position_velocity_acceleration_agree(r, th
     assert (c.ve_m_s - a.ve_m_s) / (2 * h) == pytest.approx(b.ae_m_s2, abs=1e-5)
     rr, tt, rrd, ww = seg.polar_at(10.0 + tau)
     assert math.hypot(b.north_m - 1.0, b.east_m + 2.0) == pytest.approx(abs(rr), abs=1e-9)
+
+
+@given(st.floats(0.2, 10.0), st.floats(0.0, 6.3), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0),
+       st.builds(TargetMotion, finite, finite, st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)), st.floats(0.0, 0.3))
+def test_a_segment_about_a_moving_target_is_the_fixed_one_carried_along_with_it(r, th, w, u1, u2, motion, tau):
+    """Relative to the target nothing changes (polar_at); the sample gains the target's displacement,
+    velocity and acceleration, and stays exact kinematics."""
+    fixed = PolarSegment(10.0, 1.0, -2.0, r, th, 0.1, w, u1, u2)
+    moving = dataclasses.replace(fixed, target_motion=motion)
+    t = 10.0 + tau
+    assert moving.polar_at(t) == fixed.polar_at(t)
+    a, b = fixed.at(t), moving.at(t)
+    m = motion
+    assert b.north_m - a.north_m == pytest.approx(m.vn_m_s * tau + 0.5 * m.an_m_s2 * tau * tau, abs=1e-9)
+    assert b.east_m - a.east_m == pytest.approx(m.ve_m_s * tau + 0.5 * m.ae_m_s2 * tau * tau, abs=1e-9)
+    assert (b.vn_m_s - a.vn_m_s, b.ve_m_s - a.ve_m_s) == pytest.approx((m.vn_m_s + m.an_m_s2 * tau, m.ve_m_s + m.ae_m_s2 * tau), abs=1e-9)
+    assert (b.an_m_s2 - a.an_m_s2, b.ae_m_s2 - a.ae_m_s2) == pytest.approx((m.an_m_s2, m.ae_m_s2), abs=1e-9)
+    h = 1e-5
+    lo, hi = moving.at(t - h), moving.at(t + h)
+    assert ((hi.north_m - lo.north_m) / (2 * h), (hi.east_m - lo.east_m) / (2 * h)) == pytest.approx((b.vn_m_s, b.ve_m_s), abs=1e-6)
+    assert ((hi.vn_m_s - lo.vn_m_s) / (2 * h), (hi.ve_m_s - lo.ve_m_s) / (2 * h)) == pytest.approx((b.an_m_s2, b.ae_m_s2), abs=1e-5)
 
 
 def test_the_offset_estimator_tells_a_fixed_offset_from_one_that_turns_with_the_vehicle():
