@@ -43,6 +43,36 @@ def test_output_on_the_orbit_is_the_orbit():
     assert out.rate_ref_rad_s == pytest.approx(0.15)
 
 
+def test_on_the_orbit_about_a_moving_target_both_interfaces_see_the_orbit_and_add_its_motion():
+    """2 m north of a target moving at (0.2, -0.1) m/s, accelerating at (0.05, 0.02) m/s^2, with the orbit's
+    0.3 m/s east on top of the target's velocity: the relative state is the orbit, nothing to correct,
+    and what the vehicle is asked for is the centripetal acceleration plus the target's."""
+    from companion.control.settings import TargetMotion
+    from companion.control.trajectory import TrajectoryController
+    from sim_vehicle.dynamics import Plant
+
+    motion = TargetMotion(0.2, -0.1, 0.05, 0.02)
+    m = Mission(Target(5.0, -3.0), radius_m=2.0, rate_rad_s=0.15)
+    own = HorizontalState(7.0, -3.0, 0.2, 0.2)
+    want_an, want_ae = -2.0 * 0.15**2 + 0.05, 0.02
+    outs = []
+    for c in (EncirclementController(1, m, MODEL), TrajectoryController(1, m)):
+        c.target_motion = motion
+        out = c.step(own, [], 0.0)
+        assert out.mode == "mpc"
+        assert (out.polar.radius_m, out.polar.radial_speed_m_s, out.polar.rate_rad_s) == pytest.approx((2.0, 0.0, 0.15), abs=1e-12)
+        assert abs(out.u_radial_m_s2) < 1e-5 and abs(out.u_angular_rad_s2) < 1e-5
+        outs.append(out)
+    pos, traj = outs
+    # the position setpoint held for a period changes the vehicle's velocity by that acceleration
+    after = Plant(MODEL, own).step(pos.setpoint_north_m, pos.setpoint_east_m, 0.1)
+    assert ((after.vn_m_s - own.vn_m_s) / 0.1, (after.ve_m_s - own.ve_m_s) / 0.1) == pytest.approx((want_an, want_ae), abs=1e-4)
+    # the trajectory's sample is the vehicle's own absolute state, the target's motion included
+    ref = traj.trajectory.at(0.0)
+    assert (ref.north_m, ref.east_m, ref.vn_m_s, ref.ve_m_s) == pytest.approx((7.0, -3.0, 0.2, 0.2), abs=1e-9)
+    assert (ref.an_m_s2, ref.ae_m_s2) == pytest.approx((want_an, want_ae), abs=1e-4)
+
+
 # -- formation_reference: the one place both interfaces take the formation and the cell from ------
 
 import dataclasses  # noqa: E402
