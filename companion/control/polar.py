@@ -49,7 +49,10 @@ def to_polar(
     target_east_m: float = 0.0,
     min_radius_m: float = 1e-6,
 ) -> PolarState:
-    """Polar state of a vehicle about a (stationary) target.
+    """Polar state of a vehicle about a target point.
+
+    The velocity is taken as given: for a moving target pass it relative to the target
+    (v - v_T), and the rates are those of the relative motion.
 
     Raises ``SingularPolarState`` when the vehicle is closer than
     ``min_radius_m`` to the target, where the angle and the angular rate
