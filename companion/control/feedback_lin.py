@@ -2,7 +2,7 @@ r"""Exact feedback linearization of the per-axis second-order model in polar for
 
 Derivation
 ----------
-Per axis (x = north, y = east; the target at (x_t, y_t), stationary for now)::
+Per axis (x = north, y = east; first a stationary target at (x_t, y_t))::
 
     xddot = -a1x*xdot - a0x*x + bx*Xd
     yddot = -a1y*ydot - a0y*y + by*Yd
