@@ -111,6 +111,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         base_port=args.base_port,
         gcs_port=args.gcs_port,
         bus_port=args.bus_port,
+        gcs_link_base_port=args.gcs_link_base_port,
         log_dir=args.log_dir or Path("out") / f"swarm-{sc.name}",
         tolerance_scale=args.tolerance_scale,
         autopilot=args.autopilot,
@@ -287,6 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--base-port", type=int, default=14540, help="offboard port of sysid 1 (sysid N: base + N - 1)")
     w.add_argument("--gcs-port", type=int, default=None, help="ground-station port the vehicles stream to (default 14550)")
     w.add_argument("--bus-port", type=int, default=14660, help="team broadcast port")
+    w.add_argument("--gcs-link-base-port", type=int, default=14600,
+                   help="the daemons' GCS links, where mission changes are sent (sysid N: base + N - 1)")
     w.add_argument("--log-dir", type=Path, default=None, help="process logs and generated configs (default out/swarm-NAME)")
     w.add_argument("--tolerance-scale", type=float, default=1.0, help="judge with the scenario's bounds times this")
     w.add_argument("--autopilot", choices=("px4", "ardupilot", "mixed"), default=None,

@@ -82,6 +82,7 @@ class SimResult:
     modes: dict[int, dict[str, int]] = field(default_factory=dict)
     events: dict[int, dict[str, int]] = field(default_factory=dict)
     applied: tuple[Applied, ...] = ()  # the scripted mission changes, as applied
+    taken: dict[int, tuple[tuple[int, float], ...]] = field(default_factory=dict)  # sysid -> (mission seq, when it flew it)
 
 
 def run(
@@ -180,7 +181,8 @@ def run(
         states[s][n_steps] = (st.north_m, st.east_m, st.vn_m_s, st.ve_m_s)
 
     events = {s: dict(controllers[s].events) | {k: v for k, v in loops[s].stats.items() if k in GUARD_EVENTS} for s in sysids}
-    return SimResult(scenario, np.arange(n_steps + 1) * dt, states, inputs, setpoints, accel, modes, events, tuple(script.applied))
+    return SimResult(scenario, np.arange(n_steps + 1) * dt, states, inputs, setpoints, accel, modes, events, tuple(script.applied),
+                     {s: tuple(v) for s, v in script.taken.items()})
 
 
 class _TeamView:
@@ -220,6 +222,11 @@ class _Script:
         self.todo = list(sc.mission_changes)
         self.applied: list[Applied] = []
         self.pending: dict[int, list[tuple[float, MissionSpec]]] = {s: [] for s in loops}  # (next share it may hear, mission)
+        self.taken: dict[int, list[tuple[int, float]]] = {s: [] for s in loops}
+
+    def _fly(self, s: int, spec: MissionSpec, t: float) -> None:
+        self.loops[s].fly_spec(spec, t)
+        self.taken[s].append((spec.seq, t))
 
     def step(self, t: float) -> None:
         while self.todo and self.todo[0].at_s <= t + 1e-9:
@@ -232,7 +239,7 @@ class _Script:
                 elif live.blacked_out(self.rx[s], t):
                     keep.append((t_share + self.share_s, spec))  # missed: the next re-broadcast
                 elif spec.newer_than(self.loops[s].live.spec):
-                    self.loops[s].fly_spec(spec, t)
+                    self._fly(s, spec, t)
             queue[:] = keep
 
     def _apply(self, c, t: float) -> None:
@@ -248,7 +255,7 @@ class _Script:
             log.warning("%s refused: %s", c.describe(), exc)
             self.applied.append(Applied(c, t, None, str(exc)))
             return
-        loop.fly_spec(spec, t)
+        self._fly(c.via, spec, t)
         self.applied.append(Applied(c, t, spec))
         for s in self.loops:
             if s != c.via:
