@@ -76,6 +76,7 @@ class ControlLoop:
         self.live = MissionTrack(cfg.mission)
         self.now: Now | None = None  # the mission at the last control tick
         self._target_hold = False  # holding because the followed target is stale (follow.on_stale: stop) or unheard
+        self._last_seen: dict[int, tuple[float, float]] = {}  # teammate sysid -> where it was last (north_m, east_m)
         self.controller = None  # the control core, loaded by the engagement once the vehicle is engaged
         self.interface = "position"  # what the controller's setpoints are: position | trajectory
         self.position_mask = codec.TYPE_MASK_POSITION  # the autopilot profile's position-only mask
@@ -180,7 +181,7 @@ class ControlLoop:
         if self.encircling and self.controller is not None and now is not None:
             self.controller.mission, self.controller.target_motion = now.mission, now.motion
             try:
-                out = self.controller.step(own, self.team.fresh(t) + self.team.lost(t), t)
+                out = self.controller.step(own, self._teammates(t, now), t)
             except Exception:  # never leave the vehicle without a setpoint
                 log.exception("control step failed: holding position")
                 self.stats["control_errors"] += 1
@@ -194,6 +195,30 @@ class ControlLoop:
                 if out.share is not None and p is not None:
                     share = out.share  # the trajectory interface: where the vehicle is, without the EKF's noise
         return None if share is None else Share(t_ms, *share)
+
+    def _teammates(self, t: float, now: Now) -> list:
+        """The fresh teammates, and the lost ones where their vehicles hold.
+
+        Shares are about the target; a lost teammate's vehicle holds still on the ground, not
+        with the target.  So where each teammate last was is kept as a point in this vehicle's
+        frame, and a lost one is given to the cells about where the target is now (for a fixed
+        target: the same as its last share).
+        """
+        fresh = self.team.fresh(t)
+        tgt, mo = now.mission.target, now.motion
+        seen = self._last_seen
+        for r in fresh:  # where it was when it shared: about the target as it was then
+            age = t - r.stamp_s
+            seen[r.sysid] = (tgt.north_m - mo.vn_m_s * age + r.radius_m * math.cos(r.angle_rad),
+                             tgt.east_m - mo.ve_m_s * age + r.radius_m * math.sin(r.angle_rad))
+        lost = []
+        for r in self.team.lost(t):
+            p = seen.get(r.sysid)
+            if p is not None:
+                dn, de = p[0] - tgt.north_m, p[1] - tgt.east_m
+                r = dataclasses.replace(r, angle_rad=math.atan2(de, dn) % (2 * math.pi), radius_m=math.hypot(dn, de))
+            lost.append(r)
+        return fresh + lost
 
     def _hold_for_target(self, now: Now, pos: LocalPosition) -> bool:
         """Hold where the vehicle is while the mission says so (a stale followed target, ``follow.on_stale: stop``)."""

@@ -324,3 +324,30 @@ def test_do_follow_0_circles_where_the_target_is_on_every_vehicle(log):
         assert math.dist((n, e), stop_at[:2]) < 0.2
         await settled(b, formed(b, 2.0, centre=(n, e)), 40, "circling where the target was", hold_s=5.0)
     run(scenario)
+
+
+def test_following_a_moving_target_the_team_goes_round_a_lost_teammates_holding_vehicle(log):
+    """Daemon 2 dies ahead of a target moving north: its vehicle holds still on the ground's frame while the
+    circle moves over it.  The team keeps it out of the cells where it holds, not where it was about the target."""
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        beacon = Beacon(b, _line_from(b.clock.now(), vn=0.2))
+        await beacon.fly(1.0)
+        Gcs(b, 1).send(Codec(255, 190).command_long(1, 191, M.MAV_CMD_DO_FOLLOW, 200))
+        await beacon.fly(20.0)
+        b.closest = (math.inf, 0.0, (0, 0))
+        for _ in range(200):  # until vehicle 2 is ahead of the target (north of it)
+            n, e, _, _ = beacon.where(b.clock.now())
+            if abs(_polar(b, 2, (n, e))[1]) < 0.3:
+                break
+            await beacon.fly(0.2)
+        b.kill_daemon(2)
+        await beacon.fly(3.0)
+        hold = b.vehicles[2].vehicle.state
+        await beacon.fly(40.0)  # the circle's centre moves 8 m north: its whole width passes over the holding vehicle
+        n, e, _, _ = beacon.where(b.clock.now())
+        assert n - hold.north_m > 4.0, "the circle has passed the holding vehicle"
+        print(f"closest {b.closest[0]:.2f} m (pair {b.closest[2]})")
+        assert b.closest[0] >= CFG.mission.min_separation_m
+    run(scenario)
