@@ -6,9 +6,12 @@
     companion steptest --sysid N [--axis both|north|east] [--step-m 1] --tlog PATH [--config PATH]
     companion identify DATA.csv|STEP.tlog [MORE ...] [--base MODEL.yaml] [--output MODEL.yaml]
     companion keygen PATH [--force]                          a MAVLink 2 signing key (mode 0600)
+    companion mission --url URL [--sysid N] [--target LAT,LON | --target-ned N,E] [--radius M] [--rate RAD_S]
+                      [--follow SYSID|0] [--show] [--key FILE] [--timeout S]   a live mission update
 
-Exit codes: 0 success, 1 the run did not meet its scenario's requirements,
-2 bad configuration, data or usage (one clear message, no traceback).
+Exit codes: 0 success, 1 the run did not meet its scenario's requirements (mission: an update
+was refused), 2 bad configuration, data or usage (one clear message, no traceback; mission: no
+answer).
 This is the only module that configures logging.
 """
 
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 from datetime import datetime, timezone
@@ -259,8 +263,113 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _load_key_arg(path: Path | None) -> bytes | None:
+    from companion.errors import ConfigError
+    from companion.link.signing import load_key
+
+    if path is None:
+        return None
+    try:
+        return load_key(path, "--key", "")
+    except ConfigError as exc:
+        raise _Usage(str(exc)) from None
+
+
+def _cmd_mission(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from companion import mission_client as mc
+
+    key = _load_key_arg(args.key)
+    update = None
+    if args.target is not None or args.radius is not None or args.rate is not None or args.follow is not None:
+        try:
+            update = mc.MissionUpdate(args.target, args.radius, args.rate, args.follow)
+        except ValueError as exc:
+            raise _Usage(f"mission: {exc}") from None
+    elif not args.show:
+        raise _Usage("mission: nothing to do: give --target/--target-ned, --radius, --rate, --follow or --show")
+
+    async def run() -> int:
+        code = mc.EXIT_ACCEPTED
+        if update is not None:
+            result = await mc.send_update(args.url, update, sysid=args.target_sysid, key=key, timeout_s=args.timeout,
+                                          on_outcome=lambda o: print(o.line(), flush=True))
+            code = result.exit_code
+        if args.show:
+            try:
+                params = await mc.read_params(args.url, sysid=args.target_sysid, key=key, timeout_s=args.timeout)
+            except mc.NoAnswer as exc:
+                print(f"parameters: no answer ({exc})", flush=True)
+                return mc.EXIT_NO_ANSWER
+            for p in params.values():
+                print(f"{p.param_id} = {p.value:g}", flush=True)
+        return code
+
+    return asyncio.run(run())
+
+
 class _Usage(Exception):
     pass
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _positive(text: str) -> float:
+    v = _finite(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _int_in(lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = lo - 1
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected an integer {lo}-{hi}, got {text!r}")
+        return v
+
+    parse.__name__ = f"integer {lo}-{hi}"
+    return parse
+
+
+def _pair(text: str, what: str) -> tuple[float, float]:
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise argparse.ArgumentTypeError("")
+        return _finite(parts[0]), _finite(parts[1])
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected {what} (two finite numbers, comma-separated), got {text!r}") from None
+
+
+def _lat_lon(text: str):
+    from companion.link.codec import LatLon
+
+    lat, lon = _pair(text, "LAT,LON in degrees")
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"expected a latitude in [-90, 90] and a longitude in [-180, 180], got {text!r}")
+    return LatLon(lat, lon)
+
+
+def _north_east(text: str):
+    from companion.link.codec import NorthEast
+
+    north, east = _pair(text, "NORTH,EAST in metres")
+    if max(abs(north), abs(east)) >= 2e5:
+        raise argparse.ArgumentTypeError(f"expected metres within 200 km of the local origin, got {text!r}")
+    return NorthEast(north, east)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -330,11 +439,43 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("-o", "--output", type=Path, default=None, help="model YAML to write (default: stdout)")
     i.set_defaults(func=_cmd_identify)
 
+    m = sub.add_parser("mission", help="change the team's mission in flight, through one companion (live mission update)")
+    m.add_argument("--url", required=True, help="MAVLink link to the companion, e.g. udpout:127.0.0.1:14600")
+    m.add_argument("--sysid", type=_int_in(1, 255), default=1, dest="target_sysid", metavar="N",
+                   help="the vehicle whose companion (component 191) gets the update (default 1)")
+    where = m.add_mutually_exclusive_group()
+    where.add_argument("--target", type=_lat_lon, default=None, metavar="LAT,LON", help="a new target, latitude,longitude [deg]")
+    where.add_argument("--target-ned", type=_north_east, default=None, dest="target", metavar="NORTH,EAST",
+                       help="a new target in the local frame [m]")
+    m.add_argument("--radius", type=_positive, default=None, metavar="M", help="circle radius [m]")
+    m.add_argument("--rate", type=_finite, default=None, metavar="RAD_S", help="angular speed [rad/s], positive clockwise seen from above")
+    m.add_argument("--follow", type=_int_in(0, 255), default=None, metavar="SYSID", help="follow this MAVLink system (0: stop following)")
+    m.add_argument("--show", action="store_true", help="list the companion's parameters (after any update)")
+    m.add_argument("--key", type=Path, default=None, metavar="FILE", help="sign with this 32-byte MAVLink 2 key file (mode 0600)")
+    m.add_argument("--timeout", type=_positive, default=3.0, metavar="S", help="per request: give up after this many seconds (default 3)")
+    m.set_defaults(func=_cmd_mission)
+
     k = sub.add_parser("keygen", help="write a fresh 32-byte MAVLink 2 signing key (mode 0600)")
     k.add_argument("path", type=Path, help="key file to create, e.g. /etc/companion/team.key")
     k.add_argument("--force", action="store_true", help="replace an existing file")
     k.set_defaults(func=_cmd_keygen)
     return p
+
+
+# Options whose value may start with "-" (a southern latitude, a western longitude, a negative
+# rate): argparse would take "-33.9,151.2" or "-1e-3" for an option.
+_SIGNED_VALUE_OPTIONS = frozenset(("--target", "--target-ned", "--rate"))
+
+
+def _negative_values_attached(argv: list[str]) -> list[str]:
+    """``--target -33.9,151.2`` as ``--target=-33.9,151.2``, so argparse reads it as the value."""
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1] in _SIGNED_VALUE_OPTIONS and len(arg) > 1 and arg[0] == "-" and (arg[1].isdigit() or arg[1] == "."):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -343,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
     from companion.stepdata import DataError
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_negative_values_attached(sys.argv[1:] if argv is None else argv))
     daemon = args.command is None and args.sysid is not None
     # a daemon (and a step test, which flies like one) logs its state changes by default
     _setup_logging(args.verbose + (1 if daemon or args.command == "steptest" else 0))
