@@ -8,6 +8,7 @@
     companion keygen PATH [--force]                          a MAVLink 2 signing key (mode 0600)
     companion mission --url URL [--sysid N] [--target LAT,LON | --target-ned N,E] [--radius M] [--rate RAD_S]
                       [--follow SYSID|0] [--show] [--key FILE] [--timeout S]   a live mission update
+    companion beacon [--sysid 200] [--to URL|HOST:PORT] [--path fixed|line:VN,VE|circle:R,RATE] ...   a moving target (lab)
 
 Exit codes: 0 success, 1 the run did not meet its scenario's requirements (mission: an update
 was refused), 2 bad configuration, data or usage (one clear message, no traceback; mission: no
@@ -309,6 +310,23 @@ def _cmd_mission(args: argparse.Namespace) -> int:
     return asyncio.run(run())
 
 
+def _cmd_beacon(args: argparse.Namespace) -> int:
+    from companion.geo import GeoPoint
+    from companion.lab import beacon
+
+    try:
+        opts = beacon.BeaconOptions(
+            path=beacon.TargetPath.parse(args.path, args.start), origin=args.origin or GeoPoint(), sysid=args.beacon_sysid, to=args.to,
+            rate_hz=args.rate_hz, message=args.message, duration_s=args.duration, stop_after_s=args.stop_after,
+            key=_load_key_arg(args.key),
+        )
+        b = beacon.Beacon(opts)
+    except ValueError as exc:  # LinkError too
+        raise _Usage(f"beacon: {exc}") from None
+    _run_until_signal(b)
+    return EXIT_OK
+
+
 class _Usage(Exception):
     pass
 
@@ -352,6 +370,21 @@ def _pair(text: str, what: str) -> tuple[float, float]:
         return _finite(parts[0]), _finite(parts[1])
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(f"expected {what} (two finite numbers, comma-separated), got {text!r}") from None
+
+
+def _geo_point(text: str):
+    from companion.geo import GeoPoint
+
+    parts = text.split(",")
+    if len(parts) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"expected LAT,LON[,ALT] (degrees, metres), got {text!r}")
+    p = _lat_lon(",".join(parts[:2]))
+    if len(parts) == 2:
+        return GeoPoint(p.lat_deg, p.lon_deg)
+    try:
+        return GeoPoint(p.lat_deg, p.lon_deg, _finite(parts[2]))
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON[,ALT] with a finite altitude in metres, got {text!r}") from None
 
 
 def _lat_lon(text: str):
@@ -455,6 +488,22 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--timeout", type=_positive, default=3.0, metavar="S", help="per request: give up after this many seconds (default 3)")
     m.set_defaults(func=_cmd_mission)
 
+    b = sub.add_parser("beacon", help="lab: a moving target (GLOBAL_POSITION_INT / FOLLOW_TARGET of a scripted path)")
+    b.add_argument("--sysid", type=_int_in(1, 255), default=200, dest="beacon_sysid", metavar="N", help="the target's MAVLink sysid (default 200)")
+    b.add_argument("--to", default="127.255.255.255:14660", metavar="URL|HOST:PORT",
+                   help="a MAVLink URL (udpout:HOST:PORT, ...) or a UDP address, broadcast allowed (default the team bus, 127.255.255.255:14660)")
+    b.add_argument("--path", default="fixed", metavar="SPEC", help="fixed, line:VN,VE [m/s] or circle:RADIUS_M,RATE_RAD_S (about the start)")
+    b.add_argument("--origin", type=_geo_point, default=None, metavar="LAT,LON[,ALT]",
+                   help="the local frame's origin (default the launchers' home 47.397742,8.545594, 488 m)")
+    b.add_argument("--start", type=lambda t: _pair(t, "NORTH,EAST in metres"), default=(0.0, 0.0), metavar="NORTH,EAST",
+                   help="where the path starts, metres from the origin (default 0,0)")
+    b.add_argument("--rate-hz", type=_positive, default=5.0, help="fixes per second (default 5)")
+    b.add_argument("--message", choices=("global", "follow", "both"), default="both", help="GLOBAL_POSITION_INT, FOLLOW_TARGET or both (default)")
+    b.add_argument("--duration", type=_positive, default=None, metavar="S", help="exit after this many seconds (default: run until stopped)")
+    b.add_argument("--stop-after", type=_positive, default=None, metavar="S", help="go silent after this many seconds (a stale target)")
+    b.add_argument("--key", type=Path, default=None, metavar="FILE", help="sign with this 32-byte MAVLink 2 key file (mode 0600)")
+    b.set_defaults(func=_cmd_beacon)
+
     k = sub.add_parser("keygen", help="write a fresh 32-byte MAVLink 2 signing key (mode 0600)")
     k.add_argument("path", type=Path, help="key file to create, e.g. /etc/companion/team.key")
     k.add_argument("--force", action="store_true", help="replace an existing file")
@@ -464,7 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Options whose value may start with "-" (a southern latitude, a western longitude, a negative
 # rate): argparse would take "-33.9,151.2" or "-1e-3" for an option.
-_SIGNED_VALUE_OPTIONS = frozenset(("--target", "--target-ned", "--rate"))
+_SIGNED_VALUE_OPTIONS = frozenset(("--target", "--target-ned", "--rate", "--origin", "--start", "--path"))
 
 
 def _negative_values_attached(argv: list[str]) -> list[str]:
@@ -487,7 +536,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(_negative_values_attached(sys.argv[1:] if argv is None else argv))
     daemon = args.command is None and args.sysid is not None
     # a daemon (and a step test, which flies like one) logs its state changes by default
-    _setup_logging(args.verbose + (1 if daemon or args.command == "steptest" else 0))
+    _setup_logging(args.verbose + (1 if daemon or args.command in ("steptest", "beacon") else 0))
     if args.command is None and not daemon:
         parser.print_help(sys.stderr)
         return EXIT_USAGE

@@ -17,7 +17,7 @@ FORBIDDEN = ("sim_vehicle", "cvxpy", "matplotlib", "mavsdk")
 # The lab's reference MPC: needs the lab extra, imported by tests and benchmarks only.
 LAB_ONLY = {"companion.control.mpc_cvxpy"}
 # The CLI's lab subcommands import their tool when run, never on the daemon's path.
-CLI_LAB_COMMANDS = {"_cmd_simulate", "_cmd_swarm", "_cmd_sitl"}
+CLI_LAB_COMMANDS = {"_cmd_simulate", "_cmd_swarm", "_cmd_sitl", "_cmd_beacon"}
 
 
 def flight_modules() -> list[str]:
