@@ -304,7 +304,11 @@ def _cmd_mission(args: argparse.Namespace) -> int:
                 print(f"parameters: no answer ({exc})", flush=True)
                 return mc.EXIT_NO_ANSWER
             for p in params.values():
-                print(f"{p.param_id} = {p.value:g}", flush=True)
+                print(f"{p.param_id} = {mc.format_value(p.value, p.param_type)}", flush=True)
+            count = next(iter(params.values())).param_count
+            if len(params) < count:
+                print(f"parameters: only {len(params)} of {count} answered", flush=True)
+                return mc.EXIT_NO_ANSWER
         return code
 
     return asyncio.run(run())

@@ -25,11 +25,12 @@ it imports nothing from the lab.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import struct
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Callable, Iterator, Literal
 
 from companion.link.codec import (
     GCS_SYSID, MAV_CMD_DO_FOLLOW, MAV_CMD_DO_ORBIT, MAV_COMP_ID_MISSIONPLANNER, MAV_COMP_ID_ONBOARD_COMPUTER,
@@ -45,6 +46,8 @@ DEFAULT_TIMEOUT_S = 3.0
 DEFAULT_ATTEMPTS = 3
 STATUSTEXT_GRACE_S = 0.5
 PARAM_TYPES = {p.name: p.param_type for p in MISSION_PARAMS}
+INT_PARAM_TYPES = frozenset((M.MAV_PARAM_TYPE_UINT8, M.MAV_PARAM_TYPE_INT8, M.MAV_PARAM_TYPE_UINT16, M.MAV_PARAM_TYPE_INT16,
+                             M.MAV_PARAM_TYPE_UINT32, M.MAV_PARAM_TYPE_INT32))
 
 Status = Literal["accepted", "refused", "no_answer", "not_sent"]
 
@@ -60,6 +63,11 @@ def _enum_name(enum: str, value: int) -> str:
 
 def _param_error(msg: ParamError) -> str:
     return "PARAM_ERROR " + _enum_name("MAV_PARAM_ERROR", msg.error).removeprefix("MAV_PARAM_ERROR_")
+
+
+def format_value(value: float, param_type: int) -> str:
+    """A parameter's value as an operator reads it (an integer type without a decimal point)."""
+    return str(int(value)) if param_type in INT_PARAM_TYPES else f"{value:g}"
 
 
 def _format_point(p: LatLon | NorthEast) -> str:
@@ -113,7 +121,7 @@ class SetParam:
     value: float
 
     def describe(self) -> str:
-        return f"{self.name} = {self.value:g}"
+        return f"{self.name} = {format_value(self.value, PARAM_TYPES.get(self.name, M.MAV_PARAM_TYPE_REAL32))}"
 
 
 @dataclass(frozen=True)
@@ -246,13 +254,34 @@ class MissionClient:
         else:
             log.debug("mission: link not ready, frame not sent")
 
+    @contextlib.contextmanager
+    def _listening(self, on_message: Callable[[object], None]):
+        """``on_message`` gets every message from the companion meanwhile."""
+        self._listeners.append(on_message)
+        try:
+            yield
+        finally:
+            self._listeners.remove(on_message)
+
+    def _attempts(self) -> Iterator[tuple[int, float]]:
+        """(attempt, until): each attempt's wait ends ``timeout_s / attempts`` after it (the last one
+        at the deadline, ``timeout_s`` after the first), on the event loop's clock."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.timeout_s
+        for attempt in range(self.attempts):
+            last = attempt == self.attempts - 1
+            yield attempt, deadline if last else min(deadline, loop.time() + self.timeout_s / self.attempts)
+
+    @staticmethod
+    async def _wait(fut: asyncio.Future, until: float) -> bool:
+        await asyncio.wait({fut}, timeout=max(0.0, until - asyncio.get_running_loop().time()))
+        return fut.done()
+
     async def _exchange(self, make_frame: Callable[[int], bytes], answer: Callable[[object], bool],
                         heard: list[str] | None = None) -> object | None:
         """Send ``make_frame(attempt)`` until a message ``answer`` accepts arrives (it is returned) or
         the deadline passes (None).  ``heard`` collects the companion's STATUSTEXTs meanwhile."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + self.timeout_s
-        got: asyncio.Future = loop.create_future()
+        got: asyncio.Future = asyncio.get_running_loop().create_future()
 
         def on_message(msg: object) -> None:
             if isinstance(msg, StatusText) and heard is not None:
@@ -260,34 +289,26 @@ class MissionClient:
             elif not got.done() and answer(msg):
                 got.set_result(msg)
 
-        self._listeners.append(on_message)
-        try:
-            for attempt in range(self.attempts):
+        with self._listening(on_message):
+            for attempt, until in self._attempts():
                 self._send(make_frame(attempt))
-                until = deadline if attempt == self.attempts - 1 else min(deadline, loop.time() + self.timeout_s / self.attempts)
-                await asyncio.wait({got}, timeout=max(0.0, until - loop.time()))
-                if got.done():
+                if await self._wait(got, until):
                     return got.result()
-            return None
-        finally:
-            self._listeners.remove(on_message)
+        return None
 
     async def _texts_after_refusal(self, heard: list[str]) -> tuple[str, ...]:
         """The STATUSTEXTs heard; if none yet, the first within ``STATUSTEXT_GRACE_S``."""
         if not heard:
-            got: asyncio.Future = asyncio.get_running_loop().create_future()
+            loop = asyncio.get_running_loop()
+            got: asyncio.Future = loop.create_future()
 
             def on_message(msg: object) -> None:
                 if isinstance(msg, StatusText) and not got.done():
                     got.set_result(msg.text)
 
-            self._listeners.append(on_message)
-            try:
-                await asyncio.wait({got}, timeout=STATUSTEXT_GRACE_S)
-            finally:
-                self._listeners.remove(on_message)
-            if got.done():
-                heard.append(got.result())
+            with self._listening(on_message):
+                if await self._wait(got, loop.time() + STATUSTEXT_GRACE_S):
+                    heard.append(got.result())
         return tuple(heard)
 
     def _no_answer(self, what: str) -> Outcome:
@@ -303,37 +324,27 @@ class MissionClient:
         )
 
     async def list_params(self) -> dict[str, ParamValue]:
-        """PARAM_REQUEST_LIST: every parameter (retrying the missing ones by index); ``NoAnswer`` if none came."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + self.timeout_s
+        """PARAM_REQUEST_LIST: every parameter (asking again for the missing ones by index); ``NoAnswer`` if none came."""
         got: dict[int, ParamValue] = {}
-        count: list[int] = []
-        complete = asyncio.Event()
+        complete: asyncio.Future = asyncio.get_running_loop().create_future()
 
         def on_message(msg: object) -> None:
             if isinstance(msg, ParamValue) and 0 <= msg.param_index < msg.param_count:
                 got[msg.param_index] = msg
-                count[:] = [msg.param_count]
-                if len(got) >= msg.param_count:
-                    complete.set()
+                if len(got) >= msg.param_count and not complete.done():
+                    complete.set_result(msg.param_count)
 
-        self._listeners.append(on_message)
-        try:
-            for attempt in range(self.attempts):
+        with self._listening(on_message):
+            for _, until in self._attempts():
                 if not got:
                     self._send(self.codec.param_request_list(self.sysid, self.compid))
                 else:
-                    for index in range(count[0]):
+                    count = next(iter(got.values())).param_count
+                    for index in range(count):
                         if index not in got:
                             self._send(self.codec.param_request_read(self.sysid, self.compid, param_index=index))
-                until = deadline if attempt == self.attempts - 1 else min(deadline, loop.time() + self.timeout_s / self.attempts)
-                try:
-                    await asyncio.wait_for(complete.wait(), max(0.0, until - loop.time()))
+                if await self._wait(complete, until):
                     break
-                except TimeoutError:
-                    continue
-        finally:
-            self._listeners.remove(on_message)
         if not got:
             raise NoAnswer(f"no parameters from {self.sysid}/{self.compid} in {self.timeout_s:g} s, {self.attempts} attempts")
         return {v.param_id: v for _, v in sorted(got.items())}
@@ -350,7 +361,7 @@ class MissionClient:
             return self._no_answer(req.describe())
         if isinstance(msg, ParamValue) and _f32(msg.value) == _f32(value):
             return Outcome(req.describe(), "accepted", statustexts=tuple(heard))
-        detail = _param_error(msg) if isinstance(msg, ParamError) else f"it keeps {name} = {msg.value:g}"
+        detail = _param_error(msg) if isinstance(msg, ParamError) else f"it keeps {name} = {format_value(msg.value, msg.param_type)}"
         return Outcome(req.describe(), "refused", detail, await self._texts_after_refusal(heard))
 
     async def command(self, what: str, command: int, make_frame: Callable[[int], bytes]) -> Outcome:

@@ -13,7 +13,7 @@ from companion import cli
 from companion import mission_client as mc
 from companion.link.codec import (
     GCS_SYSID, MAV_CMD_DO_FOLLOW, MAV_CMD_DO_ORBIT, MAV_COMP_ID_MISSIONPLANNER, MAV_PARAM_TYPE_REAL32, Codec, Command,
-    LatLon, M, NorthEast, ParamSet,
+    LatLon, M, NorthEast, ParamRequestList, ParamRequestRead, ParamSet,
 )
 
 COMP = 191
@@ -226,3 +226,45 @@ def test_what_the_cli_sends(argv, check, silent_port):
     assert cli.main(["mission", "--url", f"udpout:127.0.0.1:{port}", "--timeout", "0.1", *argv]) == 2
     frames = received(silent_port)
     assert len(frames) == mc.DEFAULT_ATTEMPTS and check(frames[0])
+
+
+class LosesOneValue(asyncio.DatagramProtocol):
+    """Answers PARAM_REQUEST_LIST with every parameter but ENC_FOLLOW (index 2, "lost"), and a read by index."""
+
+    VALUES = (("ENC_RADIUS", 2.5, MAV_PARAM_TYPE_REAL32), ("ENC_RATE", -0.15, MAV_PARAM_TYPE_REAL32),
+              ("ENC_FOLLOW", 200, M.MAV_PARAM_TYPE_INT32), ("ENC_MIS_SEQ", 16777215, M.MAV_PARAM_TYPE_INT32))
+
+    def __init__(self) -> None:
+        self.codec = Codec(1, COMP)
+        self.requests: list = []
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data, addr) -> None:
+        for m in self.codec.decode(data):
+            self.requests.append(m)
+            if isinstance(m, ParamRequestList):
+                wanted = [0, 1, 3]
+            elif isinstance(m, ParamRequestRead):
+                wanted = [m.param_index]
+            else:
+                continue
+            for i in wanted:
+                self.transport.sendto(self.codec.param_value(*self.VALUES[i], len(self.VALUES), i), addr)
+
+
+def test_show_asks_again_for_a_lost_parameter_by_index(capsys):
+    async def run():
+        transport, responder = await asyncio.get_running_loop().create_datagram_endpoint(LosesOneValue, local_addr=("127.0.0.1", 0))
+        try:
+            port = transport.get_extra_info("sockname")[1]
+            code = await asyncio.to_thread(cli.main, ["mission", "--url", f"udpout:127.0.0.1:{port}", "--show", "--timeout", "4.5"])
+        finally:
+            transport.close()
+        return code, responder.requests
+
+    code, requests = asyncio.run(run())
+    assert code == 0
+    assert capsys.readouterr().out.splitlines() == ["ENC_RADIUS = 2.5", "ENC_RATE = -0.15", "ENC_FOLLOW = 200", "ENC_MIS_SEQ = 16777215"]
+    assert [type(r).__name__ for r in requests[:2]] == ["ParamRequestList", "ParamRequestRead"] and requests[1].param_index == 2
