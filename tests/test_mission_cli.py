@@ -165,8 +165,8 @@ def test_show_with_nothing_answering_exits_2(silent_port, capsys):
     assert [type(m).__name__ for m in received(silent_port)] == ["ParamRequestList"] * mc.DEFAULT_ATTEMPTS
 
 
-class SecondTimeLucky(asyncio.DatagramProtocol):
-    """Answers a request only when it comes the second time (the first answer "lost")."""
+class Responder(asyncio.DatagramProtocol):
+    """A hand-played companion 1/191 on real UDP for the retry paths: records every request, ``answer`` replies."""
 
     def __init__(self) -> None:
         self.codec = Codec(1, COMP)
@@ -178,10 +178,34 @@ class SecondTimeLucky(asyncio.DatagramProtocol):
     def datagram_received(self, data, addr) -> None:
         for m in self.codec.decode(data):
             self.requests.append(m)
-            if len(self.requests) == 2 and isinstance(m, ParamSet):
-                self.transport.sendto(self.codec.param_value(m.param_id, m.value, m.param_type, 4, 0), addr)
-            if len(self.requests) == 2 and isinstance(m, Command):
-                self.transport.sendto(self.codec.command_ack(m.command, M.MAV_RESULT_ACCEPTED, GCS_SYSID, 190, result_param2=9), addr)
+            for frame in self.answer(m):
+                self.transport.sendto(frame, addr)
+
+    def answer(self, m) -> list[bytes]:
+        raise NotImplementedError
+
+    @classmethod
+    def serving(cls, client):
+        """Run ``client(url)`` (a coroutine function) against one; (its result, the requests heard)."""
+        async def run():
+            transport, responder = await asyncio.get_running_loop().create_datagram_endpoint(cls, local_addr=("127.0.0.1", 0))
+            try:
+                return await client(f"udpout:127.0.0.1:{transport.get_extra_info('sockname')[1]}"), responder.requests
+            finally:
+                transport.close()
+
+        return asyncio.run(run())
+
+
+class SecondTimeLucky(Responder):
+    """Answers a request only when it comes the second time (the first answer "lost")."""
+
+    def answer(self, m) -> list[bytes]:
+        if len(self.requests) != 2:
+            return []
+        if isinstance(m, ParamSet):
+            return [self.codec.param_value(m.param_id, m.value, m.param_type, 4, 0)]
+        return [self.codec.command_ack(m.command, M.MAV_RESULT_ACCEPTED, GCS_SYSID, 190, result_param2=9)]
 
 
 @pytest.mark.parametrize("update, first", [
@@ -189,17 +213,8 @@ class SecondTimeLucky(asyncio.DatagramProtocol):
     (mc.MissionUpdate(NorthEast(12.5, -3.0), radius_m=3.0, rate_rad_s=0.2), MAV_CMD_DO_ORBIT),
 ])
 def test_a_lost_answer_is_asked_again(update, first):
-    async def run():
-        loop = asyncio.get_running_loop()
-        transport, responder = await loop.create_datagram_endpoint(SecondTimeLucky, local_addr=("127.0.0.1", 0))
-        try:
-            port = transport.get_extra_info("sockname")[1]
-            result = await mc.send_update(f"udpout:127.0.0.1:{port}", update, timeout_s=7.5, attempts=30)  # asked every 0.25 s
-        finally:
-            transport.close()
-        return result, responder.requests
-
-    result, requests = asyncio.run(run())
+    result, requests = SecondTimeLucky.serving(
+        lambda url: mc.send_update(url, update, timeout_s=7.5, attempts=30))  # asked every 0.25 s
     assert [o.status for o in result.outcomes] == ["accepted"] and result.exit_code == 0
     assert len(requests) >= 2 and type(requests[0]) is type(requests[1])  # (a third if the answer was slow)
     if isinstance(first, ParamSet):
@@ -228,43 +243,20 @@ def test_what_the_cli_sends(argv, check, silent_port):
     assert len(frames) == mc.DEFAULT_ATTEMPTS and check(frames[0])
 
 
-class LosesOneValue(asyncio.DatagramProtocol):
+class LosesOneValue(Responder):
     """Answers PARAM_REQUEST_LIST with every parameter but ENC_FOLLOW (index 2, "lost"), and a read by index."""
 
     VALUES = (("ENC_RADIUS", 2.5, MAV_PARAM_TYPE_REAL32), ("ENC_RATE", -0.15, MAV_PARAM_TYPE_REAL32),
               ("ENC_FOLLOW", 200, M.MAV_PARAM_TYPE_INT32), ("ENC_MIS_SEQ", 16777215, M.MAV_PARAM_TYPE_INT32))
 
-    def __init__(self) -> None:
-        self.codec = Codec(1, COMP)
-        self.requests: list = []
-
-    def connection_made(self, transport) -> None:
-        self.transport = transport
-
-    def datagram_received(self, data, addr) -> None:
-        for m in self.codec.decode(data):
-            self.requests.append(m)
-            if isinstance(m, ParamRequestList):
-                wanted = [0, 1, 3]
-            elif isinstance(m, ParamRequestRead):
-                wanted = [m.param_index]
-            else:
-                continue
-            for i in wanted:
-                self.transport.sendto(self.codec.param_value(*self.VALUES[i], len(self.VALUES), i), addr)
+    def answer(self, m) -> list[bytes]:
+        wanted = [0, 1, 3] if isinstance(m, ParamRequestList) else [m.param_index] if isinstance(m, ParamRequestRead) else []
+        return [self.codec.param_value(*self.VALUES[i], len(self.VALUES), i) for i in wanted]
 
 
 def test_show_asks_again_for_a_lost_parameter_by_index(capsys):
-    async def run():
-        transport, responder = await asyncio.get_running_loop().create_datagram_endpoint(LosesOneValue, local_addr=("127.0.0.1", 0))
-        try:
-            port = transport.get_extra_info("sockname")[1]
-            code = await asyncio.to_thread(cli.main, ["mission", "--url", f"udpout:127.0.0.1:{port}", "--show", "--timeout", "4.5"])
-        finally:
-            transport.close()
-        return code, responder.requests
-
-    code, requests = asyncio.run(run())
+    code, requests = LosesOneValue.serving(
+        lambda url: asyncio.to_thread(cli.main, ["mission", "--url", url, "--show", "--timeout", "4.5"]))
     assert code == 0
     assert capsys.readouterr().out.splitlines() == ["ENC_RADIUS = 2.5", "ENC_RATE = -0.15", "ENC_FOLLOW = 200", "ENC_MIS_SEQ = 16777215"]
     assert [type(r).__name__ for r in requests[:2]] == ["ParamRequestList", "ParamRequestRead"] and requests[1].param_index == 2
