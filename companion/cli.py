@@ -502,7 +502,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--start", type=lambda t: _pair(t, "NORTH,EAST in metres"), default=(0.0, 0.0), metavar="NORTH,EAST",
                    help="where the path starts, metres from the origin (default 0,0)")
     b.add_argument("--rate-hz", type=_positive, default=5.0, help="fixes per second (default 5)")
-    b.add_argument("--message", choices=("global", "follow", "both"), default="both", help="GLOBAL_POSITION_INT, FOLLOW_TARGET or both (default)")
+    b.add_argument("--message", choices=("global", "follow", "both"), default="follow",
+                   help="GLOBAL_POSITION_INT, FOLLOW_TARGET (default: position, velocity, acceleration) or both")
     b.add_argument("--duration", type=_positive, default=None, metavar="S", help="exit after this many seconds (default: run until stopped)")
     b.add_argument("--stop-after", type=_positive, default=None, metavar="S", help="go silent after this many seconds (a stale target)")
     b.add_argument("--key", type=Path, default=None, metavar="FILE", help="sign with this 32-byte MAVLink 2 key file (mode 0600)")

@@ -112,17 +112,20 @@ class TargetPath:
 
 
 def fix_frames(codec: Codec, path: TargetPath, origin: GeoPoint, t_s: float, message: str) -> list[bytes]:
-    """The frames of the fix at ``t_s`` (the beacon's clock): GLOBAL_POSITION_INT, FOLLOW_TARGET or both."""
+    """The frames of the fix at ``t_s`` (the beacon's clock): FOLLOW_TARGET, GLOBAL_POSITION_INT or both.
+
+    Both carry the same time, so a receiver that keeps only newer fixes takes the first: FOLLOW_TARGET,
+    the one with the acceleration."""
     f = path.at(t_s)
     here = origin.offset(f.north_m, f.east_m)
     t_ms = int(round(t_s * 1000.0))
     out = []
-    if message in ("global", "both"):
-        heading = math.degrees(math.atan2(f.ve_m_s, f.vn_m_s)) if f.vn_m_s or f.ve_m_s else None
-        out.append(codec.global_position(t_ms, here.lat_deg, here.lon_deg, origin.alt_m, 0.0, f.vn_m_s, f.ve_m_s, 0.0, heading))
     if message in ("follow", "both"):
         out.append(codec.follow_target(t_ms, here.lat_deg, here.lon_deg, origin.alt_m,
                                        (f.vn_m_s, f.ve_m_s, 0.0), (f.an_m_s2, f.ae_m_s2, 0.0)))
+    if message in ("global", "both"):
+        heading = math.degrees(math.atan2(f.ve_m_s, f.vn_m_s)) if f.vn_m_s or f.ve_m_s else None
+        out.append(codec.global_position(t_ms, here.lat_deg, here.lon_deg, origin.alt_m, 0.0, f.vn_m_s, f.ve_m_s, 0.0, heading))
     return out
 
 
@@ -133,7 +136,7 @@ class BeaconOptions:
     sysid: int = DEFAULT_SYSID
     to: str = DEFAULT_TO  # a MAVLink URL (udpout:, udpin:, tcp:, serial:) or HOST:PORT (broadcast allowed)
     rate_hz: float = 5.0
-    message: str = "both"
+    message: str = "follow"
     duration_s: float | None = None  # None: until stopped
     stop_after_s: float | None = None  # silent from then on
     key: bytes | None = None

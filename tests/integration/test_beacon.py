@@ -44,7 +44,7 @@ def test_the_beacon_sends_signed_fixes_on_its_circle(procs, receiver, tmp_path):
     key.chmod(0o600)
     port = receiver.getsockname()[1]
     p = procs.spawn("beacon", "-m", "companion", "beacon", "--sysid", "201", "--to", f"127.0.0.1:{port}",
-                    "--path", "circle:8,0.3", "--start", "5,-3", "--rate-hz", "20", "--key", str(key))
+                    "--path", "circle:8,0.3", "--start", "5,-3", "--rate-hz", "20", "--message", "both", "--key", str(key))
     rx = Codec(1, 191, KEY)
     msgs = collect(receiver, rx, lambda got: sum(isinstance(m, FollowTarget) for m in got) >= 10
                    and sum(isinstance(m, GlobalPosition) for m in got) >= 10, 30.0, watch=(p,))
@@ -102,7 +102,7 @@ def test_a_broadcast_reaches_a_team_bus_socket(procs):
         s.bind(("0.0.0.0", 0))
         s.settimeout(0.1)
         port = s.getsockname()[1]
-        p = procs.spawn("beacon", "-m", "companion", "beacon", "--to", f"127.255.255.255:{port}", "--message", "follow", "--rate-hz", "20")
+        p = procs.spawn("beacon", "-m", "companion", "beacon", "--to", f"127.255.255.255:{port}", "--rate-hz", "20")  # FOLLOW_TARGET by default
         msgs = collect(s, Codec(1, 191), lambda got: len(got) >= 3, 30.0, watch=(p,))
         assert p.stop() == 0
     assert all(isinstance(m, FollowTarget) and (m.sysid, m.vel_ned_m_s) == (200, (0.0, 0.0, 0.0)) for m in msgs)
