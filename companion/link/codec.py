@@ -60,8 +60,9 @@ not integral (a subnormal or NaN pattern) is read bytewise (PX4's encoding):
 ``ParamSet.value``/``ParamValue.value`` are the number meant either way.  A
 REAL32 value that is not finite is dropped and counted (``non_finite``).
 
-Commands (COMMAND_ACK answers each, ``result_param2`` = the mission sequence
-number it became when accepted; a refusal also gets a STATUSTEXT):
+Commands (COMMAND_ACK answers each; a refusal also gets a STATUSTEXT; an
+acceptance may carry in ``result_param2`` the mission sequence number the
+update became, 0: not said):
 
 * ``MAV_CMD_DO_ORBIT`` (34): param1 radius [m] (NaN: keep; its sign is the
   direction, positive clockwise), param2 the speed along the circle [m/s]
@@ -331,7 +332,7 @@ class CommandAck:
     result: int
     target_system: int
     target_component: int
-    result_param2: int = 0  # live missions: the mission sequence number an accepted update became
+    result_param2: int = 0  # live missions: the mission sequence number an accepted update became (0: not said)
 
 
 @dataclass(frozen=True)
