@@ -277,9 +277,18 @@ class TargetTrack:
 
     def on_fix(self, fix: Fix) -> bool:
         last = self.last
-        if last is not None and fix.t_s <= last.t_s:
+        if last is not None and fix.t_s < last.t_s:
             self.dropped += 1
             return False
+        if last is not None and fix.t_s == last.t_s:  # a second message of the same instant (GLOBAL_POSITION_INT and
+            # FOLLOW_TARGET from one beacon): its position, and what it carries; the rates estimated before stay
+            self.last = fix
+            if fix.vn_m_s is not None and fix.ve_m_s is not None:
+                self.vn, self.ve = fix.vn_m_s, fix.ve_m_s
+            if fix.an_m_s2 is not None and fix.ae_m_s2 is not None:
+                self.an, self.ae = fix.an_m_s2, fix.ae_m_s2
+            self.fixes += 1
+            return True
         vn, ve = fix.vn_m_s, fix.ve_m_s
         if vn is None or ve is None:
             if last is None or fix.t_s - last.t_s > self.timeout_s:

@@ -29,6 +29,7 @@ newest it hears (``on_team_mission``).  The desk also takes the followed system'
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import Counter
@@ -173,8 +174,8 @@ class MissionDesk:
             self.counts["command_unsupported"] += 1
             send(cd.command_ack(msg.command, M.MAV_RESULT_UNSUPPORTED, msg.sysid, msg.compid))
             return
-        if why is None:
-            send(cd.command_ack(msg.command, M.MAV_RESULT_ACCEPTED, msg.sysid, msg.compid))
+        if why is None:  # result_param2: the mission's sequence number now
+            send(cd.command_ack(msg.command, M.MAV_RESULT_ACCEPTED, msg.sysid, msg.compid, result_param2=self.spec.seq))
             return
         self.counts["update_refused"] += 1
         send(cd.command_ack(msg.command, M.MAV_RESULT_DENIED, msg.sysid, msg.compid))
@@ -230,12 +231,19 @@ class MissionDesk:
         if change.follow_sysid == -1:
             return f"a vehicle cannot follow itself (system {self.sysid})"
         n, to_local = self.team.size(t), self.loop.live.to_local
+        if change.follow_sysid == 0 and self.spec.follow_sysid is None and change.target is None:
+            change = dataclasses.replace(change, follow_sysid=None)  # "stop following" when not following: no change
         try:
             spec = self._as_shared(propose(self.spec, change, self.sysid, self.config, self.separation, n, to_local))
             check(spec, self.config, self.separation, n, to_local)  # still within the bounds as the team reads it
         except Refused as exc:
+            if exc.field == "update" and "no change" in exc.why:
+                return None  # what is flown already (a retry whose answer was lost): accepted, nothing new
             log.warning("refused %s: %s", what, exc)
             return str(exc)
+        if spec.same_mission(self.spec):  # the same values again (a retry whose answer was lost): no new mission
+            self.counts["update_unchanged"] += 1
+            return None
         self._fly(spec, t, f"accepted {what}")
         self.counts["update_accepted"] += 1
         return None

@@ -107,6 +107,8 @@ def test_a_radius_set_on_one_daemon_is_flown_by_the_whole_team(log):
         assert (v.param_id, v.value) == (codec.PARAM_ENC_RADIUS, 3.0) and not gcs.of(ParamError)
         await b.run_until(lambda: all(d.desk.spec.seq == 1 and d.desk.spec.radius_m == 3.0 for d in ds.values()), 2, "the team to agree")
         assert all(d.desk.spec.origin_sysid == 1 for d in ds.values())
+        gcs.param_set(codec.PARAM_ENC_RADIUS, 3.0)  # a retry whose answer was lost: accepted, no new mission
+        assert gcs.of(ParamValue)[-1].value == 3.0 and ds[1].desk.spec.seq == 1 and ds[1].desk.counts["update_unchanged"] == 1
         t = await settled(b, formed(b, 3.0), 60, "the team re-formed on the 3 m circle")
         assert b.closest[0] >= CFG.mission.min_separation_m
         print(f"re-formed on r 3 m in {t:.1f} s")
@@ -142,7 +144,7 @@ def test_a_10_m_retarget_moves_the_formed_team_within_the_transition_limits(log)
         gcs = Gcs(b, 3)
         gcs.orbit(x=int(10 * codec.LOCAL_E4), y=0)
         (ack,) = gcs.of(CommandAck)
-        assert ack.result == M.MAV_RESULT_ACCEPTED
+        assert (ack.result, ack.result_param2) == (M.MAV_RESULT_ACCEPTED, 1)  # the mission's sequence number
         await b.run_until(lambda: all(d.desk.spec.seq == 1 for d in ds.values()), 2, "the team to agree")
         t = await settled(b, formed(b, 2.0, centre=(10.0, 0.0)), 90, "re-formed about the new target")
         assert b.closest[0] >= CFG.mission.min_separation_m

@@ -175,3 +175,11 @@ def test_blend_durations_keep_speed_and_acceleration():
     assert max(abs(b.at(i * T / 200)[1]) for i in range(201)) <= 1.0 + 1e-9
     assert max(abs(b.at(i * T / 200)[2]) for i in range(201)) <= 0.5 + 1e-9
     assert blend_duration_s((0.0,), (0.0,), 1.0, 1.0) == 0.0
+
+
+def test_two_messages_of_the_same_instant_are_one_fix_not_a_reorder():
+    track = MissionTrack(FOLLOW, to_local=lambda lat, lon: (0.0, 0.0))
+    assert track.on_fix(Fix(1.0, 5.0, 0.0))  # GLOBAL_POSITION_INT without velocity, say
+    assert track.on_fix(Fix(1.0, 5.01, 0.0, 0.3, 0.0))  # FOLLOW_TARGET, same arrival instant, with velocity
+    assert not track.on_fix(Fix(0.9, 4.9, 0.0))  # older: dropped
+    assert track.track.last.north_m == 5.01 and track.track.vn == 0.3 and track.track.dropped == 1
