@@ -52,6 +52,14 @@ INT_PARAM_TYPES = frozenset((M.MAV_PARAM_TYPE_UINT8, M.MAV_PARAM_TYPE_INT8, M.MA
 Status = Literal["accepted", "refused", "no_answer", "not_sent"]
 
 
+def _hear(heard: list[str], msg: StatusText) -> None:
+    """Collect a STATUSTEXT; a chunk after the first of a long text (same id) is joined to it."""
+    if msg.id and msg.chunk_seq > 0 and heard:
+        heard[-1] += msg.text
+    else:
+        heard.append(msg.text)
+
+
 def _f32(v: float) -> float:
     return struct.unpack("<f", struct.pack("<f", v))[0]
 
@@ -285,7 +293,7 @@ class MissionClient:
 
         def on_message(msg: object) -> None:
             if isinstance(msg, StatusText) and heard is not None:
-                heard.append(msg.text)
+                _hear(heard, msg)
             elif not got.done() and answer(msg):
                 got.set_result(msg)
 

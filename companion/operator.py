@@ -127,8 +127,8 @@ class MissionDesk:
         i = self._param_index(msg.param_id)
         if i is None:
             self.counts["update_refused"] += 1
+            _say(cd, send, f"no parameter {msg.param_id}")
             send(cd.param_error(msg.sysid, msg.compid, msg.param_id, -1, M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
-            send(cd.statustext(f"no parameter {msg.param_id}", M.MAV_SEVERITY_WARNING))
             return
         name = codec.MISSION_PARAMS[i].name
         if codec.MISSION_PARAMS[i].read_only:
@@ -152,9 +152,9 @@ class MissionDesk:
 
     def _refuse_param(self, cd: Codec, send: Send, msg: ParamSet, index: int, error: int, why: str) -> None:
         self.counts["update_refused"] += 1
+        _say(cd, send, f"refused: {why}")  # before the answer: a ground station has the reason when the answer comes
         send(cd.param_error(msg.sysid, msg.compid, msg.param_id, index, error))
         send(self._param_value(cd, index))  # the value kept (what a GCS without PARAM_ERROR reads as a refusal)
-        send(cd.statustext(_short(f"refused: {why}"), M.MAV_SEVERITY_WARNING))
 
     def _command(self, msg: Command, cd: Codec, send: Send) -> None:
         if msg.command == M.MAV_CMD_DO_ORBIT:
@@ -178,8 +178,8 @@ class MissionDesk:
             send(cd.command_ack(msg.command, M.MAV_RESULT_ACCEPTED, msg.sysid, msg.compid, result_param2=self.spec.seq))
             return
         self.counts["update_refused"] += 1
+        _say(cd, send, f"refused: {why}")
         send(cd.command_ack(msg.command, M.MAV_RESULT_DENIED, msg.sysid, msg.compid))
-        send(cd.statustext(_short(f"refused: {why}"), M.MAV_SEVERITY_WARNING))
 
     def _orbit_change(self, msg: Command) -> Change:
         """DO_ORBIT: param1 radius (sign: direction; NaN keep), param2 speed along the circle (NaN keep), x/y the centre."""
@@ -343,6 +343,7 @@ class MissionDesk:
         return True
 
 
-def _short(text: str) -> str:
-    """STATUSTEXT carries 50 characters."""
-    return text if len(text) <= 50 else text[:49] + "~"
+def _say(cd: Codec, send: Send, text: str) -> None:
+    """A warning to the ground station, in STATUSTEXT chunks when longer than 50 characters."""
+    for frame in cd.statustexts(text, M.MAV_SEVERITY_WARNING):
+        send(frame)

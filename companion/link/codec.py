@@ -359,10 +359,15 @@ class GpsOrigin:
 
 @dataclass(frozen=True)
 class StatusText:
+    """STATUSTEXT; a text longer than 50 characters comes in chunks with the same non-zero ``id``
+    (``chunk_seq`` 0, 1, ...; the last one shorter than 50: ``Codec.statustexts``)."""
+
     sysid: int
     compid: int
     severity: int
     text: str
+    id: int = 0
+    chunk_seq: int = 0
 
 
 @dataclass(frozen=True)
@@ -641,6 +646,7 @@ class Codec:
             sg.timestamp = signing_timestamp(clock())
         self.rx_errors: Counter[str] = Counter()
         self.rx_messages = 0
+        self._text_id = 0  # the last chunked STATUSTEXT's id
         # Called with the raw bytes of every well-formed frame received (tlog).
         self.on_frame: Callable[[bytes], None] | None = None
 
@@ -770,7 +776,7 @@ class Codec:
                     return None
                 return GpsOrigin(src, lat, lon, m.altitude / 1000.0)
             if name == "STATUSTEXT":
-                return StatusText(src, comp, m.severity, _text(m.text))
+                return StatusText(src, comp, m.severity, _text(m.text), getattr(m, "id", 0) or 0, getattr(m, "chunk_seq", 0) or 0)
             if name == "DEBUG_VECT":
                 return TeamShare(src, _text(m.name), m.time_usec, m.x, m.y, m.z)
         except (AttributeError, ValueError, UnicodeDecodeError):
@@ -925,3 +931,15 @@ class Codec:
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> bytes:
         return self._pack(self.mav.statustext_encode(severity, text.encode("ascii", "replace")[:50]))
+
+    def statustexts(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> list[bytes]:
+        """``text`` as STATUSTEXTs: one when it fits in 50 characters, else MAVLink 2 chunks (one id, chunk_seq
+        0, 1, ...; a last chunk of exactly 50 is followed by an empty one, so the receiver knows it ended)."""
+        data = text.encode("ascii", "replace")
+        if len(data) <= 50:
+            return [self.statustext(text, severity)]
+        self._text_id = self._text_id % 0xFFFF + 1
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")
+        return [self._pack(self.mav.statustext_encode(severity, c, self._text_id, k)) for k, c in enumerate(chunks)]

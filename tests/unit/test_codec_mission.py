@@ -248,3 +248,22 @@ def test_team_mission_signing_is_enforced():
                                                               target=NorthEast(1.0, 2.0))
     assert rx.decode(unsigned) == [] and rx.decode(wrong) == [] and rx.decode(frame) == []  # the last one: a replay
     assert rx.rx_errors == {"unsigned": 1, "bad_signature": 1, "replay": 1}
+
+
+def test_a_long_statustext_goes_in_chunks_and_comes_back_whole():
+    from companion.link.codec import Codec, StatusText
+    from companion.mission_client import _hear
+
+    tx, rx = Codec(1, 191), Codec(255, 190)
+    text = "refused: radius: 100 m is outside mission.limits [1, 30] m, and then some more words to pass 100"
+    frames = tx.statustexts(text)
+    assert len(frames) == 2
+    msgs = [m for f in frames for m in rx.decode(f)]
+    assert all(isinstance(m, StatusText) and m.id == msgs[0].id != 0 for m in msgs) and [m.chunk_seq for m in msgs] == [0, 1]
+    heard: list[str] = []
+    for m in msgs:
+        _hear(heard, m)
+    assert heard == [text]
+    assert len(tx.statustexts("x" * 100)) == 3  # a last chunk of exactly 50 is followed by an empty one
+    (short,) = [m for f in tx.statustexts("short") for m in rx.decode(f)]
+    assert (short.text, short.id) == ("short", 0)
