@@ -29,6 +29,7 @@ newest it hears (``on_team_mission``).  The desk also takes the followed system'
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import Counter
@@ -126,8 +127,8 @@ class MissionDesk:
         i = self._param_index(msg.param_id)
         if i is None:
             self.counts["update_refused"] += 1
+            _say(cd, send, f"no parameter {msg.param_id}")
             send(cd.param_error(msg.sysid, msg.compid, msg.param_id, -1, M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
-            send(cd.statustext(f"no parameter {msg.param_id}", M.MAV_SEVERITY_WARNING))
             return
         name = codec.MISSION_PARAMS[i].name
         if codec.MISSION_PARAMS[i].read_only:
@@ -151,9 +152,9 @@ class MissionDesk:
 
     def _refuse_param(self, cd: Codec, send: Send, msg: ParamSet, index: int, error: int, why: str) -> None:
         self.counts["update_refused"] += 1
+        _say(cd, send, f"refused: {why}")  # before the answer: a ground station has the reason when the answer comes
         send(cd.param_error(msg.sysid, msg.compid, msg.param_id, index, error))
         send(self._param_value(cd, index))  # the value kept (what a GCS without PARAM_ERROR reads as a refusal)
-        send(cd.statustext(_short(f"refused: {why}"), M.MAV_SEVERITY_WARNING))
 
     def _command(self, msg: Command, cd: Codec, send: Send) -> None:
         if msg.command == M.MAV_CMD_DO_ORBIT:
@@ -173,12 +174,12 @@ class MissionDesk:
             self.counts["command_unsupported"] += 1
             send(cd.command_ack(msg.command, M.MAV_RESULT_UNSUPPORTED, msg.sysid, msg.compid))
             return
-        if why is None:
-            send(cd.command_ack(msg.command, M.MAV_RESULT_ACCEPTED, msg.sysid, msg.compid))
+        if why is None:  # result_param2: the mission's sequence number now
+            send(cd.command_ack(msg.command, M.MAV_RESULT_ACCEPTED, msg.sysid, msg.compid, result_param2=self.spec.seq))
             return
         self.counts["update_refused"] += 1
+        _say(cd, send, f"refused: {why}")
         send(cd.command_ack(msg.command, M.MAV_RESULT_DENIED, msg.sysid, msg.compid))
-        send(cd.statustext(_short(f"refused: {why}"), M.MAV_SEVERITY_WARNING))
 
     def _orbit_change(self, msg: Command) -> Change:
         """DO_ORBIT: param1 radius (sign: direction; NaN keep), param2 speed along the circle (NaN keep), x/y the centre."""
@@ -230,12 +231,19 @@ class MissionDesk:
         if change.follow_sysid == -1:
             return f"a vehicle cannot follow itself (system {self.sysid})"
         n, to_local = self.team.size(t), self.loop.live.to_local
+        if change.follow_sysid == 0 and self.spec.follow_sysid is None and change.target is None:
+            change = dataclasses.replace(change, follow_sysid=None)  # "stop following" when not following: no change
         try:
             spec = self._as_shared(propose(self.spec, change, self.sysid, self.config, self.separation, n, to_local))
             check(spec, self.config, self.separation, n, to_local)  # still within the bounds as the team reads it
         except Refused as exc:
+            if exc.field == "update" and "no change" in exc.why:
+                return None  # what is flown already (a retry whose answer was lost): accepted, nothing new
             log.warning("refused %s: %s", what, exc)
             return str(exc)
+        if spec.same_mission(self.spec):  # the same values again (a retry whose answer was lost): no new mission
+            self.counts["update_unchanged"] += 1
+            return None
         self._fly(spec, t, f"accepted {what}")
         self.counts["update_accepted"] += 1
         return None
@@ -335,6 +343,7 @@ class MissionDesk:
         return True
 
 
-def _short(text: str) -> str:
-    """STATUSTEXT carries 50 characters."""
-    return text if len(text) <= 50 else text[:49] + "~"
+def _say(cd: Codec, send: Send, text: str) -> None:
+    """A warning to the ground station, in STATUSTEXT chunks when longer than 50 characters."""
+    for frame in cd.statustexts(text, M.MAV_SEVERITY_WARNING):
+        send(frame)

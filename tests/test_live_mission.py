@@ -107,6 +107,8 @@ def test_a_radius_set_on_one_daemon_is_flown_by_the_whole_team(log):
         assert (v.param_id, v.value) == (codec.PARAM_ENC_RADIUS, 3.0) and not gcs.of(ParamError)
         await b.run_until(lambda: all(d.desk.spec.seq == 1 and d.desk.spec.radius_m == 3.0 for d in ds.values()), 2, "the team to agree")
         assert all(d.desk.spec.origin_sysid == 1 for d in ds.values())
+        gcs.param_set(codec.PARAM_ENC_RADIUS, 3.0)  # a retry whose answer was lost: accepted, no new mission
+        assert gcs.of(ParamValue)[-1].value == 3.0 and ds[1].desk.spec.seq == 1 and ds[1].desk.counts["update_unchanged"] == 1
         t = await settled(b, formed(b, 3.0), 60, "the team re-formed on the 3 m circle")
         assert b.closest[0] >= CFG.mission.min_separation_m
         print(f"re-formed on r 3 m in {t:.1f} s")
@@ -142,7 +144,7 @@ def test_a_10_m_retarget_moves_the_formed_team_within_the_transition_limits(log)
         gcs = Gcs(b, 3)
         gcs.orbit(x=int(10 * codec.LOCAL_E4), y=0)
         (ack,) = gcs.of(CommandAck)
-        assert ack.result == M.MAV_RESULT_ACCEPTED
+        assert (ack.result, ack.result_param2) == (M.MAV_RESULT_ACCEPTED, 1)  # the mission's sequence number
         await b.run_until(lambda: all(d.desk.spec.seq == 1 for d in ds.values()), 2, "the team to agree")
         t = await settled(b, formed(b, 2.0, centre=(10.0, 0.0)), 90, "re-formed about the new target")
         assert b.closest[0] >= CFG.mission.min_separation_m
@@ -323,4 +325,31 @@ def test_do_follow_0_circles_where_the_target_is_on_every_vehicle(log):
         n, e = ORIGIN.ned_of(GeoPoint(spec.target.lat_deg, spec.target.lon_deg), "px4")
         assert math.dist((n, e), stop_at[:2]) < 0.2
         await settled(b, formed(b, 2.0, centre=(n, e)), 40, "circling where the target was", hold_s=5.0)
+    run(scenario)
+
+
+def test_following_a_moving_target_the_team_goes_round_a_lost_teammates_holding_vehicle(log):
+    """Daemon 2 dies ahead of a target moving north: its vehicle holds still on the ground's frame while the
+    circle moves over it.  The team keeps it out of the cells where it holds, not where it was about the target."""
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        beacon = Beacon(b, _line_from(b.clock.now(), vn=0.2))
+        await beacon.fly(1.0)
+        Gcs(b, 1).send(Codec(255, 190).command_long(1, 191, M.MAV_CMD_DO_FOLLOW, 200))
+        await beacon.fly(20.0)
+        b.closest = (math.inf, 0.0, (0, 0))
+        for _ in range(200):  # until vehicle 2 is ahead of the target (north of it)
+            n, e, _, _ = beacon.where(b.clock.now())
+            if abs(_polar(b, 2, (n, e))[1]) < 0.3:
+                break
+            await beacon.fly(0.2)
+        b.kill_daemon(2)
+        await beacon.fly(3.0)
+        hold = b.vehicles[2].vehicle.state
+        await beacon.fly(40.0)  # the circle's centre moves 8 m north: its whole width passes over the holding vehicle
+        n, e, _, _ = beacon.where(b.clock.now())
+        assert n - hold.north_m > 4.0, "the circle has passed the holding vehicle"
+        print(f"closest {b.closest[0]:.2f} m (pair {b.closest[2]})")
+        assert b.closest[0] >= CFG.mission.min_separation_m
     run(scenario)

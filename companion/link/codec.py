@@ -60,8 +60,9 @@ not integral (a subnormal or NaN pattern) is read bytewise (PX4's encoding):
 ``ParamSet.value``/``ParamValue.value`` are the number meant either way.  A
 REAL32 value that is not finite is dropped and counted (``non_finite``).
 
-Commands (COMMAND_ACK answers each, ``result_param2`` = the mission sequence
-number it became when accepted; a refusal also gets a STATUSTEXT):
+Commands (COMMAND_ACK answers each; a refusal also gets a STATUSTEXT; an
+acceptance may carry in ``result_param2`` the mission sequence number the
+update became, 0: not said):
 
 * ``MAV_CMD_DO_ORBIT`` (34): param1 radius [m] (NaN: keep; its sign is the
   direction, positive clockwise), param2 the speed along the circle [m/s]
@@ -331,7 +332,7 @@ class CommandAck:
     result: int
     target_system: int
     target_component: int
-    result_param2: int = 0  # live missions: the mission sequence number an accepted update became
+    result_param2: int = 0  # live missions: the mission sequence number an accepted update became (0: not said)
 
 
 @dataclass(frozen=True)
@@ -358,10 +359,15 @@ class GpsOrigin:
 
 @dataclass(frozen=True)
 class StatusText:
+    """STATUSTEXT; a text longer than 50 characters comes in chunks with the same non-zero ``id``
+    (``chunk_seq`` 0, 1, ...; the last one shorter than 50: ``Codec.statustexts``)."""
+
     sysid: int
     compid: int
     severity: int
     text: str
+    id: int = 0
+    chunk_seq: int = 0
 
 
 @dataclass(frozen=True)
@@ -640,6 +646,7 @@ class Codec:
             sg.timestamp = signing_timestamp(clock())
         self.rx_errors: Counter[str] = Counter()
         self.rx_messages = 0
+        self._text_id = 0  # the last chunked STATUSTEXT's id
         # Called with the raw bytes of every well-formed frame received (tlog).
         self.on_frame: Callable[[bytes], None] | None = None
 
@@ -769,7 +776,7 @@ class Codec:
                     return None
                 return GpsOrigin(src, lat, lon, m.altitude / 1000.0)
             if name == "STATUSTEXT":
-                return StatusText(src, comp, m.severity, _text(m.text))
+                return StatusText(src, comp, m.severity, _text(m.text), getattr(m, "id", 0) or 0, getattr(m, "chunk_seq", 0) or 0)
             if name == "DEBUG_VECT":
                 return TeamShare(src, _text(m.name), m.time_usec, m.x, m.y, m.z)
         except (AttributeError, ValueError, UnicodeDecodeError):
@@ -924,3 +931,15 @@ class Codec:
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> bytes:
         return self._pack(self.mav.statustext_encode(severity, text.encode("ascii", "replace")[:50]))
+
+    def statustexts(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> list[bytes]:
+        """``text`` as STATUSTEXTs: one when it fits in 50 characters, else MAVLink 2 chunks (one id, chunk_seq
+        0, 1, ...; a last chunk of exactly 50 is followed by an empty one, so the receiver knows it ended)."""
+        data = text.encode("ascii", "replace")
+        if len(data) <= 50:
+            return [self.statustext(text, severity)]
+        self._text_id = self._text_id % 0xFFFF + 1
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")
+        return [self._pack(self.mav.statustext_encode(severity, c, self._text_id, k)) for k, c in enumerate(chunks)]
