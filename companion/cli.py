@@ -323,7 +323,7 @@ def _cmd_beacon(args: argparse.Namespace) -> int:
         opts = beacon.BeaconOptions(
             path=beacon.TargetPath.parse(args.path, args.start), origin=args.origin or GeoPoint(), sysid=args.beacon_sysid, to=args.to,
             rate_hz=args.rate_hz, message=args.message, duration_s=args.duration, stop_after_s=args.stop_after,
-            key=_load_key_arg(args.key),
+            key=_load_key_arg(args.key), world=None if args.world is None else str(args.world),
         )
         b = beacon.Beacon(opts)
     except ValueError as exc:  # LinkError too
@@ -510,6 +510,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--duration", type=_positive, default=None, metavar="S", help="exit after this many seconds (default: run until stopped)")
     b.add_argument("--stop-after", type=_positive, default=None, metavar="S", help="go silent after this many seconds (a stale target)")
     b.add_argument("--key", type=Path, default=None, metavar="FILE", help="sign with this 32-byte MAVLink 2 key file (mode 0600)")
+    b.add_argument("--world", type=Path, default=None, metavar="FILE",
+                   help="run on the world clock of emulated vehicles (sim-vehicle --world FILE): their time and speed-up")
     b.set_defaults(func=_cmd_beacon)
 
     k = sub.add_parser("keygen", help="write a fresh 32-byte MAVLink 2 signing key (mode 0600)")

@@ -110,11 +110,8 @@ class WorldClock:
 
     def limit(self) -> float:
         """How far this emulator may advance now (inf when alone)."""
-        slots = np.frombuffer(self._map, dtype=np.float64).reshape(self.SLOTS, 2)
-        t, wall = slots[:, 0].copy(), slots[:, 1].copy()
-        wall[self.sysid] = 0.0
-        alive = (wall > 0.0) & (time.monotonic() - wall <= self.alive_s)
-        return float(t[alive].min()) + self.max_lead_s if alive.any() else math.inf
+        slowest = _slowest(self._map, self.alive_s, but=self.sysid)
+        return math.inf if slowest is None else slowest + self.max_lead_s
 
     def close(self) -> None:
         self.SLOT.pack_into(self._map, self.sysid * self.SLOT.size, 0.0, 0.0)
@@ -122,6 +119,47 @@ class WorldClock:
             self._map.close()
         except BufferError:  # a numpy view from limit() is still alive; the OS unmaps at exit
             pass
+
+
+def _slowest(buf, alive_s: float, but: int | None = None) -> float | None:
+    """The time of the slowest emulator alive in a world clock's slots (``but`` left out), or None."""
+    slots = np.frombuffer(buf, dtype=np.float64).reshape(WorldClock.SLOTS, 2)
+    t, wall = slots[:, 0].copy(), slots[:, 1].copy()
+    if but is not None:
+        wall[but] = 0.0
+    alive = (wall > 0.0) & (time.monotonic() - wall <= alive_s)
+    return float(t[alive].min()) if alive.any() else None
+
+
+class WorldTime:
+    """A world clock read by a process that is not an emulator (``companion beacon --world``): the
+    emulated world's time, that of its slowest emulator alive; None before one runs."""
+
+    def __init__(self, path: str, alive_s: float = 0.5) -> None:
+        self.path, self.alive_s = path, alive_s
+        self._map: mmap.mmap | None = None
+
+    def now(self) -> float | None:
+        if self._map is None:
+            try:
+                fd = os.open(self.path, os.O_RDONLY)
+            except FileNotFoundError:
+                return None
+            try:
+                if os.fstat(fd).st_size < WorldClock.SLOT.size * WorldClock.SLOTS:
+                    return None  # the first emulator is still making it
+                self._map = mmap.mmap(fd, WorldClock.SLOT.size * WorldClock.SLOTS, prot=mmap.PROT_READ)
+            finally:
+                os.close(fd)
+        return _slowest(self._map, self.alive_s)
+
+    def close(self) -> None:
+        if self._map is not None:
+            try:
+                self._map.close()
+            except BufferError:  # as WorldClock.close
+                pass
+            self._map = None
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,12 @@ The path is pure (:class:`TargetPath`): metres about the origin, converted with
 ``companion.geo``'s generic projection (:func:`companion.geo.from_ned`); the lab's runners use
 the same object to know where the target truly was.  Its clock is the beacon's own: time since
 it started, sent as ``time_boot_ms`` and FOLLOW_TARGET's ``timestamp``, so a receiver can put
-every fix on the path exactly.
+every fix on the path exactly.  With ``--world FILE`` (``companion swarm``'s world clock, the one
+its emulated vehicles share: ``sim-vehicle --world``) the beacon's clock is the emulated world's
+instead: the time since the vehicles started, at their speed-up, waiting when they wait, so the
+target and the vehicles agree on t = 0 and on speed.  Each fix is then of the world time it is
+sent at (the first at or after each 1/``--rate-hz`` tick), and none goes out before the first
+emulator runs.
 """
 
 from __future__ import annotations
@@ -140,6 +145,7 @@ class BeaconOptions:
     duration_s: float | None = None  # None: until stopped
     stop_after_s: float | None = None  # silent from then on
     key: bytes | None = None
+    world: str | None = None  # a swarm's world clock file: the beacon's time is then its emulated world's
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -197,6 +203,8 @@ class Beacon:
         self.dest = open_destination(opts.to)
         self.fixes_sent = 0
         self._stop = asyncio.Event()
+        self._t0 = 0.0  # the event loop's time at the start (the beacon's own clock)
+        self._world = None  # or the world clock it runs on (sim_vehicle.server.WorldTime)
 
     def request_stop(self) -> None:
         self._stop.set()
@@ -210,13 +218,42 @@ class Beacon:
         except TimeoutError:
             return False
 
+    async def _until(self, t: float | None) -> float | None:
+        """Wait until the beacon's time ``t`` (None: until stopped); its time then, or None if asked to stop first.
+
+        On a world clock: polled, sleeping most of the wait the world's measured speed says is left."""
+        if t is None:
+            await self._stopped_by(None)
+            return None
+        if self._world is None:
+            return None if await self._stopped_by(self._t0 + t) else t
+        loop = asyncio.get_running_loop()
+        last: tuple[float, float] | None = None  # (wall, world): how fast the world runs
+        sleep_s = 0.005
+        while True:
+            now = self._world.now()
+            if now is not None and now >= t:
+                return now
+            if now is not None:
+                wall = loop.time()
+                if last is not None and now > last[1]:
+                    speed = (now - last[1]) / (wall - last[0])
+                    sleep_s = min(0.05, max(0.001, 0.8 * (t - now) / speed))
+                last = (wall, now)
+            if await self._stopped_by(loop.time() + sleep_s):
+                return None
+
     async def run(self) -> None:
         o = self.opts
         await self.dest.open()
-        log.info("beacon %d: %s, origin %.7f, %.7f; %s at %g Hz to %s%s", o.sysid, o.path.describe(), o.origin.lat_deg,
-                 o.origin.lon_deg, o.message, o.rate_hz, o.to, " (signed)" if o.key else "")
-        t0 = asyncio.get_running_loop().time()
-        end = None if o.duration_s is None else t0 + o.duration_s
+        log.info("beacon %d: %s, origin %.7f, %.7f; %s at %g Hz to %s%s%s", o.sysid, o.path.describe(), o.origin.lat_deg,
+                 o.origin.lon_deg, o.message, o.rate_hz, o.to, " (signed)" if o.key else "",
+                 f"; on the world clock {o.world}" if o.world else "")
+        self._t0 = asyncio.get_running_loop().time()
+        if o.world is not None:
+            from sim_vehicle.server import WorldTime
+
+            self._world = WorldTime(o.world)
         try:
             k = 0
             while True:
@@ -225,13 +262,18 @@ class Beacon:
                     break
                 if o.stop_after_s is not None and t >= o.stop_after_s:
                     log.info("beacon %d: silent from %g s (%d fixes sent)", o.sysid, o.stop_after_s, self.fixes_sent)
-                    await self._stopped_by(end)
+                    await self._until(o.duration_s)
                     break
-                if await self._stopped_by(t0 + t):
+                now = await self._until(t)
+                if now is None:
                     break
-                sent = [self.dest.send(frame) for frame in fix_frames(self.codec, o.path, o.origin, t, o.message)]
+                if self._world is not None:  # the fix of the world's time now, to the millisecond it is stamped with
+                    now = round(now * 1000.0) / 1000.0
+                sent = [self.dest.send(frame) for frame in fix_frames(self.codec, o.path, o.origin, now, o.message)]
                 self.fixes_sent += all(sent)
-                k += 1
+                k = max(k + 1, math.floor(now * o.rate_hz + 1e-9) + 1)  # past a world clock's jump: the next tick after it
         finally:
             self.dest.close()
+            if self._world is not None:
+                self._world.close()
             log.info("beacon %d: stopped, %d fixes sent", o.sysid, self.fixes_sent)

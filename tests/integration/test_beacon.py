@@ -109,3 +109,34 @@ def test_a_broadcast_reaches_a_team_bus_socket(procs):
     assert (msgs[0].lat_deg, msgs[0].lon_deg) == pytest.approx(ORIGIN, abs=1e-7)
 
 
+
+
+def test_on_a_world_clock_the_fixes_are_of_the_emulated_worlds_time(procs, receiver, tmp_path):
+    """``--world``: the clock of a swarm's emulators (here one stand-in emulator, at 100 s and twice
+    wall speed): every fix is of the world's time (none of the beacon's own, from 0), lies on the path
+    at that time, and one goes out per 1/rate tick."""
+    import time
+
+    from sim_vehicle.server import WorldClock
+
+    world = tmp_path / "world.clock"
+    port = receiver.getsockname()[1]
+    p = procs.spawn("beacon", "-m", "companion", "beacon", "--to", f"127.0.0.1:{port}", "--path", "line:0.5,-0.25",
+                    "--rate-hz", "10", "--world", str(world))
+    emulator = WorldClock(str(world), 1, max_lead_s=0.02)
+    wall0 = time.monotonic()
+
+    def world_runs(got) -> bool:
+        emulator.publish(100.0 + 2.0 * (time.monotonic() - wall0))
+        return len(got) >= 8
+
+    msgs = collect(receiver, Codec(1, 191), world_runs, 30.0, watch=(p,))
+    assert p.stop() == 0
+    emulator.close()
+    stamps = [m.timestamp_ms for m in msgs]
+    assert stamps[0] >= 100_000 and stamps == sorted(set(stamps))
+    assert len({s // 100 for s in stamps}) == len(stamps)  # one fix per 0.1 s tick of the world
+    path = TargetPath.parse("line:0.5,-0.25")
+    for m in msgs:
+        truth = path.at(m.timestamp_ms / 1000.0)
+        assert geo.to_ned(*ORIGIN, m.lat_deg, m.lon_deg) == pytest.approx((truth.north_m, truth.east_m), abs=0.02)
