@@ -80,10 +80,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.duration_s is not None and not args.duration_s > 0:
         raise _Usage("--duration-s: expected a positive number of seconds")
     res = simulate.run(sc, duration_s=args.duration_s)
-    lim = sc.control.mpc.limits
-    req = sc.requirements.for_duration(float(res.t_s[-1]), sc.duration_s)
-    series, rep, end = live.judge(sc, res.t_s, res.states, req, res.applied, res.inputs, res.accel_cmd,
-                                  (lim.u_radial_m_s2, lim.u_angular_rad_s2))
+    series, rep, end = simulate.judge(res)
     duration = float(res.t_s[-1])
     print(f"scenario {sc.name}: {len(sc.vehicles)} vehicles, {duration:g} s simulated, control period {sc.control.mpc.dt_s:g} s")
     if any(live.team_bus_rx(sc, v).blackouts for v in sc.vehicles):

@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from companion.lab import live, report, simulate
+from companion.lab import report, simulate
 from companion.lab.scenario import load_scenario
 from companion.link.impair import Blackout, LinkFaults
 from tests.conftest import SCENARIOS
@@ -22,7 +22,7 @@ REFORM_SANITY_S = 60.0
 
 def fly(sc):
     res = simulate.run(sc)
-    series, rep, end = live.judge(sc, res.t_s, res.states, sc.requirements, res.applied)
+    series, rep, end = simulate.judge(res)
     print(report.format_table(rep, end))
     return res, series, rep
 

@@ -97,6 +97,12 @@ class TargetPath:
             return cls("circle", north, east, radius_m=nums[0], rate_rad_s=nums[1])
         return cls("fixed", north, east)
 
+    def flags(self) -> list[str]:
+        """The ``companion beacon`` flags for this path (``--path``, ``--start``), which ``parse`` reads back."""
+        spec = {"fixed": "fixed", "line": f"line:{self.vn_m_s!r},{self.ve_m_s!r}",
+                "circle": f"circle:{self.radius_m!r},{self.rate_rad_s!r}"}[self.kind]
+        return ["--path", spec, f"--start={self.start_north_m!r},{self.start_east_m!r}"]
+
     def at(self, t_s: float) -> TargetFix:
         n0, e0 = self.start_north_m, self.start_east_m
         if self.kind == "line":

@@ -278,7 +278,7 @@ def plot(path: str | Path, series: TeamSeries, states: Mapping[int, np.ndarray],
     a.set_ylabel("north [m]")
     a.set_aspect("equal")
     a.set_title("trajectories (o start, diamond end)")
-    a.legend(fontsize=8, loc="upper right")
+    a.legend(fontsize=8, loc="best")
     a = ax[0, 1]
     for i, s in enumerate(series.sysids):
         a.plot(series.t_s, series.radius_m[i], lw=1, label=f"UAV {s}")

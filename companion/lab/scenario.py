@@ -6,6 +6,17 @@ once, unknown keys rejected, errors naming file and key.  Used by
 
 A scenario may also script a live mission (issue 11):
 
+* ``target_motion``: a moving target, a beacon (``companion beacon``) flying a
+  ``companion.lab.beacon.TargetPath`` (``path: {kind: line|circle|fixed,
+  start_north_m, start_east_m, vn_m_s, ve_m_s, radius_m, rate_rad_s}``, metres
+  about the common origin) as MAVLink system ``sysid``, sending ``message``
+  (FOLLOW_TARGET: ``follow``, GLOBAL_POSITION_INT: ``global``, or ``both``) at
+  ``rate_hz`` until ``stop_at_s`` (then silent: a stale target).  Its clock is
+  the vehicles': ``companion simulate`` starts engaged at 0, ``companion swarm``
+  runs the beacon on its emulators' world clock, which starts a few seconds
+  before engagement.  The daemons follow it from the start
+  (``mission.follow.sysid``), unless ``follow_from_start: false`` leaves that
+  to a mission change (``follow: SYSID``).
 * ``mission_changes``: updates a ground station sends during the run, each at
   ``at_s`` (run time: 0 is the moment the team is engaged) to one vehicle
   (``via``, default the first), which shares it with the team:
@@ -37,6 +48,7 @@ from companion.control import separation
 from companion.control.model import VehicleModel
 from companion.control.settings import ControllerSettings, Mission, Target
 from companion.geo import GeoPoint
+from companion.lab.beacon import DEFAULT_SYSID, TargetPath
 from companion.link.impair import LinkFaults, VehicleLinkFaults
 from companion.mission import Change, MissionSpec, Refused, from_config, propose
 from sim_vehicle.cascaded import CascadedSettings
@@ -93,6 +105,23 @@ class VehicleSpec:
     origin_offset: Offset = field(default_factory=Offset)
     # This vehicle's team-bus receive side, in place of faults.team_bus (see the module docstring).
     team_bus_rx: LinkFaults | None = None
+
+
+@dataclass(frozen=True)
+class TargetMotionSpec:
+    """A moving target (``target_motion``): see the module docstring."""
+
+    path: TargetPath
+    sysid: Annotated[int, Range(ge=1, le=255)] = DEFAULT_SYSID
+    message: Literal["follow", "global", "both"] = "follow"
+    rate_hz: Annotated[float, Range(gt=0.0, le=100.0)] = 5.0
+    stop_at_s: Positive | None = None  # the beacon goes silent (a stale target)
+    follow_from_start: bool = True  # the daemons' mission.follow.sysid; false: a mission change starts following
+
+    def fix_times(self, until_s: float) -> "list[float]":
+        """When the beacon sends, on its clock, up to ``until_s``: every 1/rate_hz from 0, none from ``stop_at_s``."""
+        end = until_s if self.stop_at_s is None else min(until_s, self.stop_at_s - 1e-9)
+        return [k / self.rate_hz for k in range(int(end * self.rate_hz + 1e-9) + 1)]
 
 
 @dataclass(frozen=True)
@@ -196,6 +225,7 @@ class _ScenarioFile:
     # trajectory (position + velocity + acceleration), or default: the one that fits the plant
     # (position for the Qball model, trajectory for the cascaded autopilot).
     interface: Literal["position", "trajectory"] | None = None
+    target_motion: TargetMotionSpec | None = None
     mission_changes: tuple[MissionChangeSpec, ...] = ()
 
 
@@ -222,6 +252,7 @@ class Scenario:
     cascaded: CascadedSettings = field(default_factory=CascadedSettings)
     interface: str = "position"  # the daemons' vehicle.interface (companion swarm)
     mission_changes: tuple[MissionChangeSpec, ...] = ()  # in time order, each with its via
+    target_motion: TargetMotionSpec | None = None
 
     def autopilot_of(self, v: VehicleSpec) -> str:
         return v.autopilot or self.autopilot
@@ -263,6 +294,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if mission.target.geodetic:  # placed in the common frame (simulate, judging); each daemon places it in its own
         n, e = raw.origin.ned_of(GeoPoint(mission.target.lat_deg, mission.target.lon_deg))
         mission = dataclasses.replace(mission, target=dataclasses.replace(mission.target, north_m=n, east_m=e))
+    mission = _with_target_motion(raw, path, mission)
     changes = _checked_changes(raw, path, mission, control)
     return Scenario(
         name=raw.name,
@@ -286,7 +318,44 @@ def load_scenario(path: str | Path) -> Scenario:
         cascaded=raw.cascaded,
         interface=raw.interface or ("position" if raw.plant == "qball" else "trajectory"),
         mission_changes=changes,
+        target_motion=raw.target_motion,
     )
+
+
+def _with_target_motion(raw: _ScenarioFile, path: Path, mission: Mission) -> Mission:
+    """The mission with the moving target followed from the start (``follow_from_start``), checked."""
+    tm = raw.target_motion
+    follow = mission.follow.sysid
+    if tm is None:
+        if follow is not None:
+            raise ConfigError(path, "mission.follow.sysid", f"nothing to follow: give target_motion (a beacon as system {follow})")
+        return mission
+    if tm.sysid in (v.sysid for v in raw.vehicles):
+        raise ConfigError(path, "target_motion.sysid", f"system {tm.sysid} is one of the team's vehicles")
+    if tm.stop_at_s is not None:
+        if tm.stop_at_s >= raw.duration_s:
+            raise ConfigError(path, "target_motion.stop_at_s", f"expected a time before duration_s ({raw.duration_s:g} s), got {tm.stop_at_s:g}")
+        if mission.follow.on_stale == "stop":
+            raise ConfigError(path, "target_motion.stop_at_s", "a stale target with mission.follow.on_stale: stop leaves no circle "
+                                                              "to judge the team by; the lab's stale scenarios use hold_circle")
+    if not tm.follow_from_start:
+        if follow is not None:
+            raise ConfigError(path, "mission.follow.sysid", "target_motion.follow_from_start is false: leave it null (a mission change follows)")
+        return mission
+    if follow is not None and follow != tm.sysid:
+        raise ConfigError(path, "mission.follow.sysid", f"expected the beacon's system {tm.sysid} (target_motion.sysid), got {follow}")
+    return dataclasses.replace(mission, follow=dataclasses.replace(mission.follow, sysid=tm.sysid))
+
+
+def propose_change(current: MissionSpec, c: MissionChangeSpec, mission: Mission, separation, n_vehicles: int, to_local,
+                   target_now: tuple[float, float] | None) -> MissionSpec:
+    """The mission the daemon on ``c.via`` makes of change ``c`` (``companion.mission.propose``; ``Refused`` if
+    it would not): stopping to follow (``follow: 0``) circles where the followed target is now, ``target_now``
+    (north_m, east_m), as ``companion.operator.MissionDesk`` does."""
+    change = c.change()
+    if c.follow == 0 and current.follow_sysid is not None and target_now is not None:
+        change = dataclasses.replace(change, target=Target(north_m=target_now[0], east_m=target_now[1]))
+    return propose(current, change, c.via, mission, separation, n_vehicles, to_local)
 
 
 # Refused.field (companion.mission) -> the key of a mission change that asked for it
@@ -312,10 +381,15 @@ def _checked_changes(raw: _ScenarioFile, path: Path, mission: Mission, control: 
         if c.at_s < before:
             raise ConfigError(path, f"{key}.at_s", f"expected the changes in time order: {c.at_s:g} s is before the one before it ({before:g} s)")
         before = c.at_s
-        if c.follow is not None and c.follow in sysids:
-            raise ConfigError(path, f"{key}.follow", f"system {c.follow} is one of the team's vehicles")
+        tm = raw.target_motion
+        if c.follow:
+            if c.follow in sysids:
+                raise ConfigError(path, f"{key}.follow", f"system {c.follow} is one of the team's vehicles")
+            if tm is None or c.follow != tm.sysid:
+                raise ConfigError(path, f"{key}.follow", f"nothing beacons as system {c.follow} (target_motion.sysid)")
+        here = tm.path.at(c.at_s)[:2] if tm is not None else None
         try:
-            spec = propose(spec, c.change(), c.via, mission, control.separation, len(sysids), to_local)
+            spec = propose_change(spec, c, mission, control.separation, len(sysids), to_local, here)
         except Refused as exc:
             raise ConfigError(path, f"{key}.{_CHANGE_KEYS[exc.field]}" if exc.field in _CHANGE_KEYS else key,
                               f"the daemon would refuse it: {exc}") from None

@@ -34,7 +34,11 @@ first share it hears.  A vehicle hears nothing on the bus (teammates' shares
 nor missions) while its ``team_bus_rx`` is blacked out: its teammates age,
 leave its formation after ``team.stale_after_s`` (kept as obstacles, as the
 daemon's ``TeamTable`` does) and return with their next share; the loss,
-latency and other faults are not simulated.
+latency and other faults are not simulated.  A moving target
+(``Scenario.target_motion``): every 1/``rate_hz`` until ``stop_at_s`` each
+vehicle that hears the bus gets the beacon's fix (``MissionTrack.on_fix``, in
+the common frame, stamped with its time): position and velocity, and for
+FOLLOW_TARGET the acceleration, exactly as its path has them.
 """
 
 from __future__ import annotations
@@ -51,15 +55,14 @@ from companion.config import CompanionConfig, TeamBusSettings, VehicleLinkSettin
 from companion.control_loop import ControlLoop, Setpoint
 from companion.lab import live
 from companion.lab.live import Applied
-from companion.lab.scenario import Scenario
+from companion.lab.scenario import Scenario, propose_change
 from companion.link.codec import LocalPosition
 from companion.control.feedback_lin import accel_for_setpoint
 from companion.control.controller import ControlOutput, EncirclementController, Mpc, TeammateReport, make_controller
 from companion.control.model import HorizontalState
 from companion.control.mpc import MpcSettings
 from companion.control.polar import SingularPolarState, to_polar
-from companion.control.settings import Target
-from companion.mission import MissionSpec, Now, Refused, propose
+from companion.mission import Fix, MissionSpec, Now, Refused
 from sim_vehicle.cascaded import CascadedPlant, HorizontalTarget
 from sim_vehicle.dynamics import Disturbance, Plant
 
@@ -82,6 +85,7 @@ class SimResult:
     modes: dict[int, dict[str, int]] = field(default_factory=dict)
     events: dict[int, dict[str, int]] = field(default_factory=dict)
     applied: tuple[Applied, ...] = ()  # the scripted mission changes, as applied
+    last_fix_s: float | None = None  # a moving target's last fix
     taken: dict[int, tuple[tuple[int, float], ...]] = field(default_factory=dict)  # sysid -> (mission seq, when it flew it)
 
 
@@ -139,7 +143,7 @@ def run(
         loop.encircling = True
         loops[s] = loop
     rx = {v.sysid: live.team_bus_rx(scenario, v) for v in scenario.vehicles}
-    script = _Script(scenario, loops, views, rx, team.mission_share_s)
+    script = _Script(scenario, loops, views, rx, team.mission_share_s, duration)
     dt_ms = int(round(dt * 1000))
     sample_ms = math.gcd(dt_ms, int(round(1000.0 / cfg.vehicle.setpoint_rate_hz)))
     h = sample_ms / 1000.0
@@ -182,7 +186,18 @@ def run(
 
     events = {s: dict(controllers[s].events) | {k: v for k, v in loops[s].stats.items() if k in GUARD_EVENTS} for s in sysids}
     return SimResult(scenario, np.arange(n_steps + 1) * dt, states, inputs, setpoints, accel, modes, events, tuple(script.applied),
-                     {s: tuple(v) for s, v in script.taken.items()})
+                     script.last_fix_s, {s: tuple(v) for s, v in script.taken.items()})
+
+
+def judge(res: SimResult, req=None):
+    """(series, report, the mission at the end) of a run (``companion.lab.live.judge``), against the target's
+    truth and the scenario's in-process requirements over the same share of the run (``req`` instead)."""
+    sc = res.scenario
+    lim = sc.control.mpc.limits
+    req = sc.requirements.for_duration(float(res.t_s[-1]), sc.duration_s) if req is None else req
+    truth = live.TargetTruth(sc, last_fix_s=res.last_fix_s) if sc.target_motion is not None else None
+    return live.judge(sc, res.t_s, res.states, req, res.applied, res.inputs, res.accel_cmd,
+                      (lim.u_radial_m_s2, lim.u_angular_rad_s2), truth)
 
 
 class _TeamView:
@@ -217,9 +232,12 @@ class _Script:
     """The scenario's mission changes, applied on their vehicle and carried to the team as the bus carries them
     (module docstring)."""
 
-    def __init__(self, sc: Scenario, loops: dict[int, ControlLoop], views: dict[int, _TeamView], rx, share_s: float) -> None:
+    def __init__(self, sc: Scenario, loops: dict[int, ControlLoop], views: dict[int, _TeamView], rx, share_s: float,
+                 duration_s: float) -> None:
         self.sc, self.loops, self.views, self.rx, self.share_s = sc, loops, views, rx, share_s
         self.todo = list(sc.mission_changes)
+        self.fixes = deque(sc.target_motion.fix_times(duration_s)) if sc.target_motion is not None else deque()
+        self.last_fix_s: float | None = None
         self.applied: list[Applied] = []
         self.pending: dict[int, list[tuple[float, MissionSpec]]] = {s: [] for s in loops}  # (next share it may hear, mission)
         self.taken: dict[int, list[tuple[int, float]]] = {s: [] for s in loops}
@@ -229,6 +247,8 @@ class _Script:
         self.taken[s].append((spec.seq, t))
 
     def step(self, t: float) -> None:
+        while self.fixes and self.fixes[0] <= t + 1e-9:
+            self._fix(self.fixes.popleft())
         while self.todo and self.todo[0].at_s <= t + 1e-9:
             self._apply(self.todo.pop(0), t)
         for s, queue in self.pending.items():
@@ -242,15 +262,22 @@ class _Script:
                     self._fly(s, spec, t)
             queue[:] = keep
 
+    def _fix(self, t: float) -> None:
+        tm = self.sc.target_motion
+        f = tm.path.at(t)
+        acc = (f.an_m_s2, f.ae_m_s2) if tm.message in ("follow", "both") else (None, None)  # GLOBAL_POSITION_INT has none
+        fix = Fix(t, f.north_m, f.east_m, f.vn_m_s, f.ve_m_s, *acc)
+        for s, loop in self.loops.items():
+            if not live.blacked_out(self.rx[s], t):
+                loop.live.on_fix(fix)
+        self.last_fix_s = t
+
     def _apply(self, c, t: float) -> None:
         loop = self.loops[c.via]
-        change = c.change()
-        if c.follow == 0 and loop.live.spec.follow_sysid is not None:  # stop following: circle where the target is now (MissionDesk)
-            tgt = loop.mission.target
-            change = dataclasses.replace(change, target=Target(north_m=tgt.north_m, east_m=tgt.east_m))
+        here = loop.mission.target  # where the vehicle circles now (follow 0 stays there)
         try:
-            spec = propose(loop.live.spec, change, c.via, self.sc.mission, self.sc.control.separation,
-                           self.views[c.via].size(t), self.sc.to_local)
+            spec = propose_change(loop.live.spec, c, self.sc.mission, self.sc.control.separation, self.views[c.via].size(t),
+                                  self.sc.to_local, (here.north_m, here.east_m))
         except Refused as exc:
             log.warning("%s refused: %s", c.describe(), exc)
             self.applied.append(Applied(c, t, None, str(exc)))

@@ -20,6 +20,16 @@ settings) goes to every emulator. With the cascaded plant the daemons see the
 autopilot's estimate; the judge listens to the GCS stream, the truth.
 Frames: a vehicle with an ``origin_offset`` has its own EKF origin; the swarm
 moves its positions into the common frame before judging.
+
+Live missions (``companion.lab.live``): a scenario's ``target_motion`` starts a
+``companion beacon`` on the emulators' world clock (``--world``), so its path
+runs on the vehicles' time and speed-up; it sends on the team bus.  Each daemon
+then has a GCS link (``gcs.url``, ``--gcs-link-base-port``) when the scenario
+scripts ``mission_changes``: at each ``at_s`` after engagement (on the world
+clock) the swarm sends the change to its vehicle's link with the mission CLI's
+``send_update`` and records the answers.  The judge measures against the
+target's true path (``TargetPath.at`` of the world time) and the missions the
+accepted changes made, and reports the time to re-form after each.
 """
 
 from __future__ import annotations
@@ -45,8 +55,10 @@ from companion.lab import live, report
 from companion.config import GCS_PORT_BASE, TeamBusSettings, companion_yaml, offboard_port
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults
-from companion.lab.scenario import Scenario
-from companion.link.codec import Codec, Heartbeat, LocalPosition
+from companion.lab.scenario import MissionChangeSpec, Scenario, propose_change
+from companion.link.codec import Codec, Heartbeat, LatLon, LocalPosition, NorthEast
+from companion.mission import Refused, from_config
+from companion.mission_client import MissionUpdate, UpdateResult, send_update
 
 log = logging.getLogger(__name__)
 
@@ -165,8 +177,11 @@ class Frames:
     def __init__(self, sc: Scenario, kinds: dict[int, str]) -> None:
         self.origin = sc.origin
         self.of = {v.sysid: (origin_of(sc, v), kinds[v.sysid]) for v in sc.vehicles}
-        # A lab team (one shared frame, a local target): the local frames are the truth.
-        self.trivial = not sc.mission.target.geodetic and all(
+        # A lab team (one shared frame, a local target): the local frames are the truth.  Not with a
+        # beacon: its path is in the common frame's metres, sent as latitude/longitude, which each
+        # vehicle's autopilot projects its own way (PX4's sphere is 0.3 % off the generic projection in
+        # longitude here: 5 cm at 17 m east, more than the bound a moving-target run is judged by).
+        self.trivial = not sc.mission.target.geodetic and sc.target_motion is None and all(
             (v.origin_offset.north_m, v.origin_offset.east_m) == (0.0, 0.0) for v in sc.vehicles)
 
     def to_common(self, sysid: int, north_m: float, east_m: float) -> tuple[float, float]:
@@ -277,6 +292,15 @@ class Swarm:
             out.append((v.sysid, f"companion-{v.sysid}", [
                 sys.executable, "-m", "companion", "--sysid", str(v.sysid), "--config", str(cpaths[v.sysid]),
             ]))
+        tm = sc.target_motion
+        if tm is not None:  # the moving target, on the team bus, on the vehicles' clock
+            o_ = sc.origin
+            out.append((tm.sysid, "beacon", [
+                sys.executable, "-m", "companion", "-v", "beacon", "--sysid", str(tm.sysid), "--to", f"{o.bus_address}:{o.bus_port}",
+                *tm.path.flags(), f"--origin={o_.lat_deg!r},{o_.lon_deg!r},{o_.alt_m!r}", "--rate-hz", repr(tm.rate_hz),
+                "--message", tm.message, *(("--stop-after", repr(tm.stop_at_s)) if tm.stop_at_s is not None else ()),
+                *(("--world", str(world)) if world is not None else ()),
+            ]))
         return out
 
     def start(self, cpaths: dict[int, Path], spath: Path) -> None:
@@ -293,16 +317,17 @@ class Swarm:
                 "--downlink-faults", vehicle_faults(self.sc, link.downlink, sysid).to_flag()]
 
     def stop(self) -> None:
-        """SIGTERM the daemons first (they hand the vehicles to hold), then the vehicles."""
-        for group in ("companion", "sim-vehicle"):
+        """SIGTERM the daemons first (they hand the vehicles to hold), then the beacon and the vehicles."""
+        for group in ("companion", "beacon", "sim-vehicle"):
             processes.stop(p for name, p in self.procs if name.startswith(group))
 
     def dead(self) -> list[str]:
         return [f"{name} (exit {p.returncode})" for name, p in self.procs if p.poll() is not None]
 
 
-def _fmt_progress(t: float, gcs: _Gcs, sc: Scenario, sysids: list[int]) -> str:
-    tgt = sc.mission.target
+def _fmt_progress(t: float, gcs: _Gcs, sc: Scenario, sysids: list[int], target: tuple[float, float, float, float] | None = None) -> str:
+    """One progress line: each vehicle's radius and rate about ``target`` (north, east, vn, ve; default the mission's)."""
+    tn, te, tvn, tve = target if target is not None else (sc.mission.target.north_m, sc.mission.target.east_m, 0.0, 0.0)
     cells = []
     angles = {}
     for s in sysids:
@@ -311,9 +336,9 @@ def _fmt_progress(t: float, gcs: _Gcs, sc: Scenario, sysids: list[int]) -> str:
             cells.append(f"{s}: -")
             continue
         n, e, vn, ve, _ = tr.raw[-1][1]
-        px, py = n - tgt.north_m, e - tgt.east_m
+        px, py = n - tn, e - te
         r = math.hypot(px, py)
-        rate = (px * ve - py * vn) / (r * r) if r > 1e-6 else 0.0
+        rate = (px * (ve - tve) - py * (vn - tvn)) / (r * r) if r > 1e-6 else 0.0
         angles[s] = math.atan2(py, px)
         cells.append(f"{s}: r {r:5.2f} rate {rate:+.3f}")
     gaps = ""
@@ -325,8 +350,10 @@ def _fmt_progress(t: float, gcs: _Gcs, sc: Scenario, sysids: list[int]) -> str:
     return f"t {t:6.1f} s | " + " | ".join(cells) + gaps
 
 
-async def _watch(sw: Swarm, gcs: _Gcs) -> tuple[float, float]:
-    """Until every vehicle is engaged, then for the run's duration: (t_start, t_end) on the common clock."""
+async def _watch(sw: Swarm, gcs: _Gcs, on_engaged=None, target_at=None) -> tuple[float, float]:
+    """Until every vehicle is engaged, then for the run's duration: (t_start, t_end) on the common clock.
+    ``on_engaged(t_start)`` is called once, when the run starts; ``target_at(t_run)``: where the progress
+    lines measure from (default the mission's target)."""
     sc, o = sw.sc, sw.opts
     sysids = [v.sysid for v in sc.vehicles]
     duration = sc.duration_s if o.duration_s is None else o.duration_s
@@ -344,15 +371,89 @@ async def _watch(sw: Swarm, gcs: _Gcs) -> tuple[float, float]:
                 t_start = t
                 print(f"all {len(sysids)} vehicles engaged at t {t:.1f} s (world clock); running {duration:g} s", flush=True)
                 next_progress = t_start
+                if on_engaged is not None:
+                    on_engaged(t_start)
             elif gcs.wall_emulated() > ENGAGE_TIMEOUT_S:
                 missing = [s for s in sysids if not gcs.engaged(s, o.altitude_m)]
                 raise RuntimeError(f"vehicles {missing} not engaged after {ENGAGE_TIMEOUT_S:g} s (see logs in {o.log_dir})")
             continue
         if t >= next_progress and t <= t_start + duration:
-            print(_fmt_progress(t - t_start, gcs, sc, sysids), flush=True)
+            print(_fmt_progress(t - t_start, gcs, sc, sysids, None if target_at is None else target_at(t - t_start)), flush=True)
             next_progress += o.progress_interval_s
         if t >= t_start + duration + TAIL_S:
             return t_start, t_start + duration
+
+
+class _Changes:
+    """Sends the scenario's mission changes, each at its ``at_s`` after engagement (world clock), to its vehicle's
+    GCS link, one after another, and keeps what became of each: (change, run time sent, result)."""
+
+    def __init__(self, sw: Swarm, gcs: _Gcs) -> None:
+        self.sw, self.gcs = sw, gcs
+        self.sysids = [v.sysid for v in sw.sc.vehicles]
+        self.sent: list[tuple[MissionChangeSpec, float, UpdateResult]] = []
+        self.task: asyncio.Task | None = None
+        self.t_start = 0.0  # world time of engagement (the run's t = 0)
+
+    def start(self, t_start: float) -> None:
+        self.t_start = t_start
+        if self.sw.sc.mission_changes:
+            self.task = asyncio.ensure_future(self._run(t_start))
+
+    def truth(self) -> live.TargetTruth | None:
+        """The followed target's (its beacon runs on the world clock: the path's t is the world's)."""
+        sc = self.sw.sc
+        return live.TargetTruth(sc, path_offset_s=self.t_start) if sc.target_motion is not None else None
+
+    def target_at(self, t_s: float) -> tuple[float, float, float, float]:
+        """Where the team is asked to circle at run time ``t_s``, by what was sent until now."""
+        ref = live.reference(self.sw.sc, np.array([t_s]), self.applied(self.truth()), self.truth())
+        return float(ref.north_m[0]), float(ref.east_m[0]), float(ref.vn_m_s[0]), float(ref.ve_m_s[0])
+
+    async def _run(self, t_start: float) -> None:
+        o = self.sw.opts
+        for c in self.sw.sc.mission_changes:
+            while (t := self.gcs.world_time(self.sysids)) is None or t < t_start + c.at_s:
+                left_s = t_start + c.at_s - (t if t is not None else t_start)
+                await asyncio.sleep(min(0.05, max(0.002, 0.5 * left_s / o.speedup)))
+            url = f"udpout:127.0.0.1:{gcs_link_port(c.via, o)}"
+            result = await send_update(url, self._update(c), sysid=c.via)
+            self.sent.append((c, t - t_start, result))
+            print(f"t {t - t_start:6.1f} s | {c.describe()}: " + "; ".join(x.line() for x in result.outcomes), flush=True)
+
+    def _update(self, c: MissionChangeSpec) -> MissionUpdate:
+        """What a ground station sends for ``c``: a local target as north/east where every vehicle's frame is the
+        common one, else as latitude/longitude."""
+        target = None
+        if c.target is not None:
+            t = c.target
+            if t.geodetic:
+                target = LatLon(t.lat_deg, t.lon_deg)
+            elif Frames(self.sw.sc, autopilots_of(self.sw.sc, self.sw.opts)).trivial:
+                target = NorthEast(t.north_m, t.east_m)
+            else:
+                target = LatLon(*self.sw.sc.to_geodetic(t.north_m, t.east_m))
+        return MissionUpdate(target, c.radius_m, c.rate_rad_s, c.follow)
+
+    def applied(self, truth: live.TargetTruth | None) -> list[live.Applied]:
+        """The changes as the team took them: each accepted one made the mission its daemon proposes (the
+        scenario's check, the same function; ``follow: 0`` circling where the target truly was then)."""
+        sc = self.sw.sc
+        spec = from_config(sc.mission)
+        out = []
+        for c, t, result in self.sent:
+            outcome = "; ".join(x.line() for x in result.outcomes)
+            if result.exit_code != 0:
+                out.append(live.Applied(c, t, None, outcome))
+                continue
+            try:
+                spec = propose_change(spec, c, sc.mission, sc.control.separation, len(sc.vehicles), sc.to_local,
+                                      truth.at(t)[:2] if truth is not None else None)
+            except Refused as exc:  # accepted by the daemon, not by the lab's reading of it: judged as it was
+                out.append(live.Applied(c, t, None, f"{outcome} (the lab refuses it: {exc})"))
+                continue
+            out.append(live.Applied(c, t, spec, outcome))
+        return out
 
 
 def _resample(gcs: _Gcs, sysids: list[int], t_start: float, t_end: float, dt: float) -> tuple[np.ndarray, dict[int, np.ndarray]]:
@@ -387,9 +488,13 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
         print(f"faults injected (vehicle time): vehicle uplink {f.vehicle_link.uplink.to_flag()}; "
               f"downlink {f.vehicle_link.downlink.to_flag()}; team bus {f.team_bus.to_flag()}", flush=True)
 
+    changes: _Changes | None = None
+
     async def main() -> tuple[float, float, _Gcs]:
+        nonlocal changes
         loop = asyncio.get_running_loop()
         gcs = _Gcs(time.monotonic(), opts.speedup, Frames(sc, autopilots_of(sc, opts)))
+        changes = _Changes(sw, gcs)
         try:
             transport, _ = await loop.create_datagram_endpoint(lambda: gcs, local_addr=("127.0.0.1", sw.gcs_port))
         except OSError as exc:
@@ -399,7 +504,7 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
             loop.add_signal_handler(sig, stop.set)
         try:
             sw.start(cpaths, spath)
-            watch = asyncio.ensure_future(_watch(sw, gcs))
+            watch = asyncio.ensure_future(_watch(sw, gcs, changes.start, changes.target_at))
             stopper = asyncio.ensure_future(stop.wait())
             done, _ = await asyncio.wait({watch, stopper}, return_when=asyncio.FIRST_COMPLETED)
             if watch not in done:
@@ -422,7 +527,9 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
         return 1
     t_s, states = _resample(gcs, sysids, t0, t1, sc.control.mpc.dt_s)
     req = sc.swarm_requirements.for_duration(t1 - t0, sc.duration_s).scaled(opts.tolerance_scale)
-    series, rep, end = live.judge(sc, t_s, states, req)
+    truth = changes.truth()
+    applied = changes.applied(truth)
+    series, rep, end = live.judge(sc, t_s, states, req, applied, truth=truth)
     kinds = autopilots_of(sc, opts)
     print(f"scenario {sc.name}: {len(sysids)} vehicles over MAVLink/UDP ({', '.join(f'{s} {kinds[s]}' for s in sysids)}), "
           f"{t1 - t0:g} s after engagement, speedup {opts.speedup:g}")
@@ -437,6 +544,12 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
                   + (f", bus rejections {st['bus_rx_errors']}" if st.get("bus_rx_errors") else ""))
     for line in fault_summary(stats):
         print("  " + line)
+    changes_ok = True
+    if sc.mission_changes:
+        changes_ok = len(applied) == len(sc.mission_changes) and all(a.accepted for a in applied)
+        missions = {st["process"]: st.get("mission", {}) for st in stats if st["process"].startswith("companion")}
+        print(f"  mission changes: {sum(a.accepted for a in applied)} of {len(sc.mission_changes)} accepted; at the end "
+              + ", ".join(f"{p} flies mission {m.get('seq')} (from {m.get('origin')})" for p, m in sorted(missions.items())))
     (opts.log_dir / "stats.json").write_text(json.dumps(stats, indent=1))
     if csv_path:
         report.write_csv(csv_path, t_s, states)
@@ -445,7 +558,7 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
         report.plot(plot_path, series, states, f"{sc.name} over MAVLink (speedup {opts.speedup:g})")
         print(f"wrote {plot_path}")
     print(f"process logs in {opts.log_dir}")
-    return 0 if rep.passed else 1
+    return 0 if rep.passed and changes_ok else 1
 
 
 def fault_summary(stats: list[dict]) -> list[str]:

@@ -40,3 +40,11 @@ def test_the_paths_start_and_where_they_go():
 def test_a_bad_path_says_what_was_expected(spec, message):
     with pytest.raises(ValueError, match=message):
         TargetPath.parse(spec)
+
+
+@pytest.mark.parametrize("path", [TargetPath(), TargetPath("line", 1.5, -2.25, vn_m_s=0.15, ve_m_s=0.2598),
+                                  TargetPath("circle", -3.0, 4.0, radius_m=5.0, rate_rad_s=-0.06)])
+def test_the_flags_of_a_path_parse_back_to_it(path):
+    """What ``companion swarm`` starts the beacon with (TargetPath.flags) is the scenario's path."""
+    spec, start = path.flags()[1], path.flags()[2].removeprefix("--start=")
+    assert TargetPath.parse(spec, tuple(float(x) for x in start.split(","))) == path
