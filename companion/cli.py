@@ -148,7 +148,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
         kind=args.kind, config=args.config_file or paths.REPO / "configs" / "sitl" / ("arducopter.yaml" if args.kind == "arducopter" else "px4-sih.yaml"),
         starts=args.starts, duration_s=args.duration_s, judge_s=args.judge_s, speedup=args.speedup,
         first_instance=args.first_instance, stock=args.stock, log_dir=args.log_dir or Path("out") / f"sitl-{args.kind}",
-        autopilots_dir=args.autopilots, events=events, n_vehicles=args.vehicles, params=params,
+        autopilots_dir=args.autopilots, events=events, n_vehicles=args.vehicles, params=params, beacon=args.beacon,
     )
     try:
         return sitl.main(opts, json_path=args.json)
@@ -452,7 +452,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--first-instance", type=int, default=0, help="SITL instance of the first vehicle (sysid = instance + 1)")
     q.add_argument("--stock", action="store_true", help="PX4: the launcher's --stock (PX4's default parameters)")
     q.add_argument("--autopilots", type=Path, default=paths.DEFAULT_AUTOPILOTS, help="folder with the SITL launchers")
-    q.add_argument("--event", action="append", default=[], help="T:kill|start|mode:SYSID[:ARG], e.g. 60:mode:1:LOITER")
+    q.add_argument("--event", action="append", default=[],
+                   help="T:ACTION:SYSID[:ARG]: kill, start, mode (e.g. 60:mode:1:LOITER), or a live mission update to that "
+                        "daemon: radius:M, rate:RAD_S, target:NORTH,EAST (m about the target), follow:SYSID (e.g. 60:radius:1:3)")
+    q.add_argument("--beacon", default=None, metavar="PATH",
+                   help="a moving target (sysid 200) from engagement on: line:VN,VE or circle:RADIUS_M,RATE_RAD_S; follow it with an event T:follow:SYSID:200")
     q.add_argument("--param", action="append", default=[], help="NAME=VALUE: set an autopilot parameter over the ground-station link after boot")
     q.add_argument("--log-dir", type=Path, default=None)
     q.add_argument("--json", type=Path, default=None, help="write the result here (default LOG_DIR/result.json)")

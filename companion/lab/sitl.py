@@ -24,7 +24,15 @@ daemons do everything (stream requests, mode, arming, take-off, encircle).
   are taken at common instants of the judge's clock.
 * Timed events (``--event T:ACTION:SYSID[:ARG]``, T in run seconds): ``kill``
   (SIGKILL the daemon), ``start`` (start it again), ``mode`` (the ground
-  station asks the vehicle for a mode, e.g. ``mode:1:LOITER``: a pilot taking over).
+  station asks the vehicle for a mode, e.g. ``mode:1:LOITER``: a pilot taking over);
+  live mission updates to that daemon's GCS link (``gcs.url``, ``companion mission``'s
+  requests): ``radius:M``, ``rate:RAD_S``, ``target:NORTH,EAST`` (metres about the
+  configured target, sent as lat/lon) and ``follow:SYSID`` (0 stops following).
+* ``--beacon PATH`` (``line:VN,VE``, ``circle:R,RATE``, as ``companion beacon``): a moving
+  target from engagement on, FOLLOW_TARGET at 5 Hz of vehicle time on the team bus, sysid
+  200, starting at the configured target; a ``follow:200`` event makes the team follow it.
+  The judge then measures about where the target truly was, and each mission event gets the
+  time the team took to re-form (``REFORM_BOUNDS``, held until the next event).
 
 Everything binds the autopilots' well-known ports; run it in a network
 namespace of its own (``--isolate`` re-executes it under ``unshare -n`` with the
@@ -64,6 +72,10 @@ log = logging.getLogger(__name__)
 LAUNCHER = {"arducopter": "arducopter-sitl", "px4": "px4-sih"}
 HOME_ALT_M = 488.0  # the launchers' default home altitude
 RATE_WINDOW_S = 1.0
+MISSION_ACTIONS = ("radius", "rate", "target", "follow")
+BEACON_SYSID, BEACON_RATE_HZ = 200, 5.0
+# Re-formed after a mission event: every vehicle within these (radius m, rate rad/s, gap rad) until the next one.
+REFORM_BOUNDS = (0.05, 0.01, 0.05)
 GCS_SYSID, GCS_COMPID = 255, 190
 ENGAGED_ALT_TOL_M = 0.2
 
@@ -82,12 +94,32 @@ class Event:
     @staticmethod
     def parse(text: str) -> "Event":
         parts = text.split(":")
-        if len(parts) not in (3, 4) or parts[1] not in ("kill", "start", "mode"):
-            raise ValueError(f"expected T:kill|start|mode:SYSID[:ARG], got {text!r}")
+        if len(parts) not in (3, 4) or parts[1] not in ("kill", "start", "mode", *MISSION_ACTIONS):
+            raise ValueError(f"expected T:kill|start|mode|{'|'.join(MISSION_ACTIONS)}:SYSID[:ARG], got {text!r}")
         ev = Event(float(parts[0]), parts[1], int(parts[2]), parts[3] if len(parts) == 4 else "")
         if ev.action == "mode" and not ev.arg:
             raise ValueError(f"{text!r}: a mode event names the mode, e.g. 60:mode:1:LOITER")
+        if ev.action in MISSION_ACTIONS:
+            ev.update(GeoPoint())  # raises for a bad argument
         return ev
+
+    def update(self, target: GeoPoint):
+        """The live-mission update of a mission event (its target ``NORTH,EAST`` metres about ``target``)."""
+        from companion.link.codec import LatLon
+        from companion.mission_client import MissionUpdate
+
+        try:
+            if self.action == "radius":
+                return MissionUpdate(radius_m=float(self.arg))
+            if self.action == "rate":
+                return MissionUpdate(rate_rad_s=float(self.arg))
+            if self.action == "follow":
+                return MissionUpdate(follow_sysid=int(self.arg))
+            n, e = (float(x) for x in self.arg.split(","))
+        except ValueError as exc:
+            raise ValueError(f"{self.t_s:g}:{self.action}:{self.sysid}:{self.arg}: {exc}") from None
+        p = target.offset(n, e)
+        return MissionUpdate(target=LatLon(p.lat_deg, p.lon_deg))
 
 
 @dataclass
@@ -109,6 +141,7 @@ class SitlOptions:
     # another tuning: ((name, value), ...).  The launchers' own tuning is the default.
     params: tuple[tuple[str, float], ...] = ()
     n_vehicles: int | None = None  # default: every vehicle of the starts file
+    beacon: str | None = None  # a moving target's path (companion.lab.beacon.TargetPath), from engagement on
 
     @property
     def clock_rate(self) -> float:
@@ -132,6 +165,18 @@ class Track:
     def mode(self) -> str | None:
         hb = self.heartbeat
         return None if hb is None else autopilots.mode_name(hb.autopilot, hb.custom_mode)
+
+
+@dataclass(frozen=True)
+class JudgedMission:
+    """The mission from ``t_s`` (run time) on, as the judge measures it: the circle about ``centre``
+    (metres about the configured target) or, ``follow``, about the beacon's true position."""
+
+    t_s: float
+    radius_m: float
+    rate_rad_s: float
+    centre: tuple[float, float] = (0.0, 0.0)
+    follow: bool = False
 
 
 def launcher(autopilots_dir: Path, kind: str) -> Path:
@@ -174,6 +219,12 @@ class SitlRun:
         self._udp: asyncio.DatagramTransport | None = None
         self._px4_gcs_addr: dict[int, tuple[str, int]] = {}
         self.event_log: list[dict] = []
+        self._tasks: list[asyncio.Future] = []
+        from companion.lab.beacon import TargetPath
+
+        self.path = TargetPath.parse(opts.beacon) if opts.beacon else None
+        # The mission the team is asked to fly, from each accepted update on (run time): the judge's.
+        self.missions: list[JudgedMission] = [JudgedMission(-math.inf, self.cfg.mission.radius_m, self.cfg.mission.rate_rad_s)]
 
     # -- processes ------------------------------------------------------------
 
@@ -399,6 +450,8 @@ class SitlRun:
             loop.add_signal_handler(sig, stop.set)
         links = [asyncio.ensure_future(self._ardupilot_link(s, stop)) for s in self.sysids] if o.kind == "arducopter" else [
             asyncio.ensure_future(self._px4_links(stop))]
+        if self.path is not None:
+            links.append(asyncio.ensure_future(self._beacon(stop)))
         try:
             self.start_sitls()
             for s in self.sysids:
@@ -435,18 +488,69 @@ class SitlRun:
                 await asyncio.sleep(0.05)
         finally:
             stop.set()
-            await asyncio.gather(*links, return_exceptions=True)
+            await asyncio.gather(*links, *self._tasks, return_exceptions=True)
             await loop.run_in_executor(None, self.stop)
 
     def _do(self, ev: Event, t: float) -> None:
         print(f"t {t:6.1f} s: event {ev.action} {ev.sysid} {ev.arg}".rstrip(), flush=True)
-        self.event_log.append({"t_s": t, "action": ev.action, "sysid": ev.sysid, "arg": ev.arg})
+        entry = {"t_s": t, "action": ev.action, "sysid": ev.sysid, "arg": ev.arg}
+        self.event_log.append(entry)
         if ev.action == "kill":
             self.kill_daemon(ev.sysid)
         elif ev.action == "start":
             self.start_daemon(ev.sysid)
         elif ev.action == "mode":
             self.send_mode(ev.sysid, ev.arg)
+        else:
+            self._tasks.append(asyncio.ensure_future(self._send_mission(ev, t, entry)))
+
+    async def _send_mission(self, ev: Event, t: float, entry: dict) -> None:
+        """A live mission update to daemon ``ev.sysid``'s GCS link; the mission judged from then on if accepted."""
+        from companion.config import GCS_PORT_BASE, offboard_port
+        from companion.mission_client import send_update
+
+        url = f"udpout:127.0.0.1:{offboard_port(ev.sysid, GCS_PORT_BASE)}"
+        res = await send_update(url, ev.update(self.target), sysid=ev.sysid)
+        lines = [o.line() for o in res.outcomes]
+        print(f"t {t:6.1f} s: {ev.action} {ev.arg} to {ev.sysid}: " + "; ".join(lines), flush=True)
+        entry["outcomes"] = lines
+        if res.exit_code == 0:
+            m = self.missions[-1]
+            if ev.action == "radius":
+                m = dataclasses.replace(m, t_s=t, radius_m=float(ev.arg))
+            elif ev.action == "rate":
+                m = dataclasses.replace(m, t_s=t, rate_rad_s=float(ev.arg))
+            elif ev.action == "target":
+                n, e = (float(x) for x in ev.arg.split(","))
+                m = dataclasses.replace(m, t_s=t, centre=(n, e), follow=False)
+            else:
+                m = dataclasses.replace(m, t_s=t, follow=int(ev.arg) == BEACON_SYSID and self.path is not None)
+                if not m.follow and self.path is not None:  # stopped following: where the target was
+                    f = self.path.at(t)
+                    m = dataclasses.replace(m, centre=(f.north_m, f.east_m))
+            self.missions.append(m)
+
+    async def _beacon(self, stop: asyncio.Event) -> None:
+        """The moving target: FOLLOW_TARGET on the team bus at BEACON_RATE_HZ of run (vehicle) time."""
+        import socket
+
+        from companion.lab.beacon import fix_frames
+
+        cd = Codec(BEACON_SYSID, 1, self.cfg.team_key)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        to = (self.cfg.team.broadcast_address, self.cfg.team.port)
+        k = 0
+        try:
+            while not stop.is_set():
+                t = self.run_time() if self.t_engaged_wall is not None else None
+                if t is not None and t >= k / BEACON_RATE_HZ:
+                    for frame in fix_frames(cd, self.path, self.target, t, "follow"):
+                        sock.sendto(frame, to)
+                    k = int(t * BEACON_RATE_HZ) + 1
+                await asyncio.sleep(0.2 / BEACON_RATE_HZ / self.opts.clock_rate)
+        finally:
+            sock.close()
 
     def progress_line(self, t: float) -> str:
         cells = []
@@ -469,10 +573,41 @@ class SitlRun:
         return {"t_run": t_run, "t_vehicle": tv, "north": n, "east": e, "vn": vn, "ve": ve}
 
     def judge(self, source: str = "truth", window: tuple[float, float] | None = None, sysids: list[int] | None = None) -> dict:
-        """Radius, rate and gap errors over ``window`` (run seconds; default the last judge_s)."""
-        o, m = self.opts, self.cfg.mission
-        w = window if window is not None else (o.duration_s - o.judge_s, o.duration_s)
-        return judge({s: self.series(s, source) for s in (sysids or self.sysids)}, m.radius_m, m.rate_rad_s, w, source)
+        """Radius, rate and gap errors over ``window`` (run seconds; default the last judge_s), about the last mission."""
+        o, m = self.opts, self.missions[-1]
+        w = window if window is not None else (max(o.duration_s - o.judge_s, m.t_s), o.duration_s)
+        return judge({s: self._about(self.series(s, source), m) for s in (sysids or self.sysids)}, m.radius_m, m.rate_rad_s, w, source)
+
+    def _about(self, ser: dict[str, np.ndarray], m: JudgedMission) -> dict[str, np.ndarray]:
+        """A vehicle's samples about the centre of mission ``m`` (the beacon's true position when following)."""
+        if m.follow:
+            fixes = [self.path.at(t) for t in ser["t_run"]]
+            cn, ce = np.array([f.north_m for f in fixes]), np.array([f.east_m for f in fixes])
+        else:
+            cn, ce = m.centre
+        return {**ser, "north": ser["north"] - cn, "east": ser["east"] - ce}
+
+    def reform_times(self, source: str = "truth") -> list[dict]:
+        """Per accepted mission update: how long until the team held ``REFORM_BOUNDS`` to the next update (or
+        the run's end), in 1 s steps, and the errors from then on; None if it never did."""
+        out = []
+        ends = [m.t_s for m in self.missions[2:]] + [self.opts.duration_s]
+        for m, end in zip(self.missions[1:], ends):
+            series = {s: self._about(self.series(s, source), m) for s in self.sysids}
+            row: dict = {"t_s": m.t_s, "radius_m": m.radius_m, "rate_rad_s": m.rate_rad_s, "centre": m.centre,
+                         "follow": m.follow, "reform_s": None}
+            for k in range(int(end - m.t_s) - 5):
+                rep = judge(series, m.radius_m, m.rate_rad_s, (m.t_s + k, end), source)
+                errs = (rep["radius_err_max_m"], rep["rate_err_max_rad_s"], rep["gap_err_max_rad"])
+                if all(e <= b for e, b in zip(errs, REFORM_BOUNDS)):
+                    row.update(reform_s=float(k), radius_err_max_m=errs[0], rate_err_max_rad_s=errs[1], gap_err_max_rad=errs[2])
+                    break
+            if row["reform_s"] is None:  # the errors over the last 20 s before the next change
+                rep = judge(series, m.radius_m, m.rate_rad_s, (max(m.t_s, end - 20.0), end), source)
+                row.update(radius_err_max_m=rep["radius_err_max_m"], rate_err_max_rad_s=rep["rate_err_max_rad_s"],
+                           gap_err_max_rad=rep["gap_err_max_rad"])
+            out.append(row)
+        return out
 
     def write_tracks(self, path: Path) -> None:
         with path.open("w") as fh:
@@ -627,7 +762,14 @@ def main(opts: SitlOptions, json_path: Path | None = None, csv_path: Path | None
             for source in ("truth", "ekf"):
                 rep = run.judge(source)
                 result[source] = rep
-                print(format_report(rep, run.cfg.mission.rate_rad_s))
+                print(format_report(rep, run.missions[-1].rate_rad_s))
+                if len(run.missions) > 1:
+                    result[f"reform_{source}"] = rows = run.reform_times(source)
+                    for r in rows:
+                        when = "never within the bounds" if r["reform_s"] is None else f"re-formed after {r['reform_s']:.0f} s"
+                        print(f"  {source}: update at {r['t_s']:.0f} s (r {r['radius_m']:g} m, rate {r['rate_rad_s']:+g} rad/s"
+                              f"{', following' if r['follow'] else ''}): {when}; then radius {r['radius_err_max_m']:.3f} m, "
+                              f"rate {r['rate_err_max_rad_s']:.4f} rad/s, gaps {r['gap_err_max_rad']:.3f} rad")
         run.write_tracks(csv_path or opts.log_dir / "tracks.csv")
     (json_path or opts.log_dir / "result.json").write_text(json.dumps(result, indent=1))
     print(f"logs, tracks.csv and result.json in {opts.log_dir}")

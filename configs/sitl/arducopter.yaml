@@ -13,6 +13,8 @@ team:
   name: encircle
   broadcast_address: 127.255.255.255
   port: 14660
+gcs:
+  url: "udpin:127.0.0.1:{gcs_port}"   # live mission updates (`companion mission --url udpout:127.0.0.1:1460N`)
 mission:
   target: {lat_deg: 47.397742, lon_deg: 8.545594}   # the launchers' default home
   radius_m: 2.0

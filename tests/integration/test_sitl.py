@@ -82,6 +82,24 @@ def test_three_arducopter_sitl_from_the_ground_hold_the_circle(tmp_path):
         assert "waiting for its EKF to have an origin" in text  # said as a normal state, not an error
 
 
+def test_three_arducopter_sitl_fly_live_mission_updates_and_re_form_after_each(tmp_path):
+    """A radius, a rate (and direction) and a 10 m retarget sent in flight to three different daemons'
+    GCS links: each accepted, the team re-formed after each (truth, REFORM_BOUNDS held until the next),
+    and the last 60 s within the bounds about the new centre."""
+    result, _ = fly(tmp_path, "arducopter", "--duration-s", "260", "--judge-s", "60", "--speedup", "4", "--first-instance", "0",
+                    "--event", "60:radius:1:3", "--event", "110:rate:2:-0.1", "--event", "160:target:3:10,0")
+    for ev in result["events"]:
+        assert ev["outcomes"] and all(": accepted" in line for line in ev["outcomes"]), ev
+    rows = result["reform_truth"]
+    assert [(r["radius_m"], r["rate_rad_s"], tuple(r["centre"])) for r in rows] == [
+        (3.0, 0.15, (0.0, 0.0)), (3.0, -0.1, (0.0, 0.0)), (3.0, -0.1, (10.0, 0.0))]
+    assert all(r["reform_s"] is not None for r in rows), rows
+    print("re-formed after", [r["reform_s"] for r in rows], "s")
+    for source in ("ekf", "truth"):
+        assert_within(result[source], 0.05, 0.01, 0.05)
+    no_errors_logged(daemon_logs(tmp_path, "arducopter"))
+
+
 # PX4 SIH (the launcher's tuning) does not track a perfect circle closer than this by itself: one
 # vehicle fed the exact 2 m, 0.15 rad/s circle as position + velocity + acceleration strays up to
 # 0.46 m and 0.22 rad/s in truth (0.08 m mean), from SIH's deliberately noisy IMU.  Over five
