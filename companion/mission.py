@@ -34,8 +34,8 @@ new mission does not jump: the circle's centre, radius and rate each move from w
 are to the new values along a cubic (Hermite) blend whose duration keeps its speed and
 acceleration within ``mission.transition``.  The team keeps circling, spaced, while its
 circle moves, so a 10 m retarget is a moving target for a few seconds.  A followed target
-unheard for ``follow.timeout_s`` is stale: ``hold_circle`` brings its motion smoothly to a
-stop where it was extrapolated to; ``stop`` tells the caller to stop encircling (and hold)
+unheard for ``follow.timeout_s`` (or faster than ``follow.max_speed_m_s``) is stale:
+``hold_circle`` brings its motion smoothly to a stop where it was extrapolated to; ``stop`` tells the caller to stop encircling (and hold)
 until the target is heard again.  Until a newly followed target's first fix the team circles the
 mission's target (where it was), and a target not heard within ``follow.timeout_s`` of being
 followed is stale too.
@@ -237,7 +237,7 @@ def blend_duration_s(distances: tuple[float, ...], slopes: tuple[float, ...], sp
             speed = math.sqrt(sum(((v * d00 + m * T * d10) / T) ** 2 for v, m in zip(distances, slopes)))
             accel = math.sqrt(sum(((v * dd00 + m * T * dd10) / (T * T)) ** 2 for v, m in zip(distances, slopes)))
             # the blend must not add more speed than it started with plus the limit
-            if speed > speed_max + math.hypot(*slopes) or accel > accel_max:
+            if speed > (speed_max + math.hypot(*slopes)) * (1 + 1e-9) or accel > accel_max * (1 + 1e-9):
                 ok = False
                 break
         if ok:
@@ -314,6 +314,10 @@ class TargetTrack:
 
     def fresh(self, t_s: float) -> bool:
         return self.last is not None and t_s - self.last.t_s <= self.timeout_s
+
+    @property
+    def speed_m_s(self) -> float:
+        return math.hypot(self.vn, self.ve)
 
     def at(self, t_s: float) -> tuple[float, float, float, float, float, float] | None:
         """(north_m, east_m, vn, ve, an, ae) extrapolated to ``t_s`` (velocity and acceleration held), or None if never heard."""
@@ -407,7 +411,7 @@ class MissionTrack:
             n, e = local_of(spec.target, self.to_local)
             stale = t_s - self._follow_since > self.track.timeout_s
             return n, e, 0.0, 0.0, 0.0, 0.0, stale, stale and self.config.follow.on_stale == "stop"
-        if self.track.fresh(t_s):
+        if self.track.fresh(t_s) and self.track.speed_m_s <= self.config.follow.max_speed_m_s:
             return (*x, False, False)
         # stale
         if self.config.follow.on_stale == "stop":
@@ -420,11 +424,15 @@ class MissionTrack:
         """The mission at ``t_s`` (the target placed in this vehicle's frame)."""
         n, e, vn, ve, an, ae, stale, hold = self._commanded(t_s)
         if stale and not self._was_stale and not hold and self.track.last is not None:
-            # just went stale: stop its motion smoothly, from the instant it went stale
+            # just went stale (unheard, or too fast): stop its motion from that instant, at a constant
+            # deceleration within the transition's, where that brings it
             self._was_stale = True
-            t_stale = self.track.last.t_s + self.track.timeout_s
+            t_stale = min(self.track.last.t_s + self.track.timeout_s, t_s)
             live = self._blended(t_stale, *self._track_state(t_stale))
-            self._start_blend_from(live, t_stale, n, e, vn, ve)
+            ln, le, lvn, lve = live[0][:4]
+            stop_s = max(math.hypot(lvn, lve) / self.config.transition.target_accel_m_s2, 1.0)
+            self._frozen = n, e = ln + 0.5 * lvn * stop_s, le + 0.5 * lve * stop_s
+            self._start_blend_from(live, t_stale, n, e, 0.0, 0.0, stop_s)
         self._was_stale = stale
         (n, e, vn, ve, an, ae), r, w, moving = self._blended(t_s, n, e, vn, ve, an, ae)
         m = dataclasses.replace(self.config, target=dataclasses.replace(self.config.target, north_m=n, east_m=e,
@@ -459,8 +467,9 @@ class MissionTrack:
                                  before.motion.ve_m_s, 0.0, 0.0), before.mission.radius_m, before.mission.rate_rad_s, False),
                                t_s, n, e, vn, ve)
 
-    def _start_blend_from(self, live, t_s: float, n: float, e: float, vn: float, ve: float) -> None:
-        """Blend from the ``live`` state (what ``_blended`` gave) to the commanded centre (n, e, vn, ve) and the spec."""
+    def _start_blend_from(self, live, t_s: float, n: float, e: float, vn: float, ve: float, duration_s: float | None = None) -> None:
+        """Blend from the ``live`` state (what ``_blended`` gave) to the commanded centre (n, e, vn, ve) and the spec
+        (the centre's blend over ``duration_s`` when given, else the shortest within the transition's limits)."""
         (ln, le, lvn, lve, _, _), lr, lw, _ = live
         # slopes of the scalar blends now (a transition interrupted by another keeps its motion)
         sr = sw = 0.0
@@ -469,7 +478,7 @@ class MissionTrack:
             sr, sw = br.at(t_s)[1], bw.at(t_s)[1]
         tr = self.config.transition
         dn, de, dvn, dve = ln - n, le - e, lvn - vn, lve - ve
-        T_xy = blend_duration_s((dn, de), (dvn, dve), tr.target_speed_m_s, tr.target_accel_m_s2)
+        T_xy = duration_s if duration_s is not None else blend_duration_s((dn, de), (dvn, dve), tr.target_speed_m_s, tr.target_accel_m_s2)
         dr, dw = lr - self.spec.radius_m, lw - self.spec.rate_rad_s
         T_r = blend_duration_s((dr,), (sr,), tr.radius_speed_m_s, tr.radius_speed_m_s)  # full speed within a second
         T_w = blend_duration_s((dw,), (sw,), tr.rate_accel_rad_s2, tr.rate_accel_rad_s2)

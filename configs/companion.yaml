@@ -51,6 +51,7 @@ mission:
     timeout_s: 3.0        # unheard this long: stale
     on_stale: hold_circle # hold_circle: circle where it stopped; stop: stop encircling and hold
     velocity_time_constant_s: 1.0
+    max_speed_m_s: 2.0    # a faster target is not chased (taken as stale)
 model: qball.yaml
 control: control.yaml
 status_interval_s: 5

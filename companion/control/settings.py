@@ -145,6 +145,9 @@ class FollowSettings:
     on_stale: Literal["hold_circle", "stop"] = "hold_circle"
     # The target's velocity from its fixes (when the message carries none) is low-passed so [s].
     velocity_time_constant_s: Positive = 1.0
+    # A target faster than this [m/s] is not chased (the vehicles fly its speed plus the circle's):
+    # it is taken as stale until it is slower again.
+    max_speed_m_s: Positive = 2.0
 
 
 @dataclass(frozen=True)

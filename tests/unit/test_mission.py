@@ -183,3 +183,19 @@ def test_two_messages_of_the_same_instant_are_one_fix_not_a_reorder():
     assert track.on_fix(Fix(1.0, 5.01, 0.0, 0.3, 0.0))  # FOLLOW_TARGET, same arrival instant, with velocity
     assert not track.on_fix(Fix(0.9, 4.9, 0.0))  # older: dropped
     assert track.track.last.north_m == 5.01 and track.track.vn == 0.3 and track.track.dropped == 1
+
+
+def test_a_target_faster_than_follow_max_speed_is_not_chased():
+    track = MissionTrack(FOLLOW, to_local=lambda lat, lon: (0.0, 0.0))
+    for k in range(10):
+        track.on_fix(Fix(0.2 * k, 0.5 * 0.2 * k, 0.0, 0.5, 0.0))
+    assert not track.at(1.9).stale
+    for k in range(10, 20):
+        track.on_fix(Fix(0.2 * k, 3.0 * 0.2 * k, 0.0, 3.0, 0.0))  # 3 m/s: above follow.max_speed_m_s (2)
+    now = track.at(3.9)
+    assert now.stale and not now.hold
+    trace = _trace(track, 3.9, 40.0)
+    assert all(now.motion.vn_m_s >= -1e-9 for _, now in trace)  # slows to a stop, never comes back
+    _, accels = _speeds(trace)
+    assert max(accels) <= FOLLOW.transition.target_accel_m_s2 * 1.05
+    assert trace[-1][1].motion.vn_m_s == 0.0  # its motion stopped: the team circles where the chase ended
