@@ -289,24 +289,20 @@ class TargetTrack:
                 self.an, self.ae = fix.an_m_s2, fix.ae_m_s2
             self.fixes += 1
             return True
-        vn, ve = fix.vn_m_s, fix.ve_m_s
-        if vn is None or ve is None:
-            if last is None or fix.t_s - last.t_s > self.timeout_s:
-                vn, ve = 0.0, 0.0
-            else:  # velocity from successive fixes, low-passed
-                dt = fix.t_s - last.t_s
-                k = min(dt / self.tau_s, 1.0)
-                vn = self.vn + k * ((fix.north_m - last.north_m) / dt - self.vn)
-                ve = self.ve + k * ((fix.east_m - last.east_m) / dt - self.ve)
-        an, ae = fix.an_m_s2, fix.ae_m_s2
-        if an is None or ae is None:
-            if last is None or fix.t_s - last.t_s > self.timeout_s:
-                an, ae = 0.0, 0.0
-            else:  # acceleration from successive velocities, low-passed
-                dt = fix.t_s - last.t_s
-                k = min(dt / self.tau_s, 1.0)
-                an = self.an + k * ((vn - self.vn) / dt - self.an)
-                ae = self.ae + k * ((ve - self.ve) / dt - self.ae)
+        dt = None if last is None or fix.t_s - last.t_s > self.timeout_s else fix.t_s - last.t_s
+
+        def rate(given, estimate, now, before) -> tuple[float, float]:
+            """What the message gives, else the low-passed difference of successive values (0 without a recent fix)."""
+            if given[0] is not None and given[1] is not None:
+                return given
+            if dt is None:
+                return 0.0, 0.0
+            k = min(dt / self.tau_s, 1.0)
+            return estimate[0] + k * ((now[0] - before[0]) / dt - estimate[0]), estimate[1] + k * ((now[1] - before[1]) / dt - estimate[1])
+
+        before = (last.north_m, last.east_m) if last is not None else (0.0, 0.0)
+        vn, ve = rate((fix.vn_m_s, fix.ve_m_s), (self.vn, self.ve), (fix.north_m, fix.east_m), before)
+        an, ae = rate((fix.an_m_s2, fix.ae_m_s2), (self.an, self.ae), (vn, ve), (self.vn, self.ve))
         self.vn, self.ve, self.an, self.ae = vn, ve, an, ae
         self.last = fix
         self.fixes += 1
