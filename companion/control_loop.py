@@ -118,6 +118,7 @@ class ControlLoop:
         """The vehicle's clock went back (a reboot): start the deadlines again from its next sample."""
         self._next_control_ms = self._next_stream_ms = None
         self.team.clear()  # their arrival stamps are on the old clock
+        self.live.clock_restarted()  # so are the mission's transition and the followed target's fixes
 
     @property
     def target_placed(self) -> bool:

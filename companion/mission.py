@@ -365,6 +365,14 @@ class MissionTrack:
         self.to_local, self.to_geodetic = to_local, to_geodetic
         self.placed = True
 
+    def clock_restarted(self) -> None:
+        """The vehicle's clock went back (a reboot): times kept on the old clock mean nothing on the new one.
+        The spec stays; its transition ends at once and the followed target is waited for again."""
+        self._blends = None
+        self.track = TargetTrack(self.config.follow.timeout_s, self.config.follow.velocity_time_constant_s)
+        self._frozen = self._follow_since = None
+        self._was_stale = self.spec.follow_sysid is not None
+
     def set(self, spec: MissionSpec, t_s: float) -> None:
         """Fly ``spec`` from ``t_s`` on, moving smoothly from the mission flown until now."""
         before = self.at(t_s) if self.placed else None

@@ -199,3 +199,15 @@ def test_a_target_faster_than_follow_max_speed_is_not_chased():
     _, accels = _speeds(trace)
     assert max(accels) <= FOLLOW.transition.target_accel_m_s2 * 1.05
     assert trace[-1][1].motion.vn_m_s == 0.0  # its motion stopped: the team circles where the chase ended
+
+
+def test_after_the_vehicle_clock_restarts_the_mission_is_flown_without_old_times():
+    track = MissionTrack(FOLLOW, to_local=lambda lat, lon: (0.0, 0.0))
+    for k in range(1, 50):
+        track.on_fix(Fix(100.0 + 0.2 * k, 30.0 + 0.06 * k, 0.0, 0.3, 0.0))
+    track.set(_propose(Change(radius_m=3.0), track.spec, config=FOLLOW, to_local=lambda lat, lon: (0.0, 0.0)), 110.0)  # under way
+    track.clock_restarted()
+    assert track.on_fix(Fix(1.0, 40.0, 0.0, 0.3, 0.0))  # not "older than the last fix"
+    now = track.at(1.0)
+    assert now.mission.radius_m == 3.0 and not now.transition
+    assert now.mission.target.north_m == pytest.approx(40.0)
