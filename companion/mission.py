@@ -34,8 +34,8 @@ new mission does not jump: the circle's centre, radius and rate each move from w
 are to the new values along a cubic (Hermite) blend whose duration keeps its speed and
 acceleration within ``mission.transition``.  The team keeps circling, spaced, while its
 circle moves, so a 10 m retarget is a moving target for a few seconds.  A followed target
-unheard for ``follow.timeout_s`` is stale: ``hold_circle`` brings its motion smoothly to a
-stop where it was extrapolated to; ``stop`` tells the caller to stop encircling (and hold)
+unheard for ``follow.timeout_s`` (or faster than ``follow.max_speed_m_s``) is stale:
+``hold_circle`` brings its motion smoothly to a stop where it was extrapolated to; ``stop`` tells the caller to stop encircling (and hold)
 until the target is heard again.  Until a newly followed target's first fix the team circles the
 mission's target (where it was), and a target not heard within ``follow.timeout_s`` of being
 followed is stale too.
@@ -237,7 +237,7 @@ def blend_duration_s(distances: tuple[float, ...], slopes: tuple[float, ...], sp
             speed = math.sqrt(sum(((v * d00 + m * T * d10) / T) ** 2 for v, m in zip(distances, slopes)))
             accel = math.sqrt(sum(((v * dd00 + m * T * dd10) / (T * T)) ** 2 for v, m in zip(distances, slopes)))
             # the blend must not add more speed than it started with plus the limit
-            if speed > speed_max + math.hypot(*slopes) or accel > accel_max:
+            if speed > (speed_max + math.hypot(*slopes)) * (1 + 1e-9) or accel > accel_max * (1 + 1e-9):
                 ok = False
                 break
         if ok:
@@ -289,24 +289,20 @@ class TargetTrack:
                 self.an, self.ae = fix.an_m_s2, fix.ae_m_s2
             self.fixes += 1
             return True
-        vn, ve = fix.vn_m_s, fix.ve_m_s
-        if vn is None or ve is None:
-            if last is None or fix.t_s - last.t_s > self.timeout_s:
-                vn, ve = 0.0, 0.0
-            else:  # velocity from successive fixes, low-passed
-                dt = fix.t_s - last.t_s
-                k = min(dt / self.tau_s, 1.0)
-                vn = self.vn + k * ((fix.north_m - last.north_m) / dt - self.vn)
-                ve = self.ve + k * ((fix.east_m - last.east_m) / dt - self.ve)
-        an, ae = fix.an_m_s2, fix.ae_m_s2
-        if an is None or ae is None:
-            if last is None or fix.t_s - last.t_s > self.timeout_s:
-                an, ae = 0.0, 0.0
-            else:  # acceleration from successive velocities, low-passed
-                dt = fix.t_s - last.t_s
-                k = min(dt / self.tau_s, 1.0)
-                an = self.an + k * ((vn - self.vn) / dt - self.an)
-                ae = self.ae + k * ((ve - self.ve) / dt - self.ae)
+        dt = None if last is None or fix.t_s - last.t_s > self.timeout_s else fix.t_s - last.t_s
+
+        def rate(given, estimate, now, before) -> tuple[float, float]:
+            """What the message gives, else the low-passed difference of successive values (0 without a recent fix)."""
+            if given[0] is not None and given[1] is not None:
+                return given
+            if dt is None:
+                return 0.0, 0.0
+            k = min(dt / self.tau_s, 1.0)
+            return estimate[0] + k * ((now[0] - before[0]) / dt - estimate[0]), estimate[1] + k * ((now[1] - before[1]) / dt - estimate[1])
+
+        before = (last.north_m, last.east_m) if last is not None else (0.0, 0.0)
+        vn, ve = rate((fix.vn_m_s, fix.ve_m_s), (self.vn, self.ve), (fix.north_m, fix.east_m), before)
+        an, ae = rate((fix.an_m_s2, fix.ae_m_s2), (self.an, self.ae), (vn, ve), (self.vn, self.ve))
         self.vn, self.ve, self.an, self.ae = vn, ve, an, ae
         self.last = fix
         self.fixes += 1
@@ -314,6 +310,10 @@ class TargetTrack:
 
     def fresh(self, t_s: float) -> bool:
         return self.last is not None and t_s - self.last.t_s <= self.timeout_s
+
+    @property
+    def speed_m_s(self) -> float:
+        return math.hypot(self.vn, self.ve)
 
     def at(self, t_s: float) -> tuple[float, float, float, float, float, float] | None:
         """(north_m, east_m, vn, ve, an, ae) extrapolated to ``t_s`` (velocity and acceleration held), or None if never heard."""
@@ -365,6 +365,14 @@ class MissionTrack:
         self.to_local, self.to_geodetic = to_local, to_geodetic
         self.placed = True
 
+    def clock_restarted(self) -> None:
+        """The vehicle's clock went back (a reboot): times kept on the old clock mean nothing on the new one.
+        The spec stays; its transition ends at once and the followed target is waited for again."""
+        self._blends = None
+        self.track = TargetTrack(self.config.follow.timeout_s, self.config.follow.velocity_time_constant_s)
+        self._frozen = self._follow_since = None
+        self._was_stale = self.spec.follow_sysid is not None
+
     def set(self, spec: MissionSpec, t_s: float) -> None:
         """Fly ``spec`` from ``t_s`` on, moving smoothly from the mission flown until now."""
         before = self.at(t_s) if self.placed else None
@@ -407,7 +415,7 @@ class MissionTrack:
             n, e = local_of(spec.target, self.to_local)
             stale = t_s - self._follow_since > self.track.timeout_s
             return n, e, 0.0, 0.0, 0.0, 0.0, stale, stale and self.config.follow.on_stale == "stop"
-        if self.track.fresh(t_s):
+        if self.track.fresh(t_s) and self.track.speed_m_s <= self.config.follow.max_speed_m_s:
             return (*x, False, False)
         # stale
         if self.config.follow.on_stale == "stop":
@@ -420,11 +428,15 @@ class MissionTrack:
         """The mission at ``t_s`` (the target placed in this vehicle's frame)."""
         n, e, vn, ve, an, ae, stale, hold = self._commanded(t_s)
         if stale and not self._was_stale and not hold and self.track.last is not None:
-            # just went stale: stop its motion smoothly, from the instant it went stale
+            # just went stale (unheard, or too fast): stop its motion from that instant, at a constant
+            # deceleration within the transition's, where that brings it
             self._was_stale = True
-            t_stale = self.track.last.t_s + self.track.timeout_s
+            t_stale = min(self.track.last.t_s + self.track.timeout_s, t_s)
             live = self._blended(t_stale, *self._track_state(t_stale))
-            self._start_blend_from(live, t_stale, n, e, vn, ve)
+            ln, le, lvn, lve = live[0][:4]
+            stop_s = max(math.hypot(lvn, lve) / self.config.transition.target_accel_m_s2, 1.0)
+            self._frozen = n, e = ln + 0.5 * lvn * stop_s, le + 0.5 * lve * stop_s
+            self._start_blend_from(live, t_stale, n, e, 0.0, 0.0, stop_s)
         self._was_stale = stale
         (n, e, vn, ve, an, ae), r, w, moving = self._blended(t_s, n, e, vn, ve, an, ae)
         m = dataclasses.replace(self.config, target=dataclasses.replace(self.config.target, north_m=n, east_m=e,
@@ -459,8 +471,9 @@ class MissionTrack:
                                  before.motion.ve_m_s, 0.0, 0.0), before.mission.radius_m, before.mission.rate_rad_s, False),
                                t_s, n, e, vn, ve)
 
-    def _start_blend_from(self, live, t_s: float, n: float, e: float, vn: float, ve: float) -> None:
-        """Blend from the ``live`` state (what ``_blended`` gave) to the commanded centre (n, e, vn, ve) and the spec."""
+    def _start_blend_from(self, live, t_s: float, n: float, e: float, vn: float, ve: float, duration_s: float | None = None) -> None:
+        """Blend from the ``live`` state (what ``_blended`` gave) to the commanded centre (n, e, vn, ve) and the spec
+        (the centre's blend over ``duration_s`` when given, else the shortest within the transition's limits)."""
         (ln, le, lvn, lve, _, _), lr, lw, _ = live
         # slopes of the scalar blends now (a transition interrupted by another keeps its motion)
         sr = sw = 0.0
@@ -469,7 +482,7 @@ class MissionTrack:
             sr, sw = br.at(t_s)[1], bw.at(t_s)[1]
         tr = self.config.transition
         dn, de, dvn, dve = ln - n, le - e, lvn - vn, lve - ve
-        T_xy = blend_duration_s((dn, de), (dvn, dve), tr.target_speed_m_s, tr.target_accel_m_s2)
+        T_xy = duration_s if duration_s is not None else blend_duration_s((dn, de), (dvn, dve), tr.target_speed_m_s, tr.target_accel_m_s2)
         dr, dw = lr - self.spec.radius_m, lw - self.spec.rate_rad_s
         T_r = blend_duration_s((dr,), (sr,), tr.radius_speed_m_s, tr.radius_speed_m_s)  # full speed within a second
         T_w = blend_duration_s((dw,), (sw,), tr.rate_accel_rad_s2, tr.rate_accel_rad_s2)
