@@ -119,14 +119,15 @@ def test_a_moving_target_is_encircled_where_it_truly_is(name):
 
 def test_a_stale_target_is_circled_where_it_was_extrapolated_to():
     """The beacon goes silent at 50 s (last fix 49.8 s); 3 s later the target is stale and the team, on
-    hold_circle, re-forms about the last fix extrapolated over the timeout and stays there."""
+    hold_circle, re-forms about the last fix extrapolated over the timeout and brought to rest (0.3 m/s at
+    most 0.5 m/s^2, over a second: 0.15 m more), and stays there."""
     res, series, rep = flown("case2-stale-target")
     assert res.last_fix_s == pytest.approx(49.8)
     (what,) = rep.changes
     assert "stale" in what
     ref = series.reference
     late = series.t_s > 53.0
-    assert np.all(ref.north_m[late] == pytest.approx(0.3 * (49.8 + 3.0))) and np.all(ref.vn_m_s[late] == 0.0)
+    assert np.all(ref.north_m[late] == pytest.approx(0.3 * (49.8 + 3.0) + 0.15)) and np.all(ref.vn_m_s[late] == 0.0)
     assert_reformed(rep, 1)
     assert_within(rep)
     print(f"case2-stale-target in process: {figures(rep)}")

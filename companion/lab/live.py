@@ -11,8 +11,9 @@ Shared by ``companion simulate`` and ``companion swarm`` so that both judge a ru
   at or before that sample).  A followed target (``target_motion``) is where its path puts it
   (``TargetTruth``), until the beacon goes silent: once it is stale (``mission.follow.timeout_s``
   after its last fix) the team is asked to circle where the stale policy (``hold_circle``) stops
-  it: its last fix extrapolated over the timeout, as ``companion.mission.TargetTrack`` does.  That
-  moment counts as a change (the team re-forms about the point it is told to hold).
+  it, as ``companion.mission.MissionTrack`` does: its last fix extrapolated over the timeout, then
+  brought to rest at a constant deceleration (``transition.target_accel_m_s2``, over at least a
+  second).  That moment counts as a change (the team re-forms about the point it is told to hold).
 * ``judge``: the series, the report (with the time to re-form after each change) and the mission
   at the end of the run, for the table's header.
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -80,7 +82,10 @@ class TargetTruth:
             last = last_fix_s if last_fix_s is not None else tm.fix_times(tm.stop_at_s)[-1]
             tau = sc.mission.follow.timeout_s
             f = self.path.at(last)  # extrapolated with its velocity and acceleration (given, or estimated: a line's is 0)
-            self.hold = (f.north_m + f.vn_m_s * tau + 0.5 * f.an_m_s2 * tau * tau, f.east_m + f.ve_m_s * tau + 0.5 * f.ae_m_s2 * tau * tau)
+            n, e = f.north_m + f.vn_m_s * tau + 0.5 * f.an_m_s2 * tau * tau, f.east_m + f.ve_m_s * tau + 0.5 * f.ae_m_s2 * tau * tau
+            vn, ve = f.vn_m_s + f.an_m_s2 * tau, f.ve_m_s + f.ae_m_s2 * tau
+            stop_s = max(math.hypot(vn, ve) / sc.mission.transition.target_accel_m_s2, 1.0)  # then to rest
+            self.hold = (n + 0.5 * vn * stop_s, e + 0.5 * ve * stop_s)
             self.stale_s = last + tau - path_offset_s
             self.timeout_s = tau
 

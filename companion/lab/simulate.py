@@ -148,7 +148,7 @@ def run(
     sample_ms = math.gcd(dt_ms, int(round(1000.0 / cfg.vehicle.setpoint_rate_hz)))
     h = sample_ms / 1000.0
     for k in range(n_steps):
-        t = k * dt
+        t = k * dt_ms / 1000.0  # exactly the loops' control tick (vehicle ms): one time for everything at this step
         script.step(t)
         now: dict[int, HorizontalState] = {}
         for s in sysids:
