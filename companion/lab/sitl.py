@@ -575,7 +575,7 @@ class SitlRun:
     def judge(self, source: str = "truth", window: tuple[float, float] | None = None, sysids: list[int] | None = None) -> dict:
         """Radius, rate and gap errors over ``window`` (run seconds; default the last judge_s), about the last mission."""
         o, m = self.opts, self.missions[-1]
-        w = window if window is not None else (max(o.duration_s - o.judge_s, m.t_s), o.duration_s)
+        w = window if window is not None else (max(o.duration_s - o.judge_s, m.t_s, 0.0), o.duration_s)
         return judge({s: self._about(self.series(s, source), m) for s in (sysids or self.sysids)}, m.radius_m, m.rate_rad_s, w, source)
 
     def _about(self, ser: dict[str, np.ndarray], m: JudgedMission) -> dict[str, np.ndarray]:
