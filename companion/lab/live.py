@@ -24,7 +24,6 @@ the vehicle names its own; ``blacked_out`` says whether it hears nothing at a gi
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 from dataclasses import dataclass
 from typing import Mapping, Sequence
@@ -36,8 +35,6 @@ from companion.lab import report
 from companion.lab.scenario import MissionChangeSpec, Requirements, Scenario, VehicleSpec
 from companion.link.impair import LinkFaults
 from companion.mission import MissionSpec, from_config, local_of
-
-log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
