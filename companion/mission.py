@@ -356,6 +356,7 @@ class MissionTrack:
         self._frozen: tuple[float, float] | None = None  # a stale target's stop point (hold_circle)
         self._was_stale = config.follow.sysid is not None  # a followed target not heard yet: its first fix blends onto it
         self._follow_since: float | None = None  # following since (a target not heard this long after is stale)
+        self._last_at_s = -math.inf  # the latest time asked for (at)
         self.placed = not (config.target.geodetic or config.follow.sysid is not None)  # a local fixed target needs nothing
 
     # -- inputs ----------------------------------------------------------------
@@ -372,6 +373,7 @@ class MissionTrack:
         self.track = TargetTrack(self.config.follow.timeout_s, self.config.follow.velocity_time_constant_s)
         self._frozen = self._follow_since = None
         self._was_stale = self.spec.follow_sysid is not None
+        self._last_at_s = -math.inf
 
     def set(self, spec: MissionSpec, t_s: float) -> None:
         """Fly ``spec`` from ``t_s`` on, moving smoothly from the mission flown until now."""
@@ -425,7 +427,11 @@ class MissionTrack:
         return self._frozen[0], self._frozen[1], 0.0, 0.0, 0.0, 0.0, True, False
 
     def at(self, t_s: float) -> Now:
-        """The mission at ``t_s`` (the target placed in this vehicle's frame)."""
+        """The mission at ``t_s`` (the target placed in this vehicle's frame).
+
+        Times only go forward here: a call earlier than the one before is answered at the later
+        time (the stale/fresh decisions and a stop point are taken once, in order)."""
+        t_s = self._last_at_s = max(t_s, self._last_at_s)
         n, e, vn, ve, an, ae, stale, hold = self._commanded(t_s)
         if stale and not self._was_stale and not hold and self.track.last is not None:
             # just went stale (unheard, or too fast): stop its motion from that instant, at a constant
