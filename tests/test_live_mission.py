@@ -353,3 +353,20 @@ def test_following_a_moving_target_the_team_goes_round_a_lost_teammates_holding_
         print(f"closest {b.closest[0]:.2f} m (pair {b.closest[2]})")
         assert b.closest[0] >= CFG.mission.min_separation_m
     run(scenario)
+
+
+def test_an_update_routed_by_the_autopilot_arrives_on_the_vehicle_link_and_is_answered_there(log):
+    """The autopilot forwards its ground station's PARAM_SET to 1/191 down the companion link (ArduPilot's
+    routing does; checked by hand on ArduCopter SITL): the daemon flies it and answers on the same link."""
+    async def scenario(b: Bench):
+        ds = _team(b)
+        await _engaged_and_formed(b, ds)
+        gcs = Codec(255, 190)
+        before = len(b.sent[1].frames)
+        ds[1]._on_vehicle_data(gcs.param_set(1, 191, codec.PARAM_ENC_RADIUS, 2.5, codec.MAV_PARAM_TYPE_REAL32), False)
+        answers = [m for _, m in b.sent[1].messages()[before:] if isinstance(m, ParamValue)]
+        assert [(m.param_id, m.value) for m in answers] == [(codec.PARAM_ENC_RADIUS, 2.5)]
+        ds[1]._on_vehicle_data(gcs.param_set(1, 1, "SOME_AP_PARAM", 1.0, codec.MAV_PARAM_TYPE_REAL32), False)  # the autopilot's own
+        assert ds[1].desk.counts["update_refused"] == 0 and ds[1].desk.spec.seq == 1
+        await b.run_until(lambda: all(d.desk.spec.radius_m == 2.5 for d in ds.values()), 2, "the team to agree")
+    run(scenario)
