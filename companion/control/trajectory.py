@@ -82,7 +82,7 @@ from companion.control.controller import (
     ControlOutput, Mpc, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell,
 )
 from companion.control.model import HorizontalState
-from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference
+from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc
 from companion.control.polar import SingularPolarState, to_polar, wrap_2pi
 from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, TargetMotion, TeammateReport
 
