@@ -233,12 +233,12 @@ class MissionDesk:
         n, to_local = self.team.size(t), self.loop.live.to_local
         if change.follow_sysid == 0 and self.spec.follow_sysid is None and change.target is None:
             change = dataclasses.replace(change, follow_sysid=None)  # "stop following" when not following: no change
+        if change.empty:
+            return None  # nothing asked that is not flown already: accepted, no new mission
         try:
             spec = self._as_shared(propose(self.spec, change, self.sysid, self.config, self.separation, n, to_local))
             check(spec, self.config, self.separation, n, to_local)  # still within the bounds as the team reads it
         except Refused as exc:
-            if exc.field == "update" and "no change" in exc.why:
-                return None  # what is flown already (a retry whose answer was lost): accepted, nothing new
             log.warning("refused %s: %s", what, exc)
             return str(exc)
         if spec.same_mission(self.spec):  # the same values again (a retry whose answer was lost): no new mission
