@@ -111,8 +111,9 @@ class Change:
 
 
 def check(spec: MissionSpec, config: Mission, separation: SeparationSettings, n_vehicles: int,
-          to_local: ToLocal | None) -> None:
-    """Raise ``Refused`` if ``spec`` is outside this vehicle's bounds (``config.limits``) or cannot hold the team."""
+          to_local: ToLocal | None, own_sysid: int | None = None) -> None:
+    """Raise ``Refused`` if ``spec`` is outside this vehicle's bounds (``config.limits``), cannot hold the team,
+    or asks vehicle ``own_sysid`` to follow itself."""
     lim = config.limits
     r, w = spec.radius_m, spec.rate_rad_s
     if not (isinstance(r, (int, float)) and math.isfinite(r)):
@@ -128,6 +129,8 @@ def check(spec: MissionSpec, config: Mission, separation: SeparationSettings, n_
                               f"mission.limits.speed_max_m_s {lim.speed_max_m_s:g} m/s")
     if spec.follow_sysid is not None and not 1 <= spec.follow_sysid <= 255:
         raise Refused("follow", f"expected a system id 1-255 (0: stop following), got {spec.follow_sysid}")
+    if own_sysid is not None and spec.follow_sysid == own_sysid:
+        raise Refused("follow", f"a vehicle cannot follow itself (system {own_sysid})")
     from companion.control import separation as sep  # numpy-free
 
     why = sep.mission_infeasible(dataclasses.replace(config, radius_m=r), n_vehicles, separation)
@@ -180,7 +183,7 @@ def propose(current: MissionSpec, change: Change, own_sysid: int, config: Missio
         current.rate_rad_s if change.rate_rad_s is None else change.rate_rad_s,
         follow,
     )
-    check(spec, config, separation, n_vehicles, to_local)
+    check(spec, config, separation, n_vehicles, to_local, own_sysid)
     return spec
 
 

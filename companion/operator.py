@@ -185,11 +185,7 @@ class MissionDesk:
         """DO_ORBIT: param1 radius (sign: direction; NaN keep), param2 speed along the circle (NaN keep), x/y the centre."""
         radius_p, speed_p = msg.params[0], msg.params[1]
         where = msg.location()  # ValueError: why it cannot be read
-        target = None
-        if isinstance(where, LatLon):
-            target = Target(lat_deg=where.lat_deg, lon_deg=where.lon_deg)
-        elif isinstance(where, NorthEast):
-            target = Target(north_m=where.north_m, east_m=where.east_m)
+        target = None if where is None else target_of(where)
         cur = self.spec
         radius = rate = None
         direction = math.copysign(1.0, cur.rate_rad_s) if cur.rate_rad_s != 0.0 else 1.0
@@ -219,8 +215,6 @@ class MissionDesk:
                 lat, lon = to_geo(tgt.north_m, tgt.east_m)
                 return Change(follow_sysid=0, target=Target(lat_deg=lat, lon_deg=lon))
             return Change(follow_sysid=0, target=Target(north_m=tgt.north_m, east_m=tgt.east_m))
-        if sysid == self.sysid:
-            return Change(follow_sysid=-1)  # refused by check: not a system id to follow
         return Change(follow_sysid=sysid)
 
     def _update(self, change: Change, what: str) -> str | None:
@@ -228,8 +222,6 @@ class MissionDesk:
         t = self.vehicle_time_s()
         if t is None:
             return "no vehicle clock yet (no position from the vehicle)"
-        if change.follow_sysid == -1:
-            return f"a vehicle cannot follow itself (system {self.sysid})"
         n, to_local = self.team.size(t), self.loop.live.to_local
         if change.follow_sysid == 0 and self.spec.follow_sysid is None and change.target is None:
             change = dataclasses.replace(change, follow_sysid=None)  # "stop following" when not following: no change
@@ -237,7 +229,7 @@ class MissionDesk:
             return None  # nothing asked that is not flown already: accepted, no new mission
         try:
             spec = self._as_shared(propose(self.spec, change, self.sysid, self.config, self.separation, n, to_local))
-            check(spec, self.config, self.separation, n, to_local)  # still within the bounds as the team reads it
+            check(spec, self.config, self.separation, n, to_local, self.sysid)  # still within the bounds as the team reads it
         except Refused as exc:
             log.warning("refused %s: %s", what, exc)
             return str(exc)
@@ -262,9 +254,7 @@ class MissionDesk:
 
     @staticmethod
     def _spec_of(m: TeamMission) -> MissionSpec:
-        target = (Target(lat_deg=m.target.lat_deg, lon_deg=m.target.lon_deg) if isinstance(m.target, LatLon)
-                  else Target(north_m=m.target.north_m, east_m=m.target.east_m))
-        return MissionSpec(m.seq, m.origin_sysid, target, m.radius_m, m.rate_rad_s, m.follow_sysid or None)
+        return MissionSpec(m.seq, m.origin_sysid, target_of(m.target), m.radius_m, m.rate_rad_s, m.follow_sysid or None)
 
     # -- the team -----------------------------------------------------------------------
 
@@ -277,14 +267,11 @@ class MissionDesk:
         if t is None or m.key <= (cur.seq, cur.origin_sysid):
             return
         spec = self._spec_of(m)
-        if spec.follow_sysid == self.sysid:
-            why = "it asks this vehicle to follow itself"
-        else:
-            try:
-                check(spec, self.config, self.separation, self.team.size(t), self.loop.live.to_local)
-                why = None
-            except Refused as exc:
-                why = str(exc)
+        try:
+            check(spec, self.config, self.separation, self.team.size(t), self.loop.live.to_local, self.sysid)
+            why = None
+        except Refused as exc:
+            why = str(exc)
         if why is not None:
             self.counts["team_mission_refused"] += 1
             if self._refused_from.get((m.sysid, m.seq, m.origin_sysid)) is None:
@@ -309,10 +296,8 @@ class MissionDesk:
 
     @staticmethod
     def _frame(cd: Codec, s: MissionSpec) -> bytes:
-        t = s.target
-        target = LatLon(t.lat_deg, t.lon_deg) if t.geodetic else NorthEast(t.north_m, t.east_m)
         return cd.team_mission(seq=s.seq, origin_sysid=s.origin_sysid, radius_m=s.radius_m, rate_rad_s=s.rate_rad_s,
-                               follow_sysid=s.follow_sysid or 0, target=target)
+                               follow_sysid=s.follow_sysid or 0, target=point_of(s.target))
 
     # -- the followed target ------------------------------------------------------------------
 
@@ -341,6 +326,18 @@ class MissionDesk:
         else:
             self.counts["target_fix_out_of_order"] += 1
         return True
+
+
+def target_of(point: LatLon | NorthEast) -> Target:
+    """A point as the wire carries it (``companion.link.codec``) as a mission's target."""
+    if isinstance(point, LatLon):
+        return Target(lat_deg=point.lat_deg, lon_deg=point.lon_deg)
+    return Target(north_m=point.north_m, east_m=point.east_m)
+
+
+def point_of(target: Target) -> LatLon | NorthEast:
+    """A mission's target as the wire carries it: latitude/longitude, or north/east in the team's local frame."""
+    return LatLon(target.lat_deg, target.lon_deg) if target.geodetic else NorthEast(target.north_m, target.east_m)
 
 
 def _say(cd: Codec, send: Send, text: str) -> None:

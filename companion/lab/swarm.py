@@ -56,9 +56,10 @@ from companion.config import GCS_PORT_BASE, TeamBusSettings, companion_yaml, off
 from companion.geo import GeoPoint
 from companion.link.impair import LinkFaults
 from companion.lab.scenario import MissionChangeSpec, Scenario, propose_change
-from companion.link.codec import Codec, Heartbeat, LatLon, LocalPosition, NorthEast
+from companion.link.codec import Codec, Heartbeat, LatLon, LocalPosition
 from companion.mission import Refused, from_config
 from companion.mission_client import MissionUpdate, UpdateResult, send_update
+from companion.operator import point_of
 
 log = logging.getLogger(__name__)
 
@@ -427,10 +428,8 @@ class _Changes:
         target = None
         if c.target is not None:
             t = c.target
-            if t.geodetic:
-                target = LatLon(t.lat_deg, t.lon_deg)
-            elif Frames(self.sw.sc, autopilots_of(self.sw.sc, self.sw.opts)).trivial:
-                target = NorthEast(t.north_m, t.east_m)
+            if t.geodetic or Frames(self.sw.sc, autopilots_of(self.sw.sc, self.sw.opts)).trivial:
+                target = point_of(t)
             else:
                 target = LatLon(*self.sw.sc.to_geodetic(t.north_m, t.east_m))
         return MissionUpdate(target, c.radius_m, c.rate_rad_s, c.follow)

@@ -211,3 +211,8 @@ def test_after_the_vehicle_clock_restarts_the_mission_is_flown_without_old_times
     now = track.at(1.0)
     assert now.mission.radius_m == 3.0 and not now.transition
     assert now.mission.target.north_m == pytest.approx(40.0)
+
+
+def test_a_vehicle_may_not_be_asked_to_follow_itself():
+    with pytest.raises(Refused, match="cannot follow itself"):
+        _propose(Change(follow_sysid=7), to_local=lambda lat, lon: (0.0, 0.0))  # _propose proposes as system 7
