@@ -122,6 +122,20 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
     return swarm.run(sc, opts, csv_path=args.csv, plot_path=args.plot)
 
 
+def _name_values(option: str, items: list[str]) -> tuple[tuple[str, float], ...]:
+    """``NAME=NUMBER`` items (autopilot parameters) as (name, value) pairs; a bad one is a usage error."""
+    out = []
+    for item in items:
+        name, eq, value = item.partition("=")
+        try:
+            out.append((name.strip(), float(value)))
+        except ValueError:
+            raise _Usage(f"{option}: expected NAME=NUMBER, got {item!r}") from None
+        if not eq or not name.strip() or len(name.strip()) > 16:
+            raise _Usage(f"{option}: expected NAME=NUMBER (a parameter name of at most 16 characters), got {item!r}")
+    return tuple(out)
+
+
 def _cmd_sitl(args: argparse.Namespace) -> int:
     from companion.lab import sitl
 
@@ -132,21 +146,15 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
         events = tuple(sitl.Event.parse(e) for e in args.event)
     except ValueError as exc:
         raise _Usage(f"--event: {exc}") from None
-    params = []
-    for item in args.param:
-        name, eq, value = item.partition("=")
-        try:
-            params.append((name.strip(), float(value)))
-        except ValueError:
-            raise _Usage(f"--param: expected NAME=NUMBER, got {item!r}") from None
-        if not eq or not name.strip() or len(name.strip()) > 16:
-            raise _Usage(f"--param: expected NAME=NUMBER (a parameter name of at most 16 characters), got {item!r}")
-    params = tuple(params)
+    params, boot_params = _name_values("--param", args.param), _name_values("--boot-param", args.boot_param)
+    if boot_params and args.kind != "px4":
+        raise _Usage("--boot-param: PX4 only (given to px4-sih as PX4_PARAM_<NAME>); use --param for ArduCopter")
     opts = sitl.SitlOptions(
         kind=args.kind, config=args.config_file or paths.REPO / "configs" / "sitl" / ("arducopter.yaml" if args.kind == "arducopter" else "px4-sih.yaml"),
         starts=args.starts, duration_s=args.duration_s, judge_s=args.judge_s, speedup=args.speedup,
         first_instance=args.first_instance, stock=args.stock, log_dir=args.log_dir or Path("out") / f"sitl-{args.kind}",
         autopilots_dir=args.autopilots, events=events, n_vehicles=args.vehicles, params=params, beacon=args.beacon,
+        boot_params=boot_params, launcher_tuning=args.launcher_tuning,
     )
     try:
         return sitl.main(opts, json_path=args.json)
@@ -458,6 +466,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--beacon", default=None, metavar="PATH",
                    help="a moving target (sysid 200) from engagement on: line:VN,VE or circle:RADIUS_M,RATE_RAD_S; follow it with an event T:follow:SYSID:200")
     q.add_argument("--param", action="append", default=[], help="NAME=VALUE: set an autopilot parameter over the ground-station link after boot")
+    q.add_argument("--boot-param", action="append", default=[],
+                   help="PX4: NAME=VALUE given to the launcher (PX4_PARAM_NAME), set before its modules start (e.g. EKF2_DELAY_MAX)")
+    q.add_argument("--launcher-tuning", action="store_true",
+                   help="PX4: only the launcher's own tuning, without the companion's SIH estimator settings (sitl.PX4_SIH_TUNING)")
     q.add_argument("--log-dir", type=Path, default=None)
     q.add_argument("--json", type=Path, default=None, help="write the result here (default LOG_DIR/result.json)")
     q.add_argument("--isolate", action="store_true", help="run in a network namespace of its own (unshare -n)")

@@ -77,6 +77,15 @@ BEACON_SYSID, BEACON_RATE_HZ = 200, 5.0
 # Re-formed after a mission event: every vehicle within these (radius m, rate rad/s, gap rad) until the next one.
 REFORM_BOUNDS = (0.05, 0.01, 0.05)
 GCS_SYSID, GCS_COMPID = 255, 190
+# PX4 SIH, beyond the launcher's tuning (README, "PX4 SIH tuning"), given at boot as PX4_PARAM_<NAME>
+# (EKF2 sizes its buffers when it starts).  SIH's sensors have no delay (the airframe sets
+# SENS_GPS0_DELAY 0; baro and magnetometer are 0 by default), so the fusion horizon need not trail
+# the IMU by EKF2_DELAY_MAX's 200 ms (EKF2 raises it to the largest sensor delay: the airspeed
+# sensor's 100 ms, which a quadrotor has none of), and the output predictor may follow the EKF
+# closely (EKF2_TAU_VEL/POS, 0.25 s by default).  Measured: the team's worst radius and rate errors
+# shrink by a third, their means by 40 %.  Not with --stock (PX4's defaults) nor --launcher-tuning.
+PX4_SIH_TUNING: tuple[tuple[str, float], ...] = (
+    ("EKF2_DELAY_MAX", 20.0), ("EKF2_ASP_DELAY", 0.0), ("EKF2_TAU_VEL", 0.05), ("EKF2_TAU_POS", 0.1))
 ENGAGED_ALT_TOL_M = 0.2
 
 
@@ -140,8 +149,19 @@ class SitlOptions:
     # Autopilot parameters set over the ground-station link once it is up (PARAM_SET), e.g. to try
     # another tuning: ((name, value), ...).  The launchers' own tuning is the default.
     params: tuple[tuple[str, float], ...] = ()
+    # PX4: parameters given to the launcher as PX4_PARAM_<NAME>, applied before its modules start,
+    # after PX4_SIH_TUNING (unless ``launcher_tuning`` or ``stock``: the launcher's tuning alone).
+    boot_params: tuple[tuple[str, float], ...] = ()
+    launcher_tuning: bool = False
     n_vehicles: int | None = None  # default: every vehicle of the starts file
     beacon: str | None = None  # a moving target's path (companion.lab.beacon.TargetPath), from engagement on
+
+    @property
+    def px4_boot_params(self) -> tuple[tuple[str, float], ...]:
+        """What PX4 gets at boot beyond the launcher's choice: the companion's SIH tuning, then ``boot_params``."""
+        if self.kind != "px4":
+            return ()
+        return (() if self.stock or self.launcher_tuning else PX4_SIH_TUNING) + self.boot_params
 
     @property
     def clock_rate(self) -> float:
@@ -243,7 +263,8 @@ class SitlRun:
                 argv = [str(self.launcher), str(i), "--home", f"{h.lat_deg:.8f},{h.lon_deg:.8f},{h.alt_m:g}", "--clean"]
                 if o.stock:
                     argv.append("--stock")
-            self.sitl_procs[s] = self._spawn(f"{o.kind}-{s}", argv, env={"SITL_WORKDIR": str(work)})
+            env = {"SITL_WORKDIR": str(work)} | {f"PX4_PARAM_{name}": f"{value:g}" for name, value in o.px4_boot_params}
+            self.sitl_procs[s] = self._spawn(f"{o.kind}-{s}", argv, env=env)
 
     def start_daemon(self, sysid: int) -> None:
         self.daemon_starts[sysid] += 1
@@ -752,6 +773,7 @@ def main(opts: SitlOptions, json_path: Path | None = None, csv_path: Path | None
     else:
         ok = True
     result: dict = {"kind": opts.kind, "config": str(opts.config), "ok": ok, "sysids": run.sysids,
+                    "stock": opts.stock, "boot_params": dict(opts.px4_boot_params), "params": dict(opts.params),
                     "events": run.event_log, "engaged": run.t_engaged_wall is not None,
                     "homes": {s: [h.lat_deg, h.lon_deg] for s, h in run.homes.items()},
                     "modes": {s: [((w - run.wall0) * opts.clock_rate, mode, armed) for w, mode, armed in tr.modes] for s, tr in run.tracks.items()}}
