@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -100,19 +101,30 @@ def test_three_arducopter_sitl_fly_live_mission_updates_and_re_form_after_each(t
     no_errors_logged(daemon_logs(tmp_path, "arducopter"))
 
 
-# PX4 SIH (the launcher's tuning) does not track a perfect circle closer than this by itself: one
-# vehicle fed the exact 2 m, 0.15 rad/s circle as position + velocity + acceleration strays up to
-# 0.46 m and 0.22 rad/s in truth (0.08 m mean), from SIH's deliberately noisy IMU.  Over five
-# three-vehicle runs the team reached 0.34-0.46 m, 0.16-0.22 rad/s, 0.23-0.33 rad (worst), and
-# 0.06-0.11 m mean radius error, 0.05-0.07 rad/s rms rate error.  The issue's 0.25 m / 0.03 rad/s /
-# 0.10 rad are below the vehicle's own floor (README, "Flying the real autopilots").
-PX4_WORST = (0.6, 0.3, 0.45)  # radius m, rate rad/s, gap rad: the worst instant of the worst vehicle
-PX4_TYPICAL = (0.15, 0.09, 0.15)  # mean radius error m, rms rate error rad/s, mean gap error rad
+# PX4 SIH does not track a perfect circle closer than this by itself.  SIH simulates a deliberately
+# noisy IMU; PX4's EKF tilts 0.6 deg (1 s averages, rms) off the truth, its velocity is 0.09 m/s off
+# (three times the GPS's own error) and its position loop acts on that.  With the launcher's tuning
+# alone one vehicle fed the exact circle strays up to 0.46 m and 0.22 rad/s in truth, and five
+# three-vehicle runs reached 0.34-0.46 m, 0.16-0.22 rad/s, 0.23-0.33 rad (worst).  With the
+# companion's SIH estimator settings at boot (sitl.PX4_SIH_TUNING, the default) two runs reached
+# 0.18-0.23 m, 0.11-0.14 rad/s, 0.16-0.19 rad (worst), and 0.04-0.06 m mean radius error,
+# 0.032-0.034 rad/s rms rate error, 0.04-0.05 rad mean gap error.  The issue's rate and gap bounds
+# (0.03 rad/s, 0.10 rad) are below that floor (README, "Flying the real autopilots"); its radius
+# bound (0.25 m) was met in those runs, but a worst instant of three vehicles over 80 s is too close
+# to it to assert.
+PX4_WORST = (0.35, 0.2, 0.3)  # radius m, rate rad/s, gap rad: the worst instant of the worst vehicle
+PX4_TYPICAL = (0.08, 0.05, 0.07)  # mean radius error m, rms rate error rad/s, mean gap error rad
 
 
 def test_three_px4_sih_from_the_ground_hold_the_circle(tmp_path):
-    """Real time, 180 s after engagement, the last 80 s judged, within what the vehicle itself allows."""
+    """Real time, 180 s after engagement, the last 80 s judged, within what the vehicle itself allows;
+    PX4 took the companion's SIH estimator settings at boot."""
     result, _ = fly(tmp_path, "px4", "--duration-s", "180", "--judge-s", "80", "--first-instance", "0")
+    assert result["boot_params"] == dict(sitl.PX4_SIH_TUNING)
+    for name in (tmp_path / "sitl-px4").glob("px4-*.log"):
+        said = name.read_text(errors="replace")
+        for param, value in sitl.PX4_SIH_TUNING:  # the start-up script's own line: "  NAME: curr: OLD -> new: VALUE"
+            assert re.search(rf"^  {param}: curr: \S+ -> new: {value:.4f}$", said, re.M), (name.name, param, value)
     for source in ("ekf", "truth"):
         rep = result[source]
         assert_within(rep, *PX4_WORST)
