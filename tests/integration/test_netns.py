@@ -124,7 +124,7 @@ def test_case2_team_across_three_machines_on_lossy_links(lan, procs, tmp_path):
     series = report.team_series(t_s, states, sc.mission)
     late = t_s >= t_s[-1] / 2
     stats = {s: final_stats(by_name[f"companion-{s}"], "companion") for s in sysids}
-    shares_sent = sum(st["stats"]["control_ticks"] for st in stats.values())
+    shares_sent = sum(st["stats"]["team_shares_sent"] for st in stats.values())
     accepted = sum(st["team_accepted"] for st in stats.values())
     delivered = accepted / (2 * shares_sent)  # every share is meant for two teammates
     figures = {  # printed before any verdict, so a failed run reports them too
