@@ -1,15 +1,17 @@
-"""What ``companion sitl`` gives the autopilots at boot (no SITL needed): the companion's PX4 SIH
-estimator settings by default, nothing of it with ``--stock`` or ``--launcher-tuning``, and the
-usage errors of ``--boot-param``."""
+"""``companion sitl`` without a SITL: what it gives the autopilots at boot (the companion's PX4 SIH
+estimator settings by default, nothing of it with ``--stock`` or ``--launcher-tuning``), the usage
+errors of ``--boot-param``, and its time to re-form (``report.settled_after``, the lab's one
+definition of "for good", on SITL-like samples)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion import cli
-from companion.lab import sitl
+from companion.lab import report, sitl
 
 
 def _opts(**kw) -> sitl.SitlOptions:
@@ -39,3 +41,36 @@ def test_bad_autopilot_parameters_are_one_line_usage_errors(argv, message, capsy
     assert cli.main(["sitl", *argv]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def _team(t_run, radius_of_t, rate=0.15, n=3, clock_offset_s=100.0):
+    """Three vehicles evenly spread on a circle whose radius follows ``radius_of_t``, sampled at ``t_run``
+    (vehicle clock = run time + an offset, as SITL tracks have it)."""
+    out = {}
+    for i in range(n):
+        ang = rate * t_run + 2 * np.pi * i / n
+        r = radius_of_t(t_run)
+        out[i + 1] = {"t_run": t_run, "t_vehicle": t_run + clock_offset_s, "north": r * np.cos(ang), "east": r * np.sin(ang)}
+    return out
+
+
+def test_sitl_reform_time_is_the_time_after_the_last_sample_out_of_bounds():
+    t = np.arange(0.0, 60.0, 0.04)
+    # 3 m asked at t = 0; the radius closes in from 2.5 m and is within 5 cm from t = 12 s on
+    team = _team(t, lambda tt: np.where(tt < 12.0, 2.5 + 0.5 * tt / 12.0 - 0.06 * (tt < 12.0), 3.0))
+    k = sitl.reform_time(team, 3.0, 0.15, (0.0, 60.0))
+    assert k is not None and abs(k - 12.0) <= 0.05, k
+    assert sitl.reform_time(team, 3.0, 0.15, (20.0, 60.0)) == 0.0  # within from the start of the window
+    # a vehicle out of its slot at the end: never (the gaps), and a rate off by 0.02 rad/s: never
+    late = {**team, 3: {**team[3], "north": np.where(t > 55, team[3]["north"] * 0 + 3.0, team[3]["north"]),
+                        "east": np.where(t > 55, 0.0, team[3]["east"])}}
+    assert sitl.reform_time(late, 3.0, 0.15, (0.0, 60.0)) is None
+    assert sitl.reform_time(_team(t, lambda tt: 3.0 + 0 * tt, rate=0.17), 3.0, 0.15, (0.0, 60.0)) is None
+
+
+def test_reform_uses_one_definition_of_for_good():
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    assert report.settled_after(t, np.array([False, True, False, True, True]), 0.0, 5.0) == 3.0
+    assert report.settled_after(t, np.array([True] * 5), 1.0, 5.0) == 0.0
+    assert report.settled_after(t, np.array([True, True, True, True, False]), 0.0, 5.0) is None
+    assert report.settled_after(t, np.array([True] * 5), 10.0, 20.0) is None  # no sample in the interval

@@ -104,22 +104,25 @@ def _errors(series: TeamSeries) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return e_r, e_w, e_g
 
 
+def settled_after(t_s: np.ndarray, ok: np.ndarray, start_s: float, end_s: float) -> float | None:
+    """The time to re-form, from ``start_s`` [s]: until ``ok`` holds at every sample (``t_s``, sorted)
+    from then up to ``end_s``, for good; None when it does not hold at the last sample before
+    ``end_s`` (or there is none).  The one definition: ``reform_times`` here and
+    ``companion.lab.sitl`` (whose errors come from other samples) both use it."""
+    idx = np.nonzero((t_s >= start_s) & (t_s < end_s))[0]
+    if idx.size == 0 or not ok[idx[-1]]:
+        return None
+    bad = idx[~ok[idx]]
+    return 0.0 if bad.size == 0 else float(t_s[bad[-1] + 1] - start_s)
+
+
 def reform_times(series: TeamSeries, bounds: Requirements = REFORM) -> tuple[float | None, ...]:
     """Per mission change of the reference, its time to re-form [s] (module docstring), None: never."""
     e_r, e_w, e_g = _errors(series)
     ok = np.all((e_r <= bounds.radius_tol_m) & (e_w <= bounds.rate_tol_rad_s) & (e_g <= bounds.gap_tol_rad), axis=0)
-    t = series.t_s
     starts = [c for c, _ in series.reference.changes]
-    out: list[float | None] = []
-    for i, c in enumerate(starts):
-        end = starts[i + 1] if i + 1 < len(starts) else math.inf
-        idx = np.nonzero((t >= c) & (t < end))[0]
-        if idx.size == 0 or not ok[idx[-1]]:
-            out.append(None)
-            continue
-        bad = idx[~ok[idx]]
-        out.append(0.0 if bad.size == 0 else float(t[bad[-1] + 1] - c))
-    return tuple(out)
+    ends = starts[1:] + [math.inf]
+    return tuple(settled_after(series.t_s, ok, c, end) for c, end in zip(starts, ends))
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ daemons do everything (stream requests, mode, arming, take-off, encircle).
   target from engagement on, FOLLOW_TARGET at 5 Hz of vehicle time on the team bus, sysid
   200, starting at the configured target; a ``follow:200`` event makes the team follow it.
   The judge then measures about where the target truly was, and each mission event gets the
-  time the team took to re-form (``REFORM_BOUNDS``, held until the next event).
+  time the team took to re-form (``companion.lab.report.REFORM``, held until the next event).
 
 Everything binds the autopilots' well-known ports; run it in a network
 namespace of its own (``--isolate`` re-executes it under ``unshare -n`` with the
@@ -64,6 +64,7 @@ from companion import autopilots, processes
 from companion.config import load_companion
 from companion.control.formation import TWO_PI, Member, ring_gaps
 from companion.geo import GeoPoint
+from companion.lab.report import REFORM, settled_after
 from companion.paths import DEFAULT_AUTOPILOTS, REPO, SITL_KINDS
 from companion.link.codec import M, Codec, GlobalPosition, Heartbeat, TrueState
 
@@ -74,8 +75,9 @@ HOME_ALT_M = 488.0  # the launchers' default home altitude
 RATE_WINDOW_S = 1.0
 MISSION_ACTIONS = ("radius", "rate", "target", "follow")
 BEACON_SYSID, BEACON_RATE_HZ = 200, 5.0
-# Re-formed after a mission event: every vehicle within these (radius m, rate rad/s, gap rad) until the next one.
-REFORM_BOUNDS = (0.05, 0.01, 0.05)
+# Re-formed after a mission event: every vehicle within report.REFORM (0.05 m, 0.01 rad/s, 0.05 rad) until
+# the next one, for at least this long before the run's end [s].
+REFORM_MIN_HELD_S = 5.0
 GCS_SYSID, GCS_COMPID = 255, 190
 # PX4 SIH, beyond the launcher's tuning (README, "PX4 SIH tuning"), given at boot as PX4_PARAM_<NAME>
 # (EKF2 sizes its buffers when it starts).  SIH's sensors have no delay (the airframe sets
@@ -609,24 +611,23 @@ class SitlRun:
         return {**ser, "north": ser["north"] - cn, "east": ser["east"] - ce}
 
     def reform_times(self, source: str = "truth") -> list[dict]:
-        """Per accepted mission update: how long until the team held ``REFORM_BOUNDS`` to the next update (or
-        the run's end), in 1 s steps, and the errors from then on; None if it never did."""
+        """Per accepted mission update: how long until the team held ``report.REFORM`` to the next update (or
+        the run's end), for good (``report.settled_after``, on every sample), and the errors from then on;
+        None if it never did, or held it for less than ``REFORM_MIN_HELD_S`` before the end."""
         out = []
         ends = [m.t_s for m in self.missions[2:]] + [self.opts.duration_s]
         for m, end in zip(self.missions[1:], ends):
             series = {s: self._about(self.series(s, source), m) for s in self.sysids}
             row: dict = {"t_s": m.t_s, "radius_m": m.radius_m, "rate_rad_s": m.rate_rad_s, "centre": m.centre,
                          "follow": m.follow, "reform_s": None}
-            for k in range(int(end - m.t_s) - 5):
+            k = reform_time(series, m.radius_m, m.rate_rad_s, (m.t_s, end))
+            if k is not None and end - (m.t_s + k) >= REFORM_MIN_HELD_S:
                 rep = judge(series, m.radius_m, m.rate_rad_s, (m.t_s + k, end), source)
-                errs = (rep["radius_err_max_m"], rep["rate_err_max_rad_s"], rep["gap_err_max_rad"])
-                if all(e <= b for e, b in zip(errs, REFORM_BOUNDS)):
-                    row.update(reform_s=float(k), radius_err_max_m=errs[0], rate_err_max_rad_s=errs[1], gap_err_max_rad=errs[2])
-                    break
-            if row["reform_s"] is None:  # the errors over the last 20 s before the next change
+                row["reform_s"] = k
+            else:  # the errors over the last 20 s before the next change
                 rep = judge(series, m.radius_m, m.rate_rad_s, (max(m.t_s, end - 20.0), end), source)
-                row.update(radius_err_max_m=rep["radius_err_max_m"], rate_err_max_rad_s=rep["rate_err_max_rad_s"],
-                           gap_err_max_rad=rep["gap_err_max_rad"])
+            row.update(radius_err_max_m=rep["radius_err_max_m"], rate_err_max_rad_s=rep["rate_err_max_rad_s"],
+                       gap_err_max_rad=rep["gap_err_max_rad"])
             out.append(row)
         return out
 
@@ -688,6 +689,38 @@ def judge(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s:
     return out
 
 
+def reform_time(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s: float,
+                window: tuple[float, float]) -> float | None:
+    """Run seconds from ``window[0]`` until every vehicle's radius, rate and gap errors stay within
+    ``report.REFORM`` to ``window[1]``, each judged as ``judge`` takes it (radius per sample, rate per
+    1 s window by its start, gaps on the 0.1 s grid) and timed by ``report.settled_after``; None: never."""
+    t0, t1 = window
+    b = REFORM
+    streams: list[tuple[np.ndarray, np.ndarray]] = []
+    angles_at = {}
+    for s, ser in series.items():
+        keep = (ser["t_run"] >= t0) & (ser["t_run"] <= t1)
+        t_run, n, e = ser["t_run"][keep], ser["north"][keep], ser["east"][keep]
+        if n.size < 10:
+            return None
+        streams.append((t_run, np.abs(np.hypot(n, e) - radius_m) <= b.radius_tol_m))
+        ang = np.unwrap(np.arctan2(e, n))
+        t_start, rate = window_slopes_at(ser["t_vehicle"][keep], ang, RATE_WINDOW_S)
+        if rate.size == 0:
+            return None
+        streams.append((np.interp(t_start, ser["t_vehicle"][keep], t_run), np.abs(rate - rate_rad_s) <= b.rate_tol_rad_s))
+        angles_at[s] = (t_run, ang)
+    if len(series) > 1:
+        grid = np.arange(t0, t1, 0.1)
+        ang = {s: np.interp(grid, *angles_at[s]) for s in series}
+        gap_d = TWO_PI / len(series)
+        worst = np.array([max(abs(g - gap_d) for _, g in ring_gaps([Member(s, float(ang[s][k])) for s in series]))
+                          for k in range(grid.size)])
+        streams.append((grid, worst <= b.gap_tol_rad))
+    times = [settled_after(t, ok, t0, t1 + 1e-9) for t, ok in streams]
+    return None if not times or None in times else max(times)
+
+
 def load_tracks(path: Path) -> dict[str, dict[int, dict[str, np.ndarray]]]:
     """A ``tracks.csv`` back as {source: {sysid: series}} (the shape ``judge`` takes)."""
     import csv
@@ -705,11 +738,16 @@ def load_tracks(path: Path) -> dict[str, dict[int, dict[str, np.ndarray]]]:
 
 def window_slopes(t_s: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray:
     """Least-squares slope of y over every window [t_i, t_i + window_s] that the samples span."""
+    return window_slopes_at(t_s, y, window_s)[1]
+
+
+def window_slopes_at(t_s: np.ndarray, y: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t_i, slope) for every window [t_i, t_i + window_s] that the samples span (``window_slopes``)."""
     order = np.argsort(t_s, kind="stable")
     t, y = t_s[order], y[order]
     keep = np.concatenate([[True], np.diff(t) > 0])
     t, y = t[keep], y[keep]
-    out = []
+    starts, out = [], []
     j = 0
     for i in range(t.size):
         while j < t.size and t[j] - t[i] <= window_s + 1e-9:
@@ -718,8 +756,9 @@ def window_slopes(t_s: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray
             break
         tw, yw = t[i:j] - t[i], y[i:j]
         tm = tw.mean()
+        starts.append(t[i])
         out.append(float(np.sum((tw - tm) * (yw - yw.mean())) / np.sum((tw - tm) ** 2)))
-    return np.array(out)
+    return np.array(starts), np.array(out)
 
 
 def mode_params(autopilot: int, mode: str) -> tuple[float, float, float]:
@@ -788,7 +827,7 @@ def main(opts: SitlOptions, json_path: Path | None = None, csv_path: Path | None
                 if len(run.missions) > 1:
                     result[f"reform_{source}"] = rows = run.reform_times(source)
                     for r in rows:
-                        when = "never within the bounds" if r["reform_s"] is None else f"re-formed after {r['reform_s']:.0f} s"
+                        when = "never within the bounds" if r["reform_s"] is None else f"re-formed after {r['reform_s']:.1f} s"
                         print(f"  {source}: update at {r['t_s']:.0f} s (r {r['radius_m']:g} m, rate {r['rate_rad_s']:+g} rad/s"
                               f"{', following' if r['follow'] else ''}): {when}; then radius {r['radius_err_max_m']:.3f} m, "
                               f"rate {r['rate_err_max_rad_s']:.4f} rad/s, gaps {r['gap_err_max_rad']:.3f} rad")

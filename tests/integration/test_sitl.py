@@ -85,7 +85,7 @@ def test_three_arducopter_sitl_from_the_ground_hold_the_circle(tmp_path):
 
 def test_three_arducopter_sitl_fly_live_mission_updates_and_re_form_after_each(tmp_path):
     """A radius, a rate (and direction) and a 10 m retarget sent in flight to three different daemons'
-    GCS links: each accepted, the team re-formed after each (truth, REFORM_BOUNDS held until the next),
+    GCS links: each accepted, the team re-formed after each (truth, report.REFORM held until the next),
     and the last 60 s within the bounds about the new centre."""
     result, _ = fly(tmp_path, "arducopter", "--duration-s", "260", "--judge-s", "60", "--speedup", "4", "--first-instance", "0",
                     "--event", "60:radius:1:3", "--event", "110:rate:2:-0.1", "--event", "160:target:3:10,0")
