@@ -670,23 +670,28 @@ def judge(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s:
         }
         angles_at[s] = (ser["t_run"][keep], ang)
     if len(angles_at) == len(series) and len(series) > 1:
-        grid = np.arange(t0, t1, 0.1)
-        ang = {s: np.interp(grid, *angles_at[s]) for s in series}
-        gap_d = TWO_PI / len(series)
-        worst = {s: 0.0 for s in series}
-        total = {s: 0.0 for s in series}
-        for k in range(grid.size):
-            for mem, g in ring_gaps([Member(s, float(ang[s][k])) for s in series]):
-                worst[mem.sysid] = max(worst[mem.sysid], abs(g - gap_d))
-                total[mem.sysid] += abs(g - gap_d)
+        grid, gap_err = gap_errors(angles_at, t0, t1)
         for s in series:
-            out["vehicles"][s]["gap_err_max_rad"] = worst[s]
-            out["vehicles"][s]["gap_err_mean_rad"] = total[s] / max(grid.size, 1)
+            out["vehicles"][s]["gap_err_max_rad"] = float(gap_err[s].max(initial=0.0))
+            out["vehicles"][s]["gap_err_mean_rad"] = float(gap_err[s].sum()) / max(grid.size, 1)
     v = out["vehicles"].values()
     for key in ("radius_err_max_m", "rate_err_max_rad_s", "gap_err_max_rad", "radius_err_mean_m", "rate_err_rms_rad_s", "gap_err_mean_rad"):
         vals = [x[key] for x in v if key in x]
         out[key] = max(vals) if len(vals) == len(series) and vals else math.nan  # the worst vehicle
     return out
+
+
+def gap_errors(angles_at: dict[int, tuple[np.ndarray, np.ndarray]], t0: float, t1: float) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """|gap ahead - 2pi/N| of every vehicle at common instants of run time, every 0.1 s of [t0, t1), from
+    each vehicle's (t_run, unwrapped angle) samples: (the instants, {sysid: errors})."""
+    grid = np.arange(t0, t1, 0.1)
+    ang = {s: np.interp(grid, *angles_at[s]) for s in angles_at}
+    gap_d = TWO_PI / len(angles_at)
+    err = {s: np.zeros(grid.size) for s in angles_at}
+    for k in range(grid.size):
+        for mem, g in ring_gaps([Member(s, float(ang[s][k])) for s in angles_at]):
+            err[mem.sysid][k] = abs(g - gap_d)
+    return grid, err
 
 
 def reform_time(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s: float,
@@ -711,12 +716,8 @@ def reform_time(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_
         streams.append((np.interp(t_start, ser["t_vehicle"][keep], t_run), np.abs(rate - rate_rad_s) <= b.rate_tol_rad_s))
         angles_at[s] = (t_run, ang)
     if len(series) > 1:
-        grid = np.arange(t0, t1, 0.1)
-        ang = {s: np.interp(grid, *angles_at[s]) for s in series}
-        gap_d = TWO_PI / len(series)
-        worst = np.array([max(abs(g - gap_d) for _, g in ring_gaps([Member(s, float(ang[s][k])) for s in series]))
-                          for k in range(grid.size)])
-        streams.append((grid, worst <= b.gap_tol_rad))
+        grid, gap_err = gap_errors(angles_at, t0, t1)
+        streams.append((grid, np.max(np.stack(list(gap_err.values())), axis=0) <= b.gap_tol_rad))
     times = [settled_after(t, ok, t0, t1 + 1e-9) for t, ok in streams]
     return None if not times or None in times else max(times)
 
