@@ -188,7 +188,7 @@ class Daemon:
                 log.exception("status line failed")
 
     async def _notify_loop(self) -> None:
-        """STATUS= on phase changes; WATCHDOG=1 every WatchdogSec/2 while the control path is alive.
+        """STATUS= on phase changes (until one is sent); WATCHDOG=1 every WatchdogSec/2 while the control path is alive.
 
         It runs on the event loop that runs the control ticks, so a blocked loop
         stops the pings by itself; ``control_health`` stops them when telemetry
@@ -202,9 +202,8 @@ class Daemon:
         while not self.should_exit.is_set():
             t = self.vehicle_time_s
             text = f"phase {self.phase.value}, team {self.team.size(t) if t is not None else 1}"
-            if text != status:
-                n.notify(f"STATUS={text}")
-                status = text
+            if text != status and n.notify(f"STATUS={text}"):
+                status = text  # a STATUS not sent (the manager's queue full, EAGAIN) goes again next time
             now = self.clock.now()
             if ping_every_s is not None and now >= next_ping:
                 next_ping = max(next_ping + ping_every_s, now)

@@ -74,7 +74,7 @@ class Notifier:
         except OSError as exc:
             self.errors += 1
             if self.errors == 1:
-                log.warning("cannot notify systemd on %r: %s (counted, not retried)", self.address.replace("\0", "@"), exc)
+                log.warning("cannot notify systemd on %r: %s (counted; the daemon sends its STATUS again)", self.address.replace("\0", "@"), exc)
             return False
         self.sent += 1
         return True

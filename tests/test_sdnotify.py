@@ -104,3 +104,43 @@ def test_gate_follows_a_vehicle_reboot():
     assert g.check(200, 5000)  # the clock went back: a new start, not a stall
     assert g.check(1_000, 5000)
     assert not g.check(1_300, 5000)
+
+
+class _FullQueue:
+    """A service manager whose queue is full until ``full`` is cleared: every send fails meanwhile
+    (EAGAIN on a real socket, counted by ``Notifier``)."""
+
+    enabled = True
+    watchdog_interval_s = None
+
+    def __init__(self) -> None:
+        self.full = True
+        self.got: list[str] = []
+
+    def notify(self, *assignments: str) -> bool:
+        if self.full:
+            return False
+        self.got.append("\n".join(assignments))
+        return True
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_status_the_manager_could_not_take_is_sent_again():
+    """The daemon (fake clock, bench vehicle) engages while the manager's queue is full: the phase's
+    STATUS is not lost, it goes out once the queue has room (once: not again and again)."""
+    from tests.bench import daemon_config, run
+
+    async def scenario(b):
+        b.add_vehicle(1, 2.0, 0.0)
+        d = b.add_daemon(1, daemon_config())
+        d.notifier = n = _FullQueue()
+        await b.run_until(lambda: d.phase.value == "encircle", 40, "the daemon to engage")
+        await b.run_for(1.0)
+        assert n.got == []
+        n.full = False
+        await b.run_for(2.0)
+        assert [m for m in n.got if m.startswith("STATUS=")] == ["STATUS=phase encircle, team 1"]
+
+    run(scenario)

@@ -49,6 +49,15 @@ class Manager:
         self.sock.close()
 
 
+def draining(mgr: Manager, pred):
+    """``pred``, polled while reading the notify socket as systemd does all the time: its queue holds
+    only ten datagrams (net.unix.max_dgram_qlen), five seconds of WATCHDOG=1 pings."""
+    def poll() -> bool:
+        mgr.drain()
+        return pred()
+    return poll
+
+
 def state(pid: int) -> str:
     return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
 
@@ -64,7 +73,7 @@ def test_ready_watchdog_pings_stop_when_the_daemon_is_frozen_and_resume(procs, t
                         env={"NOTIFY_SOCKET": "@" + mgr.name, "WATCHDOG_USEC": "1000000"})
         wait_for(lambda: mgr.count("READY=1") == 1, 30, "READY=1", watch=(v, d))
         assert mgr.messages[0].startswith("READY=1\nSTATUS=phase wait_vehicle")
-        wait_for(lambda: "phase climb -> encircle" in d.log(), 40, "the daemon to engage", watch=(v, d))
+        wait_for(draining(mgr, lambda: "phase climb -> encircle" in d.log()), 40, "the daemon to engage", watch=(v, d))
         wait_for(lambda: mgr.count("STATUS=phase encircle, team 1") >= 1, 5, "STATUS with the phase")
         n = mgr.count("WATCHDOG=1")
         wait_for(lambda: mgr.count("WATCHDOG=1") >= n + 4, 10, "periodic WATCHDOG=1 pings", watch=(v, d))
