@@ -651,16 +651,13 @@ def judge(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s:
     out: dict = {"source": source, "window_s": [t0, t1], "vehicles": {}}
     angles_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for s, ser in series.items():
-        keep = (ser["t_run"] >= t0) & (ser["t_run"] <= t1)
-        n, e = ser["north"][keep], ser["east"][keep]
-        if n.size < 10:
-            out["vehicles"][s] = {"samples": int(n.size)}
+        p = polar_samples(ser, t0, t1)
+        if isinstance(p, int):
+            out["vehicles"][s] = {"samples": p}
             continue
-        r = np.hypot(n, e)
-        ang = np.unwrap(np.arctan2(e, n))
-        rate = window_slopes(ser["t_vehicle"][keep], ang, RATE_WINDOW_S)
+        r, rate = p.radius_m, p.rate_rad_s
         out["vehicles"][s] = {
-            "samples": int(n.size),
+            "samples": int(p.t_run.size),
             "radius_err_max_m": float(np.max(np.abs(r - radius_m))),
             "radius_err_mean_m": float(np.mean(np.abs(r - radius_m))),
             "radius_mean_m": float(np.mean(r)),
@@ -668,7 +665,7 @@ def judge(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s:
             "rate_err_rms_rad_s": float(np.sqrt(np.mean((rate - rate_rad_s) ** 2))) if rate.size else math.nan,
             "rate_mean_rad_s": float(np.mean(rate)) if rate.size else math.nan,
         }
-        angles_at[s] = (ser["t_run"][keep], ang)
+        angles_at[s] = (p.t_run, p.angle_rad)
     if len(angles_at) == len(series) and len(series) > 1:
         grid, gap_err = gap_errors(angles_at, t0, t1)
         for s in series:
@@ -679,6 +676,28 @@ def judge(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_rad_s:
         vals = [x[key] for x in v if key in x]
         out[key] = max(vals) if len(vals) == len(series) and vals else math.nan  # the worst vehicle
     return out
+
+
+@dataclass(frozen=True)
+class PolarSamples:
+    """One vehicle's samples within a window, about the target: what ``judge`` and ``reform_time`` measure."""
+
+    t_run: np.ndarray
+    radius_m: np.ndarray
+    angle_rad: np.ndarray  # unwrapped
+    rate_t_run: np.ndarray  # the run time each 1 s rate window starts at
+    rate_rad_s: np.ndarray  # the least-squares slope of the angle over 1 s of the vehicle's own clock
+
+
+def polar_samples(ser: dict[str, np.ndarray], t0: float, t1: float) -> PolarSamples | int:
+    """A vehicle's samples with run time in [t0, t1] as ``PolarSamples``, or their count when fewer than 10."""
+    keep = (ser["t_run"] >= t0) & (ser["t_run"] <= t1)
+    t_run, t_vehicle, n, e = ser["t_run"][keep], ser["t_vehicle"][keep], ser["north"][keep], ser["east"][keep]
+    if n.size < 10:
+        return int(n.size)
+    ang = np.unwrap(np.arctan2(e, n))
+    t_start, rate = window_slopes(t_vehicle, ang, RATE_WINDOW_S)
+    return PolarSamples(t_run, np.hypot(n, e), ang, np.interp(t_start, t_vehicle, t_run), rate)
 
 
 def gap_errors(angles_at: dict[int, tuple[np.ndarray, np.ndarray]], t0: float, t1: float) -> tuple[np.ndarray, dict[int, np.ndarray]]:
@@ -704,17 +723,12 @@ def reform_time(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_
     streams: list[tuple[np.ndarray, np.ndarray]] = []
     angles_at = {}
     for s, ser in series.items():
-        keep = (ser["t_run"] >= t0) & (ser["t_run"] <= t1)
-        t_run, n, e = ser["t_run"][keep], ser["north"][keep], ser["east"][keep]
-        if n.size < 10:
+        p = polar_samples(ser, t0, t1)
+        if isinstance(p, int) or p.rate_rad_s.size == 0:
             return None
-        streams.append((t_run, np.abs(np.hypot(n, e) - radius_m) <= b.radius_tol_m))
-        ang = np.unwrap(np.arctan2(e, n))
-        t_start, rate = window_slopes_at(ser["t_vehicle"][keep], ang, RATE_WINDOW_S)
-        if rate.size == 0:
-            return None
-        streams.append((np.interp(t_start, ser["t_vehicle"][keep], t_run), np.abs(rate - rate_rad_s) <= b.rate_tol_rad_s))
-        angles_at[s] = (t_run, ang)
+        streams.append((p.t_run, np.abs(p.radius_m - radius_m) <= b.radius_tol_m))
+        streams.append((p.rate_t_run, np.abs(p.rate_rad_s - rate_rad_s) <= b.rate_tol_rad_s))
+        angles_at[s] = (p.t_run, p.angle_rad)
     if len(series) > 1:
         grid, gap_err = gap_errors(angles_at, t0, t1)
         streams.append((grid, np.max(np.stack(list(gap_err.values())), axis=0) <= b.gap_tol_rad))
@@ -737,13 +751,8 @@ def load_tracks(path: Path) -> dict[str, dict[int, dict[str, np.ndarray]]]:
     return dict(out)
 
 
-def window_slopes(t_s: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray:
-    """Least-squares slope of y over every window [t_i, t_i + window_s] that the samples span."""
-    return window_slopes_at(t_s, y, window_s)[1]
-
-
-def window_slopes_at(t_s: np.ndarray, y: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(t_i, slope) for every window [t_i, t_i + window_s] that the samples span (``window_slopes``)."""
+def window_slopes(t_s: np.ndarray, y: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t_i, least-squares slope of y) for every window [t_i, t_i + window_s] that the samples span."""
     order = np.argsort(t_s, kind="stable")
     t, y = t_s[order], y[order]
     keep = np.concatenate([[True], np.diff(t) > 0])
