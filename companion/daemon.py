@@ -124,6 +124,7 @@ class Daemon:
 
     def _on_position(self, pos: LocalPosition) -> None:
         cpu0, ticks = time.thread_time_ns(), self.stats["control_ticks"]
+        self.loop.link_delay_s = self.session.link_delay.delay_s
         share, sp = self.loop.on_position(pos, self.session.in_control_mode())
         if self.stats["control_ticks"] != ticks:
             self.tick_cpu_us_max = max(self.tick_cpu_us_max, (time.thread_time_ns() - cpu0) / 1000.0)
@@ -134,6 +135,8 @@ class Daemon:
             self.bus.send(self.desk.team_mission_frame(self.bus_codec))
         if sp is not None:
             self._send_setpoint(sp)
+            if self.stats["control_ticks"] != ticks:  # a new control step's setpoint: how long until it acts
+                self.session.request_timesync(pos.time_boot_ms)
 
     def _on_vehicle_data(self, data: bytes, stream: bool) -> None:
         self.session.on_data(data, stream)
@@ -246,6 +249,7 @@ class Daemon:
         drops = dict(self.team.dropped)
         drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}
         drops |= {f"vehicle_{k}": self.stats[k] for k in VEHICLE_DROPS if self.stats[k]}
+        drops |= {f"vehicle_{k}": v for k, v in self.session.link_delay.dropped.items()}
         drops |= {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
         drops |= {f"gcs_{k}": v for k, v in self.gcs_codec.rx_errors.items()}
         if isinstance(self.link, UdpLink) and self.link.rx_other_peer:
@@ -254,6 +258,9 @@ class Daemon:
             parts.append("dropped " + ",".join(f"{k}={v}" for k, v in sorted(drops.items())))
         if self.stats["missed_deadlines"]:
             parts.append(f"missed deadlines {self.stats['missed_deadlines']}")
+        delay = self.session.link_delay.delay_s
+        if delay is not None:
+            parts.append(f"link delay {delay * 1000:.0f} ms")
         ctrl = self.loop.controller
         ev = dict(ctrl.events) if ctrl is not None else {}
         if ev:
@@ -277,6 +284,9 @@ class Daemon:
             "controller_events": dict(ctrl.events) if ctrl is not None else {},
             "tick_cpu_us_max": round(self.tick_cpu_us_max, 1),
             "first_setpoint_s": None if self.first_setpoint_wall_s is None else round(self.first_setpoint_wall_s, 3),
+            "link_delay_ms": None if (d := self.session.link_delay.delay_s) is None else round(d * 1000.0, 1),
+            "link_delay_replies": self.session.link_delay.replies,
+            "link_delay_dropped": dict(self.session.link_delay.dropped),
         }
 
     # -- lifecycle -------------------------------------------------------------------

@@ -26,7 +26,8 @@ from companion import autopilots
 from companion.clock import Clock
 from companion.config import VehicleLinkSettings
 from companion.link import codec
-from companion.link.codec import M, Codec, CommandAck, GpsOrigin, Heartbeat, LocalPosition, StatusText
+from companion.link.codec import M, Codec, CommandAck, GpsOrigin, Heartbeat, LocalPosition, StatusText, Timesync
+from companion.link.latency import LinkDelay
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +71,8 @@ class VehicleSession:
         self.vehicle_time_ms: int | None = None  # exact, for deadlines and stamps
         self.origin: GpsOrigin | None = None
         self.acks: dict[int, int] = {}  # last COMMAND_ACK result per command (logged, never trusted)
+        # From a position sample to the vehicle acting on what was computed from it (TIMESYNC).
+        self.link_delay = LinkDelay()
         self._heartbeat_requested_wall = -math.inf
         # wired by the daemon
         self.pin_peer: Callable[[], None] | None = None  # the link's: this datagram came from the flight controller
@@ -102,6 +105,16 @@ class VehicleSession:
             return True
         return False
 
+    def request_timesync(self, sample_ms: int) -> None:
+        """After the setpoint computed from the sample ``sample_ms``: measure the link's delay (at most 1/s).
+
+        TIMESYNC is answered by PX4 and ArduPilot alike (``companion.link.latency``).
+        """
+        ts1 = self.link_delay.request(sample_ms)
+        if ts1 is not None:
+            self.transmit(self.codec.timesync(0, ts1))
+            self.stats["timesync_sent"] += 1
+
     # -- receiving -------------------------------------------------------------
 
     def on_data(self, data: bytes, stream: bool = False) -> None:
@@ -112,6 +125,10 @@ class VehicleSession:
                 self._on_heartbeat(msg)
             elif isinstance(msg, CommandAck):
                 self._on_ack(msg)
+            elif isinstance(msg, Timesync):
+                # a reply from our flight controller; its own requests (tc1 0) want nothing from us
+                if msg.sysid == self.sysid and msg.tc1_ns != 0:
+                    self.link_delay.on_reply(msg.tc1_ns, msg.ts1_ns)
             elif isinstance(msg, GpsOrigin):
                 if msg.sysid == self.sysid and self.origin != msg:
                     if self.origin is not None:
@@ -179,6 +196,7 @@ class VehicleSession:
         if self.vehicle_time_ms is not None:
             if t_ms < self.vehicle_time_ms - 1000:
                 log.warning("vehicle clock went back %.1f s -> %.1f s: vehicle rebooted?", self.vehicle_time_ms / 1000, t_ms / 1000)
+                self.link_delay.restart()
                 if self.on_reboot is not None:
                     self.on_reboot()
             elif t_ms <= self.vehicle_time_ms:

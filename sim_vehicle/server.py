@@ -49,7 +49,7 @@ from companion.control.model import HorizontalState, VehicleModel
 from companion.bounds import Range
 from companion.geo import GeoPoint
 from companion.link import codec
-from companion.link.codec import M, Codec, Command, Heartbeat, PositionTarget
+from companion.link.codec import M, Codec, Command, Heartbeat, PositionTarget, Timesync
 from companion.link.impair import Impairer, VehicleLinkFaults
 from sim_vehicle.autopilot import ArduCopterRules, OffboardRules, Target3D, make_autopilot
 from sim_vehicle.cascaded import CascadedSettings
@@ -287,6 +287,10 @@ class SimVehicleServer:
                 self._on_command(name, msg, addr)
             elif isinstance(msg, Heartbeat):
                 self.stats["heartbeats_in"] += 1
+            elif isinstance(msg, Timesync) and msg.tc1_ns == 0:
+                # answered at once with our clock, as PX4 and ArduPilot do (the clock of time_boot_ms)
+                self.stats["timesync_answered"] += 1
+                self._send(name, self.codecs[name].timesync(int(self.t_s * 1e9), msg.ts1_ns), addr)
 
     def _on_setpoint(self, sp: PositionTarget) -> None:
         if sp.target_system not in (0, self.sysid):

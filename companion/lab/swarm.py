@@ -539,7 +539,7 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
             s = st["stats"]
             print(f"  {st['process']}: ticks {s.get('control_ticks', 0)}, missed deadlines {s.get('missed_deadlines', 0)}, "
                   f"setpoints {s.get('setpoints_sent', 0)}, first setpoint {st.get('first_setpoint_s')} s, "
-                  f"team drops {st.get('team_dropped', {})}"
+                  f"link delay {st.get('link_delay_ms')} ms, team drops {st.get('team_dropped', {})}"
                   + (f", bus rejections {st['bus_rx_errors']}" if st.get("bus_rx_errors") else ""))
     for line in fault_summary(stats):
         print("  " + line)

@@ -491,6 +491,16 @@ class TrueState:
 
 
 @dataclass(frozen=True)
+class Timesync:
+    """TIMESYNC: a request (``tc1_ns`` 0) or a reply (``tc1_ns``: the replier's clock when it got the
+    request, ns; ``ts1_ns``: the request's own stamp, echoed)."""
+
+    sysid: int
+    tc1_ns: int
+    ts1_ns: int
+
+
+@dataclass(frozen=True)
 class Other:
     """Any other well-formed message: kept for logging, not interpreted."""
 
@@ -777,6 +787,8 @@ class Codec:
                 return GpsOrigin(src, lat, lon, m.altitude / 1000.0)
             if name == "STATUSTEXT":
                 return StatusText(src, comp, m.severity, _text(m.text), getattr(m, "id", 0) or 0, getattr(m, "chunk_seq", 0) or 0)
+            if name == "TIMESYNC":
+                return Timesync(src, m.tc1, m.ts1)
             if name == "DEBUG_VECT":
                 return TeamShare(src, _text(m.name), m.time_usec, m.x, m.y, m.z)
         except (AttributeError, ValueError, UnicodeDecodeError):
@@ -842,6 +854,10 @@ class Codec:
                 north_m, east_m, down_m, vn_m_s, ve_m_s, vd_m_s, an_m_s2, ae_m_s2, ad_m_s2, 0.0, 0.0,
             )
         )
+
+    def timesync(self, tc1_ns: int, ts1_ns: int) -> bytes:
+        """TIMESYNC: ``tc1_ns`` 0 asks the peer to answer with its clock; a reply echoes ``ts1_ns``."""
+        return self._pack(self.mav.timesync_encode(tc1_ns, ts1_ns))
 
     def command_long(self, target_system: int, target_component: int, command: int, *params: float, confirmation: int = 0) -> bytes:
         p = list(params) + [0.0] * (7 - len(params))
