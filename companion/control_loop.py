@@ -85,6 +85,7 @@ class ControlLoop:
         self._blend: tuple[float, float, int] | None = None  # the hand-over's offset (north_m, east_m) and when
         self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m; None: send nothing
         self.trajectory = None  # the trajectory interface's reference, sampled at each send while encircling
+        self.link_delay_s: float | None = None  # the vehicle link's measured delay (the daemon's), None: not known
         self.hold_tracking = False  # the hold setpoint follows the vehicle while it is not in the control mode
         self.last_output = None
         self._last_sent: tuple[int, float, float] | None = None  # (vehicle ms, north_m, east_m)
@@ -181,6 +182,8 @@ class ControlLoop:
         share = None if p is None else (p.angle_rad, p.rate_rad_s, p.radius_m)
         if self.encircling and self.controller is not None and now is not None:
             self.controller.mission, self.controller.target_motion = now.mission, now.motion
+            if self.cfg.control.disturbance_observer.measured_delay:
+                self.controller.input_delay_s = self.link_delay_s or 0.0
             try:
                 out = self.controller.step(own, self._teammates(t, now), t)
             except Exception:  # never leave the vehicle without a setpoint

@@ -39,6 +39,9 @@ control:
     time_constant_s: 0.5   # low-pass of the estimate [s]
     max_m_s2: 0.5          # clamp of each channel's estimate [m/s^2]
     max_gap_s: 0.5         # more time than this between two steps restarts it from zero [s]
+    # compare each velocity change with the inputs the vehicle flew over it, sent the link's
+    # delay earlier (the daemon measures it with TIMESYNC); false: with the last input sent
+    measured_delay: true
   # The trajectory interface (vehicle.interface: trajectory, the default for PX4 and ArduCopter;
   # companion/control/trajectory.py): the MPC plans a reference on the kinematic polar model and
   # the autopilot tracks its position + velocity + acceleration.  The offset vehicle - reference

@@ -175,6 +175,9 @@ class EncirclementController:
         self.sysid = sysid
         self.mission = mission
         self.target_motion: TargetMotion = FIXED_TARGET  # the caller's, with ``mission``, before each step
+        # How long after a step the vehicle acts on its setpoint [s] (the caller's: the link's measured
+        # delay), for the disturbance observer.
+        self.input_delay_s = 0.0
         self.model = model
         self.settings = settings
         self.mpc: Mpc = mpc if mpc is not None else cell_mpc(settings)
@@ -207,7 +210,7 @@ class EncirclementController:
             return self._escape(own)
         obs, d = self.observer, self._disturbance
         if obs is not None:
-            reset = obs.observe(polar, elapsed_s)
+            reset = obs.observe(polar, elapsed_s, self.input_delay_s)
             if reset is not None:
                 self.events[f"observer_reset_{reset}"] += 1
             d[0], d[1] = obs.input_disturbance(polar.radius_m)

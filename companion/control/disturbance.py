@@ -53,6 +53,22 @@ leaves a 0.006 / 0.009 / 0.017 m radius error at 0.3 / 0.5 / 1 s
 and soon exceeds any sensible clamp: identify the model
 (``companion identify``) rather than raise the clamp.
 
+The link's delay
+----------------
+A setpoint computed from a position sample reaches the vehicle later: the
+sample's trip down, the daemon's queue, the setpoint's trip up (110 ms with
+50 ms each way).  The velocity change measured over a step is then the
+vehicle's answer to inputs sent up to that long before, not to the last
+one.  Compared with the last one, the estimate takes ``-delay x du/dt``
+for a disturbance, and cancelling it feeds the input's own change back:
+through 20 % loss and 50 ms each way the team's rate then wobbled at
+~1.2 Hz, up to 0.025 rad/s (0.041 on a slow host).  So ``observe`` takes
+the delay (the daemon measures it with TIMESYNC, ``companion.link.latency``;
+``measured_delay: false`` or none known: 0) and compares each interval
+with the inputs in force over it, each that much later: exact for a pure
+delay, whole steps or not.  Just after a reset, until the inputs in force
+are known, it does not update.
+
 A moving target
 ---------------
 The polar state is the vehicle's relative to the target (position and
@@ -80,26 +96,37 @@ import math
 from companion.control.polar import PolarState
 from companion.control.settings import DisturbanceObserverSettings
 
+MAX_INPUT_DELAY_S = 1.0  # a longer input delay is taken as this (the link's own estimate drops beyond it)
+TIME_EPS_S = 1e-9  # the observer's sums of dt_s: equal within this
+
 
 class DisturbanceObserver:
-    """``observe(polar, dt_s)`` then ``applied(polar, u1, u2)``, once per control step."""
+    """``observe(polar, dt_s, input_delay_s)`` then ``applied(polar, u1, u2)``, once per control step."""
 
     def __init__(self, settings: DisturbanceObserverSettings = DisturbanceObserverSettings()) -> None:
         self.settings = settings
         self.radial_m_s2 = 0.0
         self.tangential_m_s2 = 0.0
-        # (rdot, thdot, u1, u2) at the last step: what the next one is compared with.
-        self._pending: tuple[float, float, float, float] | None = None
+        # (rdot, thdot) at the last step: what the next one is compared with.
+        self._pending: tuple[float, float] | None = None
+        self._t_s = 0.0  # the observer's own time: the sum of the dt_s it was given since the reset
+        # The inputs applied, (from when, u1, u2), oldest first: those a delayed interval may still need.
+        self._inputs: list[tuple[float, float, float]] = []
 
     def reset(self) -> None:
         self.radial_m_s2 = 0.0
         self.tangential_m_s2 = 0.0
         self._pending = None
+        self._t_s = 0.0
+        self._inputs.clear()
 
-    def observe(self, polar: PolarState, dt_s: float) -> str | None:
+    def observe(self, polar: PolarState, dt_s: float, input_delay_s: float = 0.0) -> str | None:
         """Update from the state measured ``dt_s`` after the last ``applied``.
 
-        Returns the reason when this restarted the estimate (``"gap"``), else None.
+        ``input_delay_s``: how long after a step the vehicle acts on its input (the link's delay,
+        ``companion.link.latency``); the interval just measured is then compared with the inputs
+        in force over it, each ``input_delay_s`` late, not with the last one.  Returns the reason
+        when this restarted the estimate (``"gap"``, ``"non_finite"``), else None.
         """
         pending, self._pending = self._pending, None
         if pending is None:
@@ -108,7 +135,14 @@ class DisturbanceObserver:
         if not 0.0 < dt_s <= s.max_gap_s:  # also NaN
             self.reset()
             return "gap"
-        rdot0, thdot0, u1, u2 = pending
+        delay_s = min(max(input_delay_s, 0.0), MAX_INPUT_DELAY_S) if input_delay_s == input_delay_s else 0.0
+        t0 = self._t_s
+        self._t_s = t1 = t0 + dt_s
+        u = self._inputs_over(t0 - delay_s, t1 - delay_s)
+        if u is None:  # the interval began before the first input we know (just after a reset)
+            return None
+        u1, u2 = u
+        rdot0, thdot0 = pending
         raw_r = (polar.radial_speed_m_s - rdot0) / dt_s - u1
         raw_t = polar.radius_m * ((polar.rate_rad_s - thdot0) / dt_s - u2)
         lim = s.max_m_s2
@@ -124,7 +158,28 @@ class DisturbanceObserver:
 
     def applied(self, polar: PolarState, u_radial_m_s2: float, u_angular_rad_s2: float) -> None:
         """The input applied from now until the next ``observe``."""
-        self._pending = (polar.radial_speed_m_s, polar.rate_rad_s, u_radial_m_s2, u_angular_rad_s2)
+        self._pending = (polar.radial_speed_m_s, polar.rate_rad_s)
+        self._inputs.append((self._t_s, u_radial_m_s2, u_angular_rad_s2))
+
+    def _inputs_over(self, a_s: float, b_s: float) -> tuple[float, float] | None:
+        """The mean input in force over ``[a_s, b_s]`` (each input until the next), None if it began before the first.
+
+        Drops the inputs no later interval can need (those that ended by ``a_s``).
+        """
+        inputs = self._inputs
+        while len(inputs) > 1 and inputs[1][0] <= a_s + TIME_EPS_S:
+            del inputs[0]
+        if not inputs or inputs[0][0] > a_s + TIME_EPS_S:
+            return None
+        span = b_s - a_s
+        s1 = s2 = 0.0
+        for i, (start, u1, u2) in enumerate(inputs):
+            end = inputs[i + 1][0] if i + 1 < len(inputs) else math.inf
+            w = min(end, b_s) - max(start, a_s)
+            if w > 0.0:
+                s1 += w * u1
+                s2 += w * u2
+        return s1 / span, s2 / span
 
     def input_disturbance(self, radius_m: float) -> tuple[float, float]:
         """The estimate in the MPC's input units: (rddot [m/s^2], thddot [rad/s^2]) at ``radius_m``."""

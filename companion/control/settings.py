@@ -180,6 +180,10 @@ class DisturbanceObserverSettings:
     max_m_s2: NonNeg = 0.5
     # A longer gap between two control steps restarts the estimate from zero.
     max_gap_s: Positive = 0.5
+    # Compare each velocity change with the inputs the vehicle flew over it: those sent the
+    # vehicle link's delay earlier, as the daemon measures it (TIMESYNC, companion.link.latency).
+    # Off: with the last input sent (no delay).
+    measured_delay: bool = True
 
 
 @dataclass(frozen=True)

@@ -197,3 +197,87 @@ def test_controller_reset_forgets_the_estimate():
     assert c.observer is not None and (c.observer.radial_m_s2, c.observer.tangential_m_s2) != (0.0, 0.0)
     c.reset()
     assert (c.observer.radial_m_s2, c.observer.tangential_m_s2) == (0.0, 0.0)
+
+
+class DelayedChannels(PolarChannels):
+    """The same channels, but the vehicle acts on each input ``delay_s`` after it was applied (a link's delay)."""
+
+    def __init__(self, d_radial_m_s2: float, d_tangential_m_s2: float, delay_s: float) -> None:
+        super().__init__(d_radial_m_s2, d_tangential_m_s2)
+        self.delay_s, self.t_s = delay_s, 0.0
+        self.inputs = [(-math.inf, 0.0, 0.0)]  # (acts from, u1, u2): nothing before the first
+
+    def apply(self, u1: float, u2: float) -> None:
+        self.inputs.append((self.t_s + self.delay_s, u1, u2))
+
+    def advance(self, dt_s: float) -> None:
+        """Exactly, piece by piece: the input in force changes inside the step when the delay is not a whole step."""
+        t, end = self.t_s, self.t_s + dt_s
+        while t < end - 1e-12:
+            i = max(k for k, (start, _, _) in enumerate(self.inputs) if start <= t + 1e-12)
+            nxt = self.inputs[i + 1][0] if i + 1 < len(self.inputs) else math.inf
+            h = min(nxt, end) - t
+            super().step(self.inputs[i][1], self.inputs[i][2], h)
+            t += h
+        self.t_s = end
+
+
+def fly_delayed(obs, plant, n, dt_s, told_delay_s):
+    history = []
+    for k in range(n):
+        u1, u2 = 0.1 * math.cos(0.3 * k), -0.05 * math.sin(0.2 * k)
+        obs.applied(plant.polar, u1, u2)
+        plant.apply(u1, u2)
+        plant.advance(dt_s)
+        assert obs.observe(plant.polar, dt_s, told_delay_s) is None
+        history.append((obs.radial_m_s2, obs.tangential_m_s2))
+    return np.array(history)
+
+
+@pytest.mark.parametrize("delay_s", [0.1, 0.04, 0.23])  # a whole step, a part of one, more than two
+def test_told_the_link_delay_the_estimate_is_the_disturbance_with_varying_inputs(delay_s):
+    d = (0.15, -0.1)
+    obs, plant = DisturbanceObserver(SETTINGS), DelayedChannels(*d, delay_s)
+    hist = fly_delayed(obs, plant, 100, 0.1, delay_s)
+    assert hist[-1] == pytest.approx(d, abs=1e-9)
+
+
+def test_not_told_the_delay_the_estimate_takes_the_input_changes_for_a_disturbance():
+    """What made a team wobble through 50 ms of latency each way: the estimate then carries -delay x du/dt."""
+    d = (0.15, -0.1)
+    obs, plant = DisturbanceObserver(SETTINGS), DelayedChannels(*d, 0.1)
+    hist = fly_delayed(obs, plant, 100, 0.1, 0.0)
+    assert np.max(np.abs(hist[-20:] - np.array(d))) > 0.01  # wrong by what the inputs changed, every step
+
+
+def test_after_a_reset_the_delayed_estimate_waits_until_it_knows_the_inputs_in_force():
+    obs, plant = DisturbanceObserver(SETTINGS), DelayedChannels(0.2, 0.0, 0.25)
+    hist = fly_delayed(obs, plant, 4, 0.1, 0.25)
+    # the first three intervals began before the vehicle acted on the first input: no update
+    assert list(hist[:3, 0]) == [0.0] * 3 and hist[3, 0] > 0.0
+    hist = fly_delayed(obs, plant, 60, 0.1, 0.25)
+    assert hist[-1, 0] == pytest.approx(0.2, abs=1e-5)
+
+
+@pytest.mark.parametrize("told", [math.nan, -0.5, 5.0])
+def test_a_bad_delay_is_taken_as_none_or_the_most(told):
+    obs, plant = DisturbanceObserver(SETTINGS), DelayedChannels(0.1, 0.1, 0.0)
+    hist = fly_delayed(obs, plant, 40, 0.1, told)
+    assert np.all(np.isfinite(hist))
+    assert np.all(np.abs(hist) <= SETTINGS.max_m_s2)
+
+
+def test_controller_hands_its_input_delay_to_the_observer():
+    seen = []
+
+    class Recording(DisturbanceObserver):
+        def observe(self, polar, dt_s, input_delay_s=0.0):
+            seen.append(input_delay_s)
+            return super().observe(polar, dt_s, input_delay_s)
+
+    ctrl = EncirclementController(1, Mission(radius_m=2.0, rate_rad_s=0.15), MODEL, ControllerSettings())
+    ctrl.observer = Recording(ctrl.settings.disturbance_observer)
+    ctrl.input_delay_s = 0.11
+    for k in range(3):
+        ctrl.step(HorizontalState(2.0, 0.0, 0.0, 0.3), [], 0.1 * k)
+    assert seen == [0.11] * 3
