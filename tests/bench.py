@@ -14,6 +14,8 @@ the OS scheduler) stays in tests/integration.
 from __future__ import annotations
 
 import asyncio
+import heapq
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -23,6 +25,7 @@ from companion.control.model import HorizontalState
 from companion.daemon import Daemon
 from companion.engagement import EncircleMission
 from companion.link.codec import Codec, Command, Heartbeat, LocalPosition, PositionTarget
+from companion.link.impair import Impairer, LinkFaults
 from sim_vehicle.server import Endpoints, SimVehicleServer, SimVehicleSettings
 from companion.config import load_model
 from tests.conftest import CONFIGS
@@ -93,6 +96,16 @@ class _Bus:
 
 
 @dataclass
+class _Timer:
+    callback: object
+    args: tuple
+    cancelled: bool = False
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+
+@dataclass
 class Sent:
     """What one daemon sent its vehicle, decoded, with the bench clock's time."""
 
@@ -160,6 +173,8 @@ class Bench:
         self.heartbeats: dict[int, Heartbeat] = {}
         self._gcs_codec = Codec(255, 190)
         self._downlink_up: dict[int, bool] = {}
+        self._timers: list = []  # (due bench time, seq, _Timer): the impaired links' deliveries
+        self._timer_seq = itertools.count()
         # The smallest 3D distance between two vehicles of which at least one is flown by a daemon
         # and both are off the ground, over every physics step: (metres, bench time, pair).
         self.closest: tuple[float, float, tuple[int, int]] = (math.inf, 0.0, (0, 0))
@@ -167,11 +182,17 @@ class Bench:
     # -- vehicles -----------------------------------------------------------------
 
     def add_vehicle(self, sysid: int, north_m: float = 2.0, east_m: float = 0.0, autopilot: str = "px4", plant: str = "qball",
-                    **settings) -> SimVehicleServer:
+                    link: LinkFaults | None = None, **settings) -> SimVehicleServer:
+        """An emulated vehicle; ``link``: faults on its offboard link both ways (on the bench clock)."""
         st = SimVehicleSettings(autopilot=autopilot, plant=plant, **settings)
         v = SimVehicleServer(sysid, QBALL, HorizontalState(north_m, east_m, 0.0, 0.0), Endpoints(("bench", 0), None), st)
         v._transports = {"offboard": _Pipe(self, lambda data, s=sysid: self._to_daemon(s, data)),
                          "gcs": _Pipe(self, lambda data, s=sysid: self._to_gcs(s, data))}
+        if link is not None:  # the emulator's own impairers, scheduled on the bench clock
+            v.uplink = Impairer(link, lambda data, addr: v._process("offboard", data, addr), clock=lambda: v.t_s,
+                                schedule=self.call_later, stream=f"uplink/{sysid}")
+            v.downlink = Impairer(link, lambda data, addr: v._sendto("offboard", data, addr), clock=lambda: v.t_s,
+                                  schedule=self.call_later, stream=f"downlink/{sysid}")
         v._remotes["gcs"] = ("bench", 0)
         v.t_s = 0.0
         self.vehicles[sysid] = v
@@ -259,11 +280,24 @@ class Bench:
         for _ in range(6):
             await asyncio.sleep(0)
 
+    def call_later(self, delay_s: float, callback, *args) -> "_Timer":
+        """``loop.call_later`` on the bench clock (a delivery is due at the first step that reaches it)."""
+        timer = _Timer(callback, args)
+        heapq.heappush(self._timers, (self.clock.now() + delay_s, next(self._timer_seq), timer))
+        return timer
+
+    def _fire_timers(self) -> None:
+        while self._timers and self._timers[0][0] <= self.clock.now() + 1e-9:
+            _, _, timer = heapq.heappop(self._timers)
+            if not timer.cancelled:
+                timer.callback(*timer.args)
+
     async def step(self) -> None:
         """One physics step of every vehicle, and the clock with them."""
         for v in list(self.vehicles.values()):
             v.advance(v.t_s + PHYSICS_DT_S)
         self.clock.advance(PHYSICS_DT_S)
+        self._fire_timers()
         self._track_closest()
         await self._settle()
 

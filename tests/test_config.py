@@ -150,11 +150,9 @@ def test_scenario_faults_load_in_vehicle_time():
     for f in (sc.faults.vehicle_link.uplink, sc.faults.vehicle_link.downlink, sc.faults.team_bus):
         assert (f.loss_pct, f.latency_ms, f.jitter_ms) == (20.0, 50.0, 10.0)
     assert not load_scenario(SCENARIOS / "case2.yaml").faults.active
-    # what the lossy run must achieve: twice Case 2's networked bounds, the rate 2.5 times
-    # (case2-lossy.yaml says why), over the last half of its 60 s
+    # what the lossy run must achieve: twice Case 2's networked bounds, over the last half of its 60 s
     base, lossy = load_scenario(SCENARIOS / "case2.yaml").swarm_requirements, sc.swarm_requirements
-    twice = base.scaled(2.0)
-    assert lossy == dataclasses.replace(twice, after_s=sc.duration_s / 2, rate_tol_rad_s=2.5 * base.rate_tol_rad_s)
+    assert lossy == dataclasses.replace(base.scaled(2.0), after_s=sc.duration_s / 2)
 
 
 def test_swarm_hands_each_vehicle_its_faults(tmp_path):

@@ -25,12 +25,12 @@ requirements:            # companion simulate ignores the faults: Case 2's in-pr
   radius_tol_m: 0.02
   rate_tol_rad_s: 0.005
   gap_tol_rad: 0.02
-swarm_requirements:      # twice case2.yaml's, but the rate: 2.5 times
+swarm_requirements:      # twice case2.yaml's
   after_s: 30
   radius_tol_m: 0.1
-  # The instantaneous rate (the true velocity's) has brief bursts of a ~1.3 Hz wobble through
-  # loss and latency together (each alone keeps it within 0.005): peaks of 0.008-0.012 rad/s on
-  # a quiet 2-core machine, up to 0.019 with two busy loops beside and 0.022 once in CI, while
-  # the radius stays within 1 mm and the gaps within 5 mrad.  An open item, not a bound met.
-  rate_tol_rad_s: 0.025
+  # The rate is the instantaneous one (the true velocity's).  Through loss and latency together it
+  # had bursts of a ~1.2 Hz wobble (peaks up to 0.025 rad/s, 0.041 on a slow host) while the
+  # disturbance observer compared each velocity change with the last input sent, not the one the
+  # vehicle flew 110 ms later; told the delay the daemon measures (TIMESYNC), 0.006-0.009.
+  rate_tol_rad_s: 0.02
   gap_tol_rad: 0.1

@@ -86,11 +86,16 @@ def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
 def test_case2_converges_through_lossy_links(procs, tmp_path):
     """The issue: 20 % loss and 50 ms added latency on every link, within twice the clean bounds.
 
-    Radius and gaps within twice; the rate within 2.5 times (case2-lossy.yaml says why).
+    Each daemon measures its link's delay (TIMESYNC; 50 ms each way, plus the sample's age) and its
+    disturbance observer uses it (case2-lossy.yaml says what happened without).
     """
     t, states, log = run_swarm(procs, tmp_path, "case2-lossy", speedup=4.0)
-    judge("case2-lossy", t, states, scale=2.0, rate_scale=2.5)
+    judge("case2-lossy", t, states, scale=2.0)
     assert "requirements MET" in log
+    for st in swarm_stats(tmp_path):
+        if st["process"].startswith("companion"):
+            assert 0.09 <= st["link_delay_ms"] / 1000.0 <= 0.25, st  # vehicle time: the same at any speed-up
+            assert st["link_delay_replies"] >= 20, st
     # the faults were really there, on every link: each vehicle link both ways, each daemon's bus
     links = []
     for st in json.loads((tmp_path / "logs" / "stats.json").read_text()):
