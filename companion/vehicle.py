@@ -36,7 +36,8 @@ TICK_S = 0.1  # wall-clock conditions (telemetry staleness) are checked at least
 _CONFIRMED_BY_HEARTBEAT = (M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_COMPONENT_ARM_DISARM)
 RESULT_NAMES = {v: k.removeprefix("MAV_RESULT_") for k, v in vars(M).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
 # Vehicle-link messages dropped by the session itself (counted in ``stats``, shown in the status line).
-VEHICLE_DROPS = ("position_other_sysid", "position_out_of_order", "heartbeat_not_autopilot", "ack_not_ours")
+VEHICLE_DROPS = ("position_other_sysid", "position_out_of_order", "heartbeat_not_autopilot", "ack_not_ours",
+                 "timesync_not_autopilot")
 
 
 class Stopped(Exception):
@@ -126,9 +127,13 @@ class VehicleSession:
             elif isinstance(msg, CommandAck):
                 self._on_ack(msg)
             elif isinstance(msg, Timesync):
-                # a reply from our flight controller; its own requests (tc1 0) want nothing from us
-                if msg.sysid == self.sysid and msg.tc1_ns != 0:
+                # a reply from our flight controller (another component's clock is not the vehicle's);
+                # its own requests (tc1 0) want nothing from us
+                hb = self.heartbeat
+                if msg.sysid == self.sysid and msg.tc1_ns != 0 and (hb is None or msg.compid == hb.compid):
                     self.link_delay.on_reply(msg.tc1_ns, msg.ts1_ns)
+                elif msg.tc1_ns != 0:
+                    self.stats["timesync_not_autopilot"] += 1
             elif isinstance(msg, GpsOrigin):
                 if msg.sysid == self.sysid and self.origin != msg:
                     if self.origin is not None:

@@ -496,6 +496,7 @@ class Timesync:
     request, ns; ``ts1_ns``: the request's own stamp, echoed)."""
 
     sysid: int
+    compid: int
     tc1_ns: int
     ts1_ns: int
 
@@ -788,7 +789,7 @@ class Codec:
             if name == "STATUSTEXT":
                 return StatusText(src, comp, m.severity, _text(m.text), getattr(m, "id", 0) or 0, getattr(m, "chunk_seq", 0) or 0)
             if name == "TIMESYNC":
-                return Timesync(src, m.tc1, m.ts1)
+                return Timesync(src, comp, m.tc1, m.ts1)
             if name == "DEBUG_VECT":
                 return TeamShare(src, _text(m.name), m.time_usec, m.x, m.y, m.z)
         except (AttributeError, ValueError, UnicodeDecodeError):

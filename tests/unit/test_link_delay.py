@@ -58,9 +58,9 @@ def test_a_restart_forgets_the_requests_in_flight_and_the_delays():
 def test_timesync_bytes_round_trip():
     ours, fc = Codec(1, 191), Codec(1, 1)
     (req,) = fc.decode(ours.timesync(0, 12_345 * NS_PER_MS))
-    assert req == Timesync(1, 0, 12_345 * NS_PER_MS)
+    assert req == Timesync(1, 191, 0, 12_345 * NS_PER_MS)
     (rep,) = ours.decode(fc.timesync(12_400 * NS_PER_MS, req.ts1_ns))
-    assert rep == Timesync(1, 12_400 * NS_PER_MS, 12_345 * NS_PER_MS)
+    assert rep == Timesync(1, 1, 12_400 * NS_PER_MS, 12_345 * NS_PER_MS)
 
 
 def test_a_reply_stamped_a_few_ms_before_the_sample_is_a_delay_of_zero():
@@ -69,3 +69,29 @@ def test_a_reply_stamped_a_few_ms_before_the_sample_is_a_delay_of_zero():
     assert answer(ld, 45_734, 45_732.687) == 0.0
     assert answer(ld, 46_734, 46_740.617) == pytest.approx(0.006617)
     assert ld.replies == 2 and not ld.dropped
+
+
+def test_the_session_takes_the_flight_controllers_reply_only():
+    """A gimbal or camera with the vehicle's sysid answers with its own clock: counted, not a delay."""
+    import asyncio
+
+    from companion.clock import FakeClock
+    from companion.link.codec import M
+    from companion.vehicle import VehicleSession
+    from tests.bench import CFG
+
+    sent: list[bytes] = []
+    session = VehicleSession(1, CFG.vehicle, Codec(1, 191), sent.append, FakeClock(), asyncio.Event())
+    fc, gimbal = Codec(1, 1), Codec(1, 154)
+    session.on_data(fc.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4))
+    session.on_data(fc.local_position(5000, 1.0, 2.0, -2.0, 0.0, 0.0, 0.0))
+    session.request_timesync(5000)
+    session.request_timesync(5500)  # within the second: not sent
+    (req,) = [m for m in Codec(1, 1).decode(b"".join(sent)) if isinstance(m, Timesync)]
+    assert req.tc1_ns == 0 and req.ts1_ns == 5000 * NS_PER_MS
+    session.on_data(gimbal.timesync(777 * NS_PER_MS, req.ts1_ns))
+    assert session.link_delay.delay_s is None and session.stats["timesync_not_autopilot"] == 1
+    session.on_data(fc.timesync(5_012 * NS_PER_MS, req.ts1_ns))
+    assert session.link_delay.delay_s == pytest.approx(0.012)
+    session.on_data(fc.timesync(0, 42))  # the autopilot's own request: nothing to do, nothing counted
+    assert session.stats["timesync_not_autopilot"] == 1 and not session.link_delay.dropped
