@@ -39,13 +39,14 @@ class LinkDelay:
         self.dropped: Counter[str] = Counter()
         self.replies = 0
         self._recent: deque[float] = deque(maxlen=window)
+        self._median_s: float | None = None
         self._pending: deque[int] = deque(maxlen=pending_max)  # ts1 of requests not answered yet
         self._last_request_ms: int | None = None
 
     @property
     def delay_s(self) -> float | None:
         """The median of the recent delays [s], or None before the first reply."""
-        return statistics.median(self._recent) if self._recent else None
+        return self._median_s
 
     def request(self, sample_ms: int) -> int | None:
         """The ``ts1`` [ns] to send after the setpoint computed from the sample ``sample_ms``, or None when not due."""
@@ -72,10 +73,12 @@ class LinkDelay:
         delay_s = max(delay_s, 0.0)
         self.replies += 1
         self._recent.append(delay_s)
+        self._median_s = statistics.median(self._recent)
         return delay_s
 
     def restart(self) -> None:
         """The vehicle's clock went back (a reboot): its old stamps mean nothing."""
         self._pending.clear()
         self._recent.clear()
+        self._median_s = None
         self._last_request_ms = None
