@@ -189,6 +189,7 @@ class ControlLoop:
             except Exception:  # never leave the vehicle without a setpoint
                 log.exception("control step failed: holding position")
                 self.stats["control_errors"] += 1
+                self.controller.reset()  # what it learnt (the inputs applied, the estimates) is not what is flown now
                 self.trajectory = None
                 self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
                 out = None

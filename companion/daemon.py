@@ -44,6 +44,7 @@ from companion.team import TeamTable
 from companion.vehicle import VEHICLE_DROPS, Stopped, VehicleSession
 
 log = logging.getLogger(__name__)
+LINK_DELAY_STALE_S = 5.0  # the link delay shown with its age when no TIMESYNC reply came for this long
 
 LINK_ID_VEHICLE, LINK_ID_TEAM, LINK_ID_GCS = 0, 1, 2  # MAVLink 2 signing link ids of the daemon's links
 
@@ -91,6 +92,7 @@ class Daemon:
         self.desk = MissionDesk(sysid, self.loop, self.team, lambda: self.session.vehicle_time_s, cfg.team.mission_share_s)
         self.session.on_other = lambda msg: self.desk.on_message(msg, self.codec, self._send)
         self.tick_cpu_us_max = 0.0  # CPU time of the slowest control tick (preemption excluded)
+        self._step_sample_ms: int | None = None  # the last control step's sample, until a setpoint carries its output
         self.first_setpoint_wall_s: float | None = None
         self.outcome: Outcome | None = None
         # systemd (Type=notify, WatchdogSec=): a no-op when not started by systemd.
@@ -133,10 +135,13 @@ class Daemon:
             self.stats["team_shares_sent"] += 1  # not every control tick shares (none while holding before engagement)
         if self.bus is not None and self.desk.share_due(pos.time_boot_ms / 1000.0):
             self.bus.send(self.desk.team_mission_frame(self.bus_codec))
+        if self.stats["control_ticks"] != ticks:
+            self._step_sample_ms = pos.time_boot_ms
         if sp is not None:
             self._send_setpoint(sp)
-            if self.stats["control_ticks"] != ticks:  # a new control step's setpoint: how long until it acts
-                self.session.request_timesync(pos.time_boot_ms)
+            if self._step_sample_ms is not None:  # the first setpoint of a new control step: how long until it acts
+                self.session.request_timesync(self._step_sample_ms)
+                self._step_sample_ms = None
 
     def _on_vehicle_data(self, data: bytes, stream: bool) -> None:
         self.session.on_data(data, stream)
@@ -258,9 +263,12 @@ class Daemon:
             parts.append("dropped " + ",".join(f"{k}={v}" for k, v in sorted(drops.items())))
         if self.stats["missed_deadlines"]:
             parts.append(f"missed deadlines {self.stats['missed_deadlines']}")
-        delay = self.session.link_delay.delay_s
-        if delay is not None:
-            parts.append(f"link delay {delay * 1000:.0f} ms")
+        ld = self.session.link_delay
+        if ld.delay_s is not None:
+            age_s = None if ld.last_reply_sample_ms is None or self.session.vehicle_time_ms is None else \
+                (self.session.vehicle_time_ms - ld.last_reply_sample_ms) / 1000.0
+            stale = f" (no reply for {age_s:.0f} s)" if age_s is not None and age_s > LINK_DELAY_STALE_S else ""
+            parts.append(f"link delay {ld.delay_s * 1000:.0f} ms{stale}")
         ctrl = self.loop.controller
         ev = dict(ctrl.events) if ctrl is not None else {}
         if ev:

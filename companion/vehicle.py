@@ -130,7 +130,7 @@ class VehicleSession:
                 # a reply from our flight controller (another component's clock is not the vehicle's);
                 # its own requests (tc1 0) want nothing from us
                 hb = self.heartbeat
-                if msg.sysid == self.sysid and msg.tc1_ns != 0 and (hb is None or msg.compid == hb.compid):
+                if msg.sysid == self.sysid and msg.tc1_ns != 0 and hb is not None and msg.compid == hb.compid:
                     self.link_delay.on_reply(msg.tc1_ns, msg.ts1_ns)
                 elif msg.tc1_ns != 0:
                     self.stats["timesync_not_autopilot"] += 1

@@ -12,12 +12,19 @@ clock when the request arrived (PX4: ``hrt_absolute_time``, ArduPilot: ``micros6
 ``tc1 - ts1`` is the delay, in vehicle time, without knowing the link's own clock or an emulator's
 speed-up.  The reply's own trip back does not enter it.
 
+The first setpoint that carries a control step's output may go out a sample or more after the
+step (the stream and control deadlines drift apart through a lost sample, or a setpoint rate that
+does not divide the control period): the request follows that setpoint, stamped with the step's
+sample, so the wait is in the delay.
+
 The estimate is the median of the last ``window`` replies (a lost or late reply, the jitter of one
 trip, cannot move it); ``None`` until the first.  A reply that echoes no request of ours (another
 program's, an old one) or gives a delay outside ``[-early_s, max_s]`` is counted and dropped.  A
 slightly negative one is taken as 0: ArduPilot stamps a request with when it began to arrive,
 reckoned back from the port's baud rate (``receive_time_constraint_us``), and on a fast link that
-comes out a few ms before the sample (measured on ArduCopter SITL: down to -3.8 ms).
+comes out a few ms before the sample (measured on ArduCopter SITL: down to -3.8 ms).  A request
+still unanswered when ``pending_max`` newer ones are in flight is counted (``timesync_unanswered``);
+the estimate then stays the last one, and the daemon's status line says how old it is.
 
 Pure: no sockets, no clocks; the caller gives vehicle milliseconds.
 """
@@ -38,10 +45,11 @@ class LinkDelay:
         self.early_s = early_s  # a reply stamped up to this much before the sample: a delay of 0
         self.dropped: Counter[str] = Counter()
         self.replies = 0
-        self._recent: deque[float] = deque(maxlen=window)
+        self._recent_s: deque[float] = deque(maxlen=window)
         self._median_s: float | None = None
         self._pending: deque[int] = deque(maxlen=pending_max)  # ts1 of requests not answered yet
         self._last_request_ms: int | None = None
+        self.last_reply_sample_ms: int | None = None  # the sample time of the newest request answered
 
     @property
     def delay_s(self) -> float | None:
@@ -57,6 +65,8 @@ class LinkDelay:
         ts1 = sample_ms * NS_PER_MS
         if ts1 <= 0:
             return None  # 0 would read as "no stamp"
+        if len(self._pending) == self._pending.maxlen:
+            self.dropped["timesync_unanswered"] += 1  # the oldest request in flight is given up
         self._pending.append(ts1)
         return ts1
 
@@ -72,13 +82,15 @@ class LinkDelay:
             return None
         delay_s = max(delay_s, 0.0)
         self.replies += 1
-        self._recent.append(delay_s)
-        self._median_s = statistics.median(self._recent)
+        self._recent_s.append(delay_s)
+        self._median_s = statistics.median(self._recent_s)
+        self.last_reply_sample_ms = max(ts1_ns // NS_PER_MS, self.last_reply_sample_ms or 0)
         return delay_s
 
     def restart(self) -> None:
         """The vehicle's clock went back (a reboot): its old stamps mean nothing."""
         self._pending.clear()
-        self._recent.clear()
+        self._recent_s.clear()
         self._median_s = None
         self._last_request_ms = None
+        self.last_reply_sample_ms = None

@@ -31,6 +31,6 @@ swarm_requirements:      # twice case2.yaml's
   # The rate is the instantaneous one (the true velocity's).  Through loss and latency together it
   # had bursts of a ~1.2 Hz wobble (peaks up to 0.025 rad/s, 0.041 on a slow host) while the
   # disturbance observer compared each velocity change with the last input sent, not the one the
-  # vehicle flew 110 ms later; told the delay the daemon measures (TIMESYNC), 0.006-0.009.
+  # vehicle flew 130 ms later; told the delay the daemon measures (TIMESYNC), 0.006-0.009.
   rate_tol_rad_s: 0.02
   gap_tol_rad: 0.1

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from companion.control.controller import ControllerSettings, EncirclementController, Mission
-from companion.control.disturbance import DisturbanceObserver
+from companion.control.disturbance import MAX_INPUT_DELAY_S, DisturbanceObserver
 from companion.control.model import AxisModel, HorizontalState, VehicleModel
 from companion.control.mpc import MpcSolution
 from companion.control.polar import PolarState
@@ -222,14 +222,18 @@ class DelayedChannels(PolarChannels):
         self.t_s = end
 
 
-def fly_delayed(obs, plant, n, dt_s, told_delay_s):
+def fly_delayed(obs, plant, n, dt_s, told_delay_s, said=None):
+    """Observe/apply per step; what each ``observe`` said goes into ``said`` (None: updated)."""
     history = []
     for k in range(n):
         u1, u2 = 0.1 * math.cos(0.3 * k), -0.05 * math.sin(0.2 * k)
         obs.applied(plant.polar, u1, u2)
         plant.apply(u1, u2)
         plant.advance(dt_s)
-        assert obs.observe(plant.polar, dt_s, told_delay_s) is None
+        why = obs.observe(plant.polar, dt_s, told_delay_s)
+        assert why in (None, "waiting")
+        if said is not None:
+            said.append(why)
         history.append((obs.radial_m_s2, obs.tangential_m_s2))
     return np.array(history)
 
@@ -252,19 +256,24 @@ def test_not_told_the_delay_the_estimate_takes_the_input_changes_for_a_disturban
 
 def test_after_a_reset_the_delayed_estimate_waits_until_it_knows_the_inputs_in_force():
     obs, plant = DisturbanceObserver(SETTINGS), DelayedChannels(0.2, 0.0, 0.25)
-    hist = fly_delayed(obs, plant, 4, 0.1, 0.25)
+    said = []
+    hist = fly_delayed(obs, plant, 4, 0.1, 0.25, said)
     # the first three intervals began before the vehicle acted on the first input: no update
+    assert said == ["waiting"] * 3 + [None]
     assert list(hist[:3, 0]) == [0.0] * 3 and hist[3, 0] > 0.0
     hist = fly_delayed(obs, plant, 60, 0.1, 0.25)
     assert hist[-1, 0] == pytest.approx(0.2, abs=1e-5)
 
 
-@pytest.mark.parametrize("told", [math.nan, -0.5, 5.0])
-def test_a_bad_delay_is_taken_as_none_or_the_most(told):
-    obs, plant = DisturbanceObserver(SETTINGS), DelayedChannels(0.1, 0.1, 0.0)
-    hist = fly_delayed(obs, plant, 40, 0.1, told)
-    assert np.all(np.isfinite(hist))
-    assert np.all(np.abs(hist) <= SETTINGS.max_m_s2)
+@pytest.mark.parametrize("told, taken", [(math.nan, 0.0), (-0.5, 0.0), (5.0, MAX_INPUT_DELAY_S)])
+def test_a_bad_delay_is_taken_as_none_or_the_most(told, taken):
+    runs = []
+    for delay in (told, taken):
+        obs, plant = DisturbanceObserver(SETTINGS), DelayedChannels(0.1, 0.1, 0.3)
+        runs.append(fly_delayed(obs, plant, 40, 0.1, delay))
+    assert np.all(np.isfinite(runs[0]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert np.any(runs[0] != 0.0)  # it estimated something
 
 
 def test_controller_hands_its_input_delay_to_the_observer():

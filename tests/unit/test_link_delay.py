@@ -83,15 +83,36 @@ def test_the_session_takes_the_flight_controllers_reply_only():
     sent: list[bytes] = []
     session = VehicleSession(1, CFG.vehicle, Codec(1, 191), sent.append, FakeClock(), asyncio.Event())
     fc, gimbal = Codec(1, 1), Codec(1, 154)
-    session.on_data(fc.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4))
     session.on_data(fc.local_position(5000, 1.0, 2.0, -2.0, 0.0, 0.0, 0.0))
+    session.request_timesync(4000)
+    (early,) = [m for m in Codec(1, 1).decode(b"".join(sent)) if isinstance(m, Timesync)]
+    session.on_data(fc.timesync(4_010 * NS_PER_MS, early.ts1_ns))  # no HEARTBEAT yet: whose component?
+    assert session.link_delay.delay_s is None and session.stats["timesync_not_autopilot"] == 1
+    sent.clear()
+    session.on_data(fc.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4))
     session.request_timesync(5000)
     session.request_timesync(5500)  # within the second: not sent
     (req,) = [m for m in Codec(1, 1).decode(b"".join(sent)) if isinstance(m, Timesync)]
     assert req.tc1_ns == 0 and req.ts1_ns == 5000 * NS_PER_MS
     session.on_data(gimbal.timesync(777 * NS_PER_MS, req.ts1_ns))
-    assert session.link_delay.delay_s is None and session.stats["timesync_not_autopilot"] == 1
+    assert session.link_delay.delay_s is None and session.stats["timesync_not_autopilot"] == 2
     session.on_data(fc.timesync(5_012 * NS_PER_MS, req.ts1_ns))
     assert session.link_delay.delay_s == pytest.approx(0.012)
     session.on_data(fc.timesync(0, 42))  # the autopilot's own request: nothing to do, nothing counted
-    assert session.stats["timesync_not_autopilot"] == 1 and not session.link_delay.dropped
+    assert session.stats["timesync_not_autopilot"] == 2 and not session.link_delay.dropped
+
+
+def test_a_request_never_answered_is_counted_when_it_is_given_up():
+    ld = LinkDelay(interval_ms=1, pending_max=3)
+    for k in range(5):
+        ld.request(1000 + k)
+    assert ld.dropped["timesync_unanswered"] == 2
+
+
+def test_the_newest_reply_says_how_fresh_the_estimate_is():
+    ld = LinkDelay(interval_ms=1)
+    answer(ld, 1000, 1010)
+    late = ld.request(3000)
+    answer(ld, 2000, 2010)
+    ld.on_reply(3_010 * NS_PER_MS, late)
+    assert ld.last_reply_sample_ms == 3000
