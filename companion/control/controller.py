@@ -210,11 +210,9 @@ class EncirclementController:
             return self._escape(own)
         obs, d = self.observer, self._disturbance
         if obs is not None:
-            why = obs.observe(polar, elapsed_s, self.input_delay_s)
-            if why == "waiting":
-                self.events["observer_waiting"] += 1  # no update this step (the delay's inputs not known yet)
-            elif why is not None:
-                self.events[f"observer_reset_{why}"] += 1
+            reset = obs.observe(polar, elapsed_s, self.input_delay_s)
+            if reset is not None:
+                self.events[f"observer_reset_{reset}"] += 1
             d[0], d[1] = obs.input_disturbance(polar.radius_m)
 
         fr = formation_reference(self.sysid, polar.angle_rad, polar.rate_rad_s, teammates, now_s, m, s, polar.radius_m)

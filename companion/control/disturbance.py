@@ -57,9 +57,9 @@ The link's delay
 ----------------
 A setpoint computed from a position sample reaches the vehicle later: the
 sample's trip down, the daemon's queue, the wait for the next send of the
-setpoint stream, the setpoint's trip up (130 ms with 50 ms each way).  The velocity change measured over a step is then the
-vehicle's answer to inputs sent up to that long before, not to the last
-one.  Compared with the last one, the estimate takes ``-delay x du/dt``
+setpoint stream, the setpoint's trip up (130 ms with 50 ms each way).  The
+velocity change measured over a step is then the vehicle's answer to inputs
+sent up to that long before, not to the last one.  Compared with the last one, the estimate takes ``-delay x du/dt``
 for a disturbance, and cancelling it feeds the input's own change back:
 through 20 % loss and 50 ms each way the team's rate then wobbled at
 ~1.2 Hz, up to 0.025 rad/s (0.041 on a slow host).  So ``observe`` takes
@@ -125,10 +125,10 @@ class DisturbanceObserver:
 
         ``input_delay_s``: how long after a step the vehicle acts on its input (the link's delay,
         ``companion.link.latency``); the interval just measured is then compared with the inputs
-        in force over it, each ``input_delay_s`` late, not with the last one.  Returns the reason
-        when this restarted the estimate (``"gap"``, ``"non_finite"``) or left it as it was
-        (``"waiting"``: the interval began before the first input known, as just after a reset or
-        when the delay grew), else None.
+        in force over it, each ``input_delay_s`` late, not with the last one.  When the interval
+        began before the first input known (just after a reset, or the delay grew) the estimate is
+        left as it is, as on the first step after a reset.  Returns the reason when this restarted
+        the estimate (``"gap"``, ``"non_finite"``), else None.
         """
         pending, self._pending = self._pending, None
         if pending is None:
@@ -142,7 +142,7 @@ class DisturbanceObserver:
         self._t_s = t1 = t0 + dt_s
         u = self._inputs_over(t0 - delay_s, t1 - delay_s)
         if u is None:  # the interval began before the first input we know (just after a reset)
-            return "waiting"
+            return None
         u1, u2 = u
         rdot0, thdot0 = pending
         raw_r = (polar.radial_speed_m_s - rdot0) / dt_s - u1

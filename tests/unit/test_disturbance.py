@@ -222,18 +222,15 @@ class DelayedChannels(PolarChannels):
         self.t_s = end
 
 
-def fly_delayed(obs, plant, n, dt_s, told_delay_s, said=None):
-    """Observe/apply per step; what each ``observe`` said goes into ``said`` (None: updated)."""
+def fly_delayed(obs, plant, n, dt_s, told_delay_s):
+    """Observe/apply per step over ``n`` intervals of ``dt_s``, the plant acting on each input late."""
     history = []
     for k in range(n):
         u1, u2 = 0.1 * math.cos(0.3 * k), -0.05 * math.sin(0.2 * k)
         obs.applied(plant.polar, u1, u2)
         plant.apply(u1, u2)
         plant.advance(dt_s)
-        why = obs.observe(plant.polar, dt_s, told_delay_s)
-        assert why in (None, "waiting")
-        if said is not None:
-            said.append(why)
+        assert obs.observe(plant.polar, dt_s, told_delay_s) is None
         history.append((obs.radial_m_s2, obs.tangential_m_s2))
     return np.array(history)
 
@@ -256,10 +253,8 @@ def test_not_told_the_delay_the_estimate_takes_the_input_changes_for_a_disturban
 
 def test_after_a_reset_the_delayed_estimate_waits_until_it_knows_the_inputs_in_force():
     obs, plant = DisturbanceObserver(SETTINGS), DelayedChannels(0.2, 0.0, 0.25)
-    said = []
-    hist = fly_delayed(obs, plant, 4, 0.1, 0.25, said)
+    hist = fly_delayed(obs, plant, 4, 0.1, 0.25)
     # the first three intervals began before the vehicle acted on the first input: no update
-    assert said == ["waiting"] * 3 + [None]
     assert list(hist[:3, 0]) == [0.0] * 3 and hist[3, 0] > 0.0
     hist = fly_delayed(obs, plant, 60, 0.1, 0.25)
     assert hist[-1, 0] == pytest.approx(0.2, abs=1e-5)
