@@ -74,3 +74,34 @@ def test_reform_uses_one_definition_of_for_good():
     assert report.settled_after(t, np.array([True] * 5), 1.0, 5.0) == 0.0
     assert report.settled_after(t, np.array([True, True, True, True, False]), 0.0, 5.0) is None
     assert report.settled_after(t, np.array([True] * 5), 10.0, 20.0) is None  # no sample in the interval
+
+
+def test_a_recorder_stall_does_not_move_a_vehicle_in_run_time():
+    """Samples that queued while the recorder did not read arrive in a burst; their run times keep their spacing."""
+    import numpy as np
+
+    from companion.lab.sitl import destalled
+
+    rng = np.random.default_rng(1)
+    t_vehicle = 219.0 + 0.02 * np.arange(2000)  # 50 Hz, the vehicle's own clock
+    true_run = t_vehicle - 46.0
+    arrival = true_run + 0.004 + rng.uniform(0.0, 0.03, t_vehicle.size)  # the usual lag
+    arrival[1000:1014] = arrival[1014]  # a 280 ms stall: fourteen samples at once (CI, speedup 4)
+    fixed = destalled(arrival, t_vehicle)
+    assert np.max(np.abs(arrival - true_run)) > 0.25
+    assert np.max(np.abs(fixed - true_run)) <= 0.035  # within the usual lag
+    assert np.all(np.diff(fixed) > 0)
+
+
+def test_destalled_follows_a_vehicle_clock_that_runs_slow_and_leaves_a_reboot_alone():
+    import numpy as np
+
+    from companion.lab.sitl import destalled
+
+    t_vehicle = 0.02 * np.arange(3000)
+    arrival = 0.99 * 0.02 * np.arange(3000) * (1 / 0.99) + 0.01 * np.arange(3000) * 0.02  # 1 % drift of the lag
+    fixed = destalled(arrival, t_vehicle)
+    assert np.max(np.abs(fixed - arrival)) <= 0.01 * 2.0 + 1e-9  # the lag moves by at most 1 % of half a window
+    rebooted = np.concatenate([t_vehicle[:100], t_vehicle[:100]])
+    arr = np.arange(200) * 0.02
+    assert np.array_equal(destalled(arr, rebooted), arr)

@@ -592,7 +592,7 @@ class SitlRun:
         """One vehicle's samples: run time (judge clock, 0 at engagement), its own clock, north, east, vn, ve."""
         rows = np.array(getattr(self.tracks[sysid], source) or np.zeros((0, 6)), dtype=float).reshape(-1, 6)
         wall, tv, n, e, vn, ve = rows.T
-        t_run = (wall - self.t_engaged_wall) * self.opts.clock_rate
+        t_run = destalled((wall - self.t_engaged_wall) * self.opts.clock_rate, tv)
         return {"t_run": t_run, "t_vehicle": tv, "north": n, "east": e, "vn": vn, "ve": ve}
 
     def judge(self, source: str = "truth", window: tuple[float, float] | None = None, sysids: list[int] | None = None) -> dict:
@@ -736,6 +736,42 @@ def reform_time(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_
     return None if not times or None in times else max(times)
 
 
+STALL_WINDOW_S = 4.0  # a sample's run time: its own clock plus the least arrival lag this close to it
+
+
+def destalled(arrival_run_s: np.ndarray, t_vehicle_s: np.ndarray, window_s: float = STALL_WINDOW_S) -> np.ndarray:
+    """Run times of one vehicle's samples without the recorder's stalls.
+
+    A sample's run time is when it arrived (the one clock common to every vehicle).  When the
+    recorder does not read its socket for a while (a loaded host), the samples queue and arrive
+    in a burst: their arrival times bunch up although the vehicle's own clock is evenly spaced, and
+    the gaps between vehicles jump (CI, ArduCopter SITL at speedup 4: a 70 ms stall, 281 ms of run
+    time, one vehicle's gap error 0.053 rad against its usual 0.03).  So each sample's run time is
+    its vehicle time plus the least arrival lag (arrival - vehicle time) of the samples within
+    ``window_s / 2`` of its vehicle time: the lag of the samples that were not held up, which
+    follows a vehicle clock that runs slower than asked (SITL under load).  A vehicle clock that
+    goes back (a reboot) leaves the arrival times as they are.
+    """
+    arrival_run_s, t_vehicle_s = np.asarray(arrival_run_s, dtype=float), np.asarray(t_vehicle_s, dtype=float)
+    n = arrival_run_s.size
+    if n < 2 or not np.all(np.diff(t_vehicle_s) >= 0):
+        return arrival_run_s
+    lag = arrival_run_s - t_vehicle_s
+    lo = np.searchsorted(t_vehicle_s, t_vehicle_s - window_s / 2, side="left")
+    hi = np.searchsorted(t_vehicle_s, t_vehicle_s + window_s / 2, side="right")
+    # least lag over [lo, hi): a sparse table of minima, O(n log n)
+    table = [lag]
+    span = 1
+    while 2 * span <= n:
+        prev = table[-1]
+        table.append(np.minimum(prev[:-span], prev[span:]))
+        span *= 2
+    length = hi - lo
+    k = np.floor(np.log2(length)).astype(int)
+    least = np.array([min(table[kk][a], table[kk][b - (1 << kk)]) for a, b, kk in zip(lo, hi, k)])
+    return t_vehicle_s + least
+
+
 def load_tracks(path: Path) -> dict[str, dict[int, dict[str, np.ndarray]]]:
     """A ``tracks.csv`` back as {source: {sysid: series}} (the shape ``judge`` takes)."""
     import csv
@@ -747,7 +783,8 @@ def load_tracks(path: Path) -> dict[str, dict[int, dict[str, np.ndarray]]]:
     out: dict[str, dict[int, dict[str, np.ndarray]]] = defaultdict(dict)
     for (source, s), vals in rows.items():
         a = np.array(vals)
-        out[source][s] = {"t_run": a[:, 0], "t_vehicle": a[:, 1], "north": a[:, 2], "east": a[:, 3], "vn": a[:, 4], "ve": a[:, 5]}
+        out[source][s] = {"t_run": destalled(a[:, 0], a[:, 1]), "t_vehicle": a[:, 1], "north": a[:, 2], "east": a[:, 3],
+                          "vn": a[:, 4], "ve": a[:, 5]}
     return dict(out)
 
 
