@@ -759,16 +759,7 @@ def destalled(arrival_run_s: np.ndarray, t_vehicle_s: np.ndarray, window_s: floa
     lag = arrival_run_s - t_vehicle_s
     lo = np.searchsorted(t_vehicle_s, t_vehicle_s - window_s / 2, side="left")
     hi = np.searchsorted(t_vehicle_s, t_vehicle_s + window_s / 2, side="right")
-    # least lag over [lo, hi): a sparse table of minima, O(n log n)
-    table = [lag]
-    span = 1
-    while 2 * span <= n:
-        prev = table[-1]
-        table.append(np.minimum(prev[:-span], prev[span:]))
-        span *= 2
-    length = hi - lo
-    k = np.floor(np.log2(length)).astype(int)
-    least = np.array([min(table[kk][a], table[kk][b - (1 << kk)]) for a, b, kk in zip(lo, hi, k)])
+    least = np.array([lag[a:b].min() for a, b in zip(lo, hi)])  # each window holds its own sample: never empty
     return t_vehicle_s + least
 
 
