@@ -28,6 +28,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 from companion.config import CompanionConfig
+from companion.control.controller import EncirclementController
 from companion.control.model import HorizontalState
 from companion.control.polar import SingularPolarState, to_polar
 from companion.link import codec
@@ -182,8 +183,8 @@ class ControlLoop:
         share = None if p is None else (p.angle_rad, p.rate_rad_s, p.radius_m)
         if self.encircling and self.controller is not None and now is not None:
             self.controller.mission, self.controller.target_motion = now.mission, now.motion
-            if self.cfg.control.disturbance_observer.measured_delay:
-                self.controller.input_delay_s = self.link_delay_s or 0.0
+            if self.cfg.control.disturbance_observer.measured_delay and isinstance(self.controller, EncirclementController):
+                self.controller.input_delay_s = self.link_delay_s or 0.0  # its observer's (the trajectory interface has none)
             try:
                 out = self.controller.step(own, self._teammates(t, now), t)
             except Exception:  # never leave the vehicle without a setpoint
