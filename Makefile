@@ -11,7 +11,7 @@ OUT ?= out
 export OPENBLAS_NUM_THREADS := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo simulate test sitl bench units systemd-test setup clean
+.PHONY: demo simulate test sitl bench units systemd-test typecheck setup clean
 
 setup: $(VENV)/.installed
 
@@ -50,6 +50,11 @@ units: setup
 # systemd-container); skipped, saying why, without them.
 systemd-test: setup
 	$(BIN)/python -m pytest -m systemd_boot -v -s tests/integration/test_systemd_boot.py
+
+# mypy over companion/ and sim_vehicle/ (settings: [tool.mypy] in pyproject.toml)
+typecheck: setup
+	$(BIN)/python -m pip install --quiet -e '.[typecheck]'
+	$(BIN)/python -m mypy
 
 bench: setup
 	$(BIN)/python benchmarks/control_step.py
