@@ -26,15 +26,20 @@ import logging
 import math
 from collections import Counter
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from companion.config import CompanionConfig
-from companion.control.controller import EncirclementController
+from companion.control.controller import ControlOutput, EncirclementController
 from companion.control.model import HorizontalState
+from companion.control.settings import Mission
 from companion.control.polar import SingularPolarState, to_polar
 from companion.link import codec
 from companion.link.codec import LocalPosition
 from companion.mission import MissionSpec, MissionTrack, Now, ToLocal
 from companion.team import TeamTable
+
+if TYPE_CHECKING:  # loaded by the engagement, for the trajectory interface only
+    from companion.control.trajectory import PolarSegment, TrajectoryController
 
 log = logging.getLogger(__name__)
 
@@ -78,17 +83,17 @@ class ControlLoop:
         self.now: Now | None = None  # the mission at the last control tick
         self._target_hold = False  # holding because the followed target is stale (follow.on_stale: stop) or unheard
         self._last_seen: dict[int, tuple[float, float]] = {}  # teammate sysid -> where it was last (north_m, east_m)
-        self.controller = None  # the control core, loaded by the engagement once the vehicle is engaged
+        self.controller: EncirclementController | TrajectoryController | None = None  # the control core, loaded by the engagement once the vehicle is engaged
         self.interface = "position"  # what the controller's setpoints are: position | trajectory
         self.position_mask = codec.TYPE_MASK_POSITION  # the autopilot profile's position-only mask
         self._encircling = False  # the controller flies the vehicle (else: holds)
         self._handing_over = False  # from a hold to the controller: blended until its setpoints are caught up
         self._blend: tuple[float, float, int] | None = None  # the hand-over's offset (north_m, east_m) and when
         self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m; None: send nothing
-        self.trajectory = None  # the trajectory interface's reference, sampled at each send while encircling
+        self.trajectory: PolarSegment | None = None  # the trajectory interface's reference, sampled at each send while encircling
         self.link_delay_s: float | None = None  # the vehicle link's measured delay (the daemon's), None: not known
         self.hold_tracking = False  # the hold setpoint follows the vehicle while it is not in the control mode
-        self.last_output = None
+        self.last_output: ControlOutput | None = None
         self._last_sent: tuple[int, float, float] | None = None  # (vehicle ms, north_m, east_m)
         self._next_control_ms: int | None = None
         self._next_stream_ms: int | None = None
@@ -128,7 +133,7 @@ class ControlLoop:
         return self.live.placed
 
     @property
-    def mission(self):
+    def mission(self) -> Mission:
         """The mission to fly now (the configuration's with the live target, radius and rate)."""
         return self.now.mission if self.now is not None else self.cfg.mission
 
@@ -163,7 +168,7 @@ class ControlLoop:
         late_ms = None if nxt is None else t_ms - nxt
         if late_ms is not None and late_ms > self.dt_ms // 2:
             self.stats["missed_deadlines"] += max(1, late_ms // self.dt_ms)
-        self._next_control_ms = nxt + self.dt_ms if late_ms is not None and late_ms < self.dt_ms else t_ms + self.dt_ms
+        self._next_control_ms = nxt + self.dt_ms if nxt is not None and t_ms - nxt < self.dt_ms else t_ms + self.dt_ms
         t = t_ms / 1000.0
         self.stats["control_ticks"] += 1
         own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)

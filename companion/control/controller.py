@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
-from typing import Protocol, Sequence
+from typing import TYPE_CHECKING, Protocol, Sequence
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from companion.control.model import HorizontalState, VehicleModel
 from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc, MpcReference, MpcSolution
 from companion.control.polar import PolarState, SingularPolarState, to_polar
 from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, Target, TargetMotion, TeammateReport  # noqa: F401 (re-exported)
+
+if TYPE_CHECKING:  # the trajectory interface imports this module; the daemon loads it only when it flies it
+    from companion.control.trajectory import PolarSegment, TrajectoryController
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,7 @@ class ControlOutput:
     disturbance_tangential_m_s2: float = 0.0
     # The trajectory interface (companion.control.trajectory): the reference to sample for
     # position + velocity + acceleration setpoints until the next step; None: a position setpoint.
-    trajectory: object | None = None
+    trajectory: PolarSegment | None = None
     # What to share on the team bus (angle, rate, radius); None: the measured polar state.
     share: tuple[float, float, float] | None = None
     # The trajectory interface's offset estimate, vehicle - reference: the part turning with the
@@ -242,7 +245,8 @@ class EncirclementController:
         return escape_output(own, self.mission)
 
 
-def make_controller(interface: str, sysid: int, mission: Mission, model: VehicleModel, settings: ControllerSettings):
+def make_controller(interface: str, sysid: int, mission: Mission, model: VehicleModel,
+                    settings: ControllerSettings) -> EncirclementController | TrajectoryController:
     """The controller for a vehicle interface: ``position`` (the paper's FL path) or ``trajectory``."""
     if interface == "position":
         return EncirclementController(sysid, mission, model, settings)

@@ -255,10 +255,12 @@ class TrajectoryController:
             self.reset()
             return self._escape(own)
         ref, est = self.reference, self.offsets
-        restart = None if ref is not None else "start"
-        if ref is not None and not 0.0 <= now_s - ref.t0_s <= ts.max_gap_s:
+        restart: str | None = None
+        if ref is None:
+            restart = "start"
+        elif not 0.0 <= now_s - ref.t0_s <= ts.max_gap_s:
             restart = "restart"
-        if restart is None:
+        else:
             here = ref.at(now_s)
             err_n, err_e = own.north_m - here.north_m, own.east_m - here.east_m
             if math.hypot(err_n, err_e) > ts.reset_error_m:
