@@ -30,13 +30,17 @@ import enum
 import gc
 import logging
 import math
-from typing import Callable, Protocol
+from typing import TYPE_CHECKING, Callable, Protocol
 
 from companion import geo
 from companion.config import CompanionConfig
 from companion.control_loop import ControlLoop, Setpoint
 from companion.link.codec import M, GpsOrigin
 from companion.vehicle import AutopilotChanged, Stopped, VehicleSession, ack_name
+
+if TYPE_CHECKING:  # the control core is imported while the vehicle climbs (EncircleMission.prepare)
+    from companion.control.controller import EncirclementController
+    from companion.control.trajectory import TrajectoryController
 
 log = logging.getLogger(__name__)
 
@@ -90,12 +94,13 @@ class EncircleMission:
     ends_on_hands_off = False
 
     def __init__(self, load_in_thread: bool = True) -> None:
-        self._controller_task: asyncio.Future | None = None
+        self._controller_task: asyncio.Future[EncirclementController | TrajectoryController] | None = None
         self.load_in_thread = load_in_thread  # False: build it inline (a fake-clock test: deterministic)
 
     def interface(self, eng: "Engagement") -> str:
-        want = eng.cfg.vehicle.interface
-        return eng.session.profile.default_interface if want == "auto" else want
+        want, pr = eng.cfg.vehicle.interface, eng.session.profile
+        assert pr is not None  # asked once the profile is picked (Engagement._prepare)
+        return pr.default_interface if want == "auto" else want
 
     def prepare(self, eng: "Engagement") -> None:
         """Import and build the control core in a thread while the climb setpoints stream.
@@ -107,7 +112,7 @@ class EncircleMission:
             return
         loop, cfg, sysid = eng.loop, eng.cfg, eng.session.sysid
 
-        def build():
+        def build() -> EncirclementController | TrajectoryController:
             from companion.control.controller import make_controller
 
             return make_controller(loop.interface, sysid, loop.mission, cfg.model, cfg.control)
@@ -122,9 +127,11 @@ class EncircleMission:
         s, loop = eng.session, eng.loop
         self.prepare(eng)
         if loop.controller is None:
-            if not self._controller_task.done():
+            task = self._controller_task
+            assert task is not None  # prepare() made it
+            if not task.done():
                 log.info("waiting for the control core to load")
-            loop.controller = await self._controller_task
+            loop.controller = await task
             loop.controller.mission = loop.mission
             # Everything loaded so far lives for the whole flight: keep it out of the cyclic GC,
             # whose full passes over it took ~10 ms in the loop thread.
@@ -283,7 +290,7 @@ class Engagement:
         proj = geo.PROJECTIONS[pr.projection]
         self.loop.set_origin(lambda lat_deg, lon_deg: proj.forward(o.lat_deg, o.lon_deg, lat_deg, lon_deg),
                              lambda north_m, east_m: proj.inverse(o.lat_deg, o.lon_deg, north_m, east_m))
-        if not tgt.geodetic:
+        if tgt.lat_deg is None or tgt.lon_deg is None:  # not a geodetic target
             return
         n, e = proj.forward(o.lat_deg, o.lon_deg, tgt.lat_deg, tgt.lon_deg)
         log.info("target %.7f, %.7f is %.2f m north, %.2f m east of this vehicle's origin %.7f, %.7f (%s projection)",
@@ -323,10 +330,11 @@ class Engagement:
                 # PX4 accepts OFFBOARD only after a setpoint stream (also when the pilot selects it);
                 # hold-here setpoints are harmless outside OFFBOARD
                 loop.hold(s.position, track=True)
-                start = s.vehicle_time_s
+                start = s.vehicle_time_known_s()
                 self.set_phase(Phase.PRESTREAM, f"hold setpoints for {v.prestream_s:g} s")
                 mode0 = s.heartbeat.custom_mode
-                await s.until(lambda: s.vehicle_time_s - start >= v.prestream_s or s.heartbeat.custom_mode != mode0)
+                await s.until(lambda: s.vehicle_time_known_s() - start >= v.prestream_s
+                              or (s.heartbeat is not None and s.heartbeat.custom_mode != mode0))
                 if v.engage == "auto" and s.heartbeat.custom_mode != mode0 and not s.in_control_mode():
                     return Outcome.OVERRIDDEN  # the pilot (or a GCS) changed the mode meanwhile
         if v.engage == "manual" and not (s.in_control_mode() and s.armed()):
@@ -336,7 +344,7 @@ class Engagement:
             self.set_phase(Phase.REQUEST_MODE, f"{pr.control_mode_name} ({pr.name})")
             mode0 = s.heartbeat.custom_mode
             entered = await s.confirmed(f"request {pr.control_mode_name}", M.MAV_CMD_DO_SET_MODE, pr.control_mode_params,
-                                        lambda: s.in_control_mode() or s.heartbeat.custom_mode != mode0)
+                                        lambda: s.in_control_mode() or (s.heartbeat is not None and s.heartbeat.custom_mode != mode0))
             if entered and not s.in_control_mode():
                 return Outcome.OVERRIDDEN  # another mode was selected meanwhile: not ours to override
             if not entered:
@@ -360,8 +368,9 @@ class Engagement:
 
     async def _climb(self) -> Outcome:
         s, loop, v, pr = self.session, self.loop, self.cfg.vehicle, self.session.profile
-        at_alt = lambda: abs(s.position.down_m + v.altitude_m) <= v.climb_tolerance_m  # noqa: E731
-        t_climb = s.vehicle_time_s
+        assert pr is not None and s.position is not None  # from _take_control
+        at_alt = lambda: s.position is not None and abs(s.position.down_m + v.altitude_m) <= v.climb_tolerance_m  # noqa: E731
+        t_climb = s.vehicle_time_known_s()
         self.set_phase(Phase.CLIMB, f"to {v.altitude_m:g} m")
         if pr.takeoff_command and not s.airborne():
             # ArduCopter: no targets until NAV_TAKEOFF has lifted it (targets would not move it)
@@ -373,7 +382,7 @@ class Engagement:
                 return Outcome.HANDS_OFF
         if s.in_control_mode():
             loop.hold(s.position, -v.altitude_m)
-            await s.until(lambda: at_alt() or not s.in_control_mode() or s.vehicle_time_s - t_climb > v.climb_timeout_s
+            await s.until(lambda: at_alt() or not s.in_control_mode() or s.vehicle_time_known_s() - t_climb > v.climb_timeout_s
                           or s.telemetry_stale())
             if s.telemetry_stale():
                 return Outcome.LOST
@@ -390,6 +399,7 @@ class Engagement:
     async def _telemetry_lost(self) -> Outcome:
         """No position for ``telemetry_timeout_s``: stop commanding; RETRY when it is back and ours to fly again."""
         s, v, pr, clock = self.session, self.cfg.vehicle, self.session.profile, self.session.clock
+        assert pr is not None  # telemetry is lost only after engaging (the profile picked)
         self.loop.clear()  # nothing is sent on stale data, and nothing stale when it returns
         self.stats["telemetry_lost"] += 1
         self.set_phase(Phase.TELEMETRY_LOST, f"no position for {v.telemetry_timeout_s:g} s: not commanding; "
@@ -415,6 +425,7 @@ class Engagement:
     async def _after_override(self) -> Outcome:
         """The vehicle left the control mode while we could see it: the pilot (or a GCS) has it."""
         s, v, pr = self.session, self.cfg.vehicle, self.session.profile
+        assert pr is not None and s.position is not None  # an override is seen only after engaging (the profile picked)
         self.loop.clear()
         self.stats["overrides"] += 1
         mode = s.mode_name()
@@ -451,10 +462,10 @@ class Engagement:
         sp = loop.setpoint_now(s.position)
         if sp is not None:
             self.send_setpoint(sp)
-        t0 = s.vehicle_time_s
+        t0 = s.vehicle_time_known_s()
         stop, s.stop = s.stop, abort  # wait on the abort flag now: the stop flag is set already
         try:
-            await s.until(lambda: s.vehicle_time_s - t0 >= 0.3, 1.0)
+            await s.until(lambda: s.vehicle_time_known_s() - t0 >= 0.3, 1.0)
             for _ in range(3):
                 s.command(M.MAV_CMD_DO_SET_MODE, *pr.hold_mode_params)
                 if await s.until(lambda: not s.in_control_mode(), 0.5):

@@ -44,8 +44,8 @@ class StepTestMission:
     async def _hold_for(self, eng: Engagement, duration_s: float) -> bool:
         """Wait ``duration_s`` of vehicle time; False if the vehicle left the control mode first."""
         s = eng.session
-        t0 = s.vehicle_time_s
-        await s.until(lambda: s.vehicle_time_s - t0 >= duration_s or not s.in_control_mode())
+        t0 = s.vehicle_time_known_s()
+        await s.until(lambda: s.vehicle_time_known_s() - t0 >= duration_s or not s.in_control_mode())
         return s.in_control_mode()
 
     async def fly(self, eng: Engagement) -> Outcome:

@@ -79,14 +79,21 @@ class VehicleSession:
         self.pin_peer: Callable[[], None] | None = None  # the link's: this datagram came from the flight controller
         self.on_position: Callable[[LocalPosition], None] | None = None
         self.on_origin: Callable[[GpsOrigin], None] | None = None
-        # Every other message on the vehicle link (a ground station's, routed by the autopilot).
-        self.on_other: Callable[[object], None] | None = None
+        # Every other message on the vehicle link (a ground station's, routed by the autopilot); what it returns is not used.
+        self.on_other: Callable[[object], object] | None = None
         self.on_reboot: Callable[[], None] | None = None  # the vehicle's clock went back
         self.on_autopilot_changed: Callable[[], None] | None = None
 
     @property
     def vehicle_time_s(self) -> float | None:
         return None if self.vehicle_time_ms is None else self.vehicle_time_ms / 1000.0
+
+    def vehicle_time_known_s(self) -> float:
+        """``vehicle_time_s`` once a position came (the engagement's waits): from then on it is never None again."""
+        t = self.vehicle_time_s
+        if t is None:
+            raise RuntimeError("no LOCAL_POSITION_NED yet: the vehicle's clock is not known")
+        return t
 
     # -- sending ---------------------------------------------------------------
 
@@ -244,7 +251,8 @@ class VehicleSession:
         prof, why = autopilots.profile_for(hb.autopilot, hb.mav_type)
         want = self.settings.autopilot
         if prof is not None and want != "detect" and prof.name != want:
-            prof, why = None, f"configured vehicle.autopilot: {want}, but the HEARTBEAT says {prof.name}"
+            why = f"configured vehicle.autopilot: {want}, but the HEARTBEAT says {prof.name}"
+            prof = None
         self.profile = prof
         return why
 
