@@ -27,7 +27,7 @@ class Clock(Protocol):
 
 
 async def _first_of(events: Iterable[asyncio.Event], extra: asyncio.Future | None, timeout_s: float | None) -> None:
-    waiters = [asyncio.ensure_future(e.wait()) for e in events]
+    waiters: list[asyncio.Future] = [asyncio.ensure_future(e.wait()) for e in events]
     if extra is not None:
         waiters.append(extra)
     try:

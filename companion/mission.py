@@ -153,7 +153,7 @@ def check(spec: MissionSpec, config: Mission, separation: SeparationSettings, n_
 
 def local_of(target: Target, to_local: ToLocal | None) -> tuple[float, float]:
     """(north_m, east_m) of a target in this vehicle's frame (a local target is already)."""
-    if target.geodetic:
+    if target.lat_deg is not None and target.lon_deg is not None:  # geodetic
         if to_local is None:
             raise Refused("target", "a latitude/longitude target needs this vehicle's GPS origin")
         return to_local(target.lat_deg, target.lon_deg)

@@ -326,10 +326,12 @@ class MissionClient:
 
     async def read_param(self, name: str) -> ParamValue | ParamError | None:
         """PARAM_REQUEST_READ by name: its PARAM_VALUE, a PARAM_ERROR, or None (no answer)."""
-        return await self._exchange(
+        msg = await self._exchange(
             lambda _: self.codec.param_request_read(self.sysid, self.compid, name),
             lambda m: isinstance(m, (ParamValue, ParamError)) and m.param_id == name,
         )
+        assert msg is None or isinstance(msg, (ParamValue, ParamError))  # what the answer accepts
+        return msg
 
     async def list_params(self) -> dict[str, ParamValue]:
         """PARAM_REQUEST_LIST: every parameter (asking again for the missing ones by index); ``NoAnswer`` if none came."""
@@ -367,6 +369,7 @@ class MissionClient:
         )
         if msg is None:
             return self._no_answer(req.describe())
+        assert isinstance(msg, (ParamValue, ParamError))  # what the answer accepts
         if isinstance(msg, ParamValue) and _f32(msg.value) == _f32(value):
             return Outcome(req.describe(), "accepted", statustexts=tuple(heard))
         detail = _param_error(msg) if isinstance(msg, ParamError) else f"it keeps {name} = {format_value(msg.value, msg.param_type)}"
@@ -383,6 +386,7 @@ class MissionClient:
         )
         if msg is None:
             return self._no_answer(what)
+        assert isinstance(msg, CommandAck)  # what the answer accepts
         result = _enum_name("MAV_RESULT", msg.result).removeprefix("MAV_RESULT_")
         if msg.result == M.MAV_RESULT_ACCEPTED:
             seq = msg.result_param2 or None

@@ -306,6 +306,7 @@ class Command:
             if math.isnan(self.params[4]) and math.isnan(self.params[5]):
                 return None
             raise ValueError("a position needs COMMAND_INT (COMMAND_LONG: params 5 and 6 NaN)")
+        assert self.x is not None and self.y is not None  # a COMMAND_INT's frame, x and y come together (Codec.decode)
         return xy_location(self.frame, self.x, self.y)
 
 
@@ -635,7 +636,9 @@ class Codec:
         if dialect == "common":
             d = mavlink
         elif dialect == "ardupilotmega":
-            from pymavlink.dialects.v20 import ardupilotmega as d
+            from pymavlink.dialects.v20 import ardupilotmega
+
+            d = ardupilotmega
         else:
             raise ValueError(f"unknown dialect {dialect!r}")
         # One pymavlink object parses (never given the key: we check signatures ourselves),
@@ -712,9 +715,9 @@ class Codec:
             self.rx_errors["bad_crc" if "CRC" in reason else "bad_signature" if "signature" in reason.lower() else "bad_data"] += 1
             return None
         if self.signing_key is not None:
-            reason = self._signature_problem(m.get_msgbuf())
-            if reason is not None:
-                self.rx_errors[reason] += 1
+            problem = self._signature_problem(m.get_msgbuf())
+            if problem is not None:
+                self.rx_errors[problem] += 1
                 return None
         if name == "UNKNOWN" or name.startswith("UNKNOWN"):
             self.rx_errors["unknown_message"] += 1

@@ -180,6 +180,7 @@ class UdpLink(Link):
         self.on_data(data, False)
 
     def _write(self, data: bytes) -> int:
+        assert self._transport is not None  # send() writes only when connected
         self._transport.sendto(data, self.peer)
         return len(data)
 
@@ -227,6 +228,7 @@ class TcpLink(Link):
             await asyncio.sleep(1.0)
 
     def _write(self, data: bytes) -> int:
+        assert self._writer is not None  # send() writes only when connected
         self._writer.write(data)
         return len(data)
 
@@ -279,6 +281,7 @@ class SerialLink(Link):
             self.on_data(data, True)
 
     def _write(self, data: bytes) -> int:
+        assert self._fd is not None  # send() writes only when connected
         return os.write(self._fd, data)
 
     @property
