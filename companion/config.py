@@ -122,7 +122,7 @@ def _value(tp: Any, value: Any, file: str | Path, key: str, rule: Range | None) 
         if not isinstance(value, list):
             raise ConfigError(file, key, f"expected a list, got {_got(value)}")
         return tuple(_value(item_tp, v, file, f"{key}[{i}]", rule) for i, v in enumerate(value))
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return build(tp, value, file, key)
     if tp is bool:
         if not isinstance(value, bool):

@@ -114,6 +114,19 @@ class EmulatedAutopilot:
     def has_position_estimate(self, t_s: float) -> bool:
         return True
 
+    @property
+    def in_control_mode(self) -> bool:
+        """In the mode that takes the companion's setpoints (PX4 OFFBOARD, ArduCopter GUIDED)."""
+        raise NotImplementedError
+
+    def on_setpoint(self, t_s: float, sp: PositionTarget, position: Target3D | None = None) -> bool:
+        """A SET_POSITION_TARGET_LOCAL_NED: whether it was taken."""
+        raise NotImplementedError
+
+    def target(self) -> Target3D | None:
+        """What the position controller tracks now (None: nothing, e.g. disarmed)."""
+        raise NotImplementedError
+
     def _setpoint_usable(self, sp: PositionTarget) -> bool:
         if sp.frame != codec.MAV_FRAME_LOCAL_NED:
             self.events["setpoint_bad_frame"] += 1

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -248,7 +249,7 @@ class SimVehicleServer:
         for name in self._remotes:
             host = self._remotes[name][0]
             bind = "127.0.0.1" if host.startswith("127.") or host == "localhost" else "0.0.0.0"
-            tr, _ = await loop.create_datagram_endpoint(lambda n=name: _Proto(self, n), local_addr=(bind, 0))
+            tr, _ = await loop.create_datagram_endpoint(functools.partial(_Proto, self, name), local_addr=(bind, 0))
             self._transports[name] = tr
 
     def local_port(self, name: str) -> int:

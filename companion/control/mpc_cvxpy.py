@@ -125,6 +125,12 @@ class ReferenceMpc:
             return self.problem.safe_output(x0, f"solver_error: {exc}", d)
         if self._cp.status != cp.OPTIMAL:
             return self.problem.safe_output(x0, str(self._cp.status), d)
-        u0 = self._u.value[0]
-        violation = float(max(np.max(self._slack.value), 0.0)) if self.cells and cell is not None and len(cell) else 0.0
+        u = self._u.value
+        assert u is not None  # an OPTIMAL problem has its variables' values
+        u0 = u[0]
+        violation = 0.0
+        if self.cells and cell is not None and len(cell):
+            slack = self._slack.value
+            assert slack is not None  # (the slack's too)
+            violation = float(max(np.max(slack), 0.0))
         return MpcSolution(float(u0[U_RADIAL]), float(u0[U_ANGULAR]), ok=True, status="solved", cell_violation_m=violation)

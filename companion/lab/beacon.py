@@ -25,11 +25,14 @@ import logging
 import math
 import socket
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 from companion.geo import GeoPoint
 from companion.link.codec import MAV_COMP_ID_AUTOPILOT1, Codec
 from companion.link.transport import Link, make_link
+
+if TYPE_CHECKING:  # imported when the beacon runs on the world clock
+    from sim_vehicle.server import WorldTime
 
 log = logging.getLogger(__name__)
 
@@ -210,7 +213,7 @@ class Beacon:
         self.fixes_sent = 0
         self._stop = asyncio.Event()
         self._t0 = 0.0  # the event loop's time at the start (the beacon's own clock)
-        self._world = None  # or the world clock it runs on (sim_vehicle.server.WorldTime)
+        self._world: WorldTime | None = None  # or the world clock it runs on (sim_vehicle.server.WorldTime)
 
     def request_stop(self) -> None:
         self._stop.set()
