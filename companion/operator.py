@@ -103,11 +103,11 @@ class MissionDesk:
         if isinstance(msg, ParamRequestRead):
             if not self._for_us(msg.target_system, msg.target_component):
                 return False
-            i = msg.param_index if msg.param_index >= 0 else self._param_index(msg.param_id)
-            if i is None or not 0 <= i < len(codec.MISSION_PARAMS):
+            index = msg.param_index if msg.param_index >= 0 else self._param_index(msg.param_id)
+            if index is None or not 0 <= index < len(codec.MISSION_PARAMS):
                 send(cd.param_error(msg.sysid, msg.compid, msg.param_id, msg.param_index, M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
             else:
-                send(self._param_value(cd, i))
+                send(self._param_value(cd, index))
             return True
         if isinstance(msg, ParamSet):
             if not self._for_us(msg.target_system, msg.target_component):
@@ -157,6 +157,7 @@ class MissionDesk:
         send(self._param_value(cd, index))  # the value kept (what a GCS without PARAM_ERROR reads as a refusal)
 
     def _command(self, msg: Command, cd: Codec, send: Send) -> None:
+        why: str | None  # None: accepted
         if msg.command == M.MAV_CMD_DO_ORBIT:
             try:
                 change = self._orbit_change(msg)
@@ -250,6 +251,7 @@ class MissionDesk:
         units): the vehicle that accepts an update flies exactly what its team does."""
         frame = self._frame(self._wire, spec)
         (m,) = self._wire.decode(frame)
+        assert isinstance(m, TeamMission)  # the frame just made
         return self._spec_of(m)
 
     @staticmethod
@@ -337,7 +339,9 @@ def target_of(point: LatLon | NorthEast) -> Target:
 
 def point_of(target: Target) -> LatLon | NorthEast:
     """A mission's target as the wire carries it: latitude/longitude, or north/east in the team's local frame."""
-    return LatLon(target.lat_deg, target.lon_deg) if target.geodetic else NorthEast(target.north_m, target.east_m)
+    if target.lat_deg is not None and target.lon_deg is not None:  # geodetic
+        return LatLon(target.lat_deg, target.lon_deg)
+    return NorthEast(target.north_m, target.east_m)
 
 
 def _say(cd: Codec, send: Send, text: str) -> None:
