@@ -75,7 +75,7 @@ class Start:
             raise ValueError("give both north_m and east_m")
         if polar and (self.radius_m is None or self.angle_deg is None):
             raise ValueError("give both radius_m and angle_deg")
-        if polar and self.radius_m < 0:
+        if self.radius_m is not None and self.radius_m < 0:  # (polar)
             raise ValueError("radius_m must be >= 0")
 
     def position(self, target: Target) -> tuple[float, float]:
@@ -250,7 +250,7 @@ class Scenario:
     origin: GeoPoint = field(default_factory=GeoPoint)
     plant: PlantKind = "qball"  # companion swarm only
     cascaded: CascadedSettings = field(default_factory=CascadedSettings)
-    interface: str = "position"  # the daemons' vehicle.interface (companion swarm)
+    interface: Literal["position", "trajectory"] = "position"  # the daemons' vehicle.interface (companion swarm)
     mission_changes: tuple[MissionChangeSpec, ...] = ()  # in time order, each with its via
     target_motion: TargetMotionSpec | None = None
 
@@ -352,6 +352,8 @@ def propose_change(current: MissionSpec, c: MissionChangeSpec, mission: Mission,
     """The mission the daemon on ``c.via`` makes of change ``c`` (``companion.mission.propose``; ``Refused`` if
     it would not): stopping to follow (``follow: 0``) circles where the followed target is now, ``target_now``
     (north_m, east_m), as ``companion.operator.MissionDesk`` does."""
+    if c.via is None:
+        raise ValueError(f"{c.describe()}: no via (the scenario's checked mission changes all have one)")
     change = c.change()
     if c.follow == 0 and current.follow_sysid is not None and target_now is not None:
         change = dataclasses.replace(change, target=Target(north_m=target_now[0], east_m=target_now[1]))

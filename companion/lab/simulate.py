@@ -167,13 +167,16 @@ def run(
                 t_ms = k * dt_ms + j * sample_ms
                 _, sp = loops[s].on_position(LocalPosition(s, t_ms, m.north_m, m.east_m, 0.0, m.vn_m_s, m.ve_m_s, 0.0), True)
                 if j == 0:  # this period's control step
-                    out: ControlOutput = loops[s].last_output
+                    out = loops[s].last_output
+                    assert out is not None  # the first tick steps the controller (encircling, the target placed, not stale yet)
                     inputs[s][k] = (out.u_radial_m_s2, out.u_angular_rad_s2)
                     setpoints[s][k] = (out.setpoint_north_m, out.setpoint_east_m)
                     accel[s][k] = _commanded_accel(scenario, now[s], out)
                     modes[s][out.mode] = modes[s].get(out.mode, 0) + 1
                     if not measured_shares:
-                        share = out.share if out.share is not None else _measured_share(now[s], loops[s].now, min_r)
+                        live_now = loops[s].now
+                        assert live_now is not None  # (the target placed: set_origin above)
+                        share = out.share if out.share is not None else _measured_share(now[s], live_now, min_r)
                         if share is not None:
                             after[s] = TeammateReport(s, *share, t)
                 if sp is not None:
@@ -264,6 +267,7 @@ class _Script:
 
     def _fix(self, t: float) -> None:
         tm = self.sc.target_motion
+        assert tm is not None  # fixes are scheduled for a moving target only
         f = tm.path.at(t)
         acc = (f.an_m_s2, f.ae_m_s2) if tm.message in ("follow", "both") else (None, None)  # GLOBAL_POSITION_INT has none
         fix = Fix(t, f.north_m, f.east_m, f.vn_m_s, f.ve_m_s, *acc)

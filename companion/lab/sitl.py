@@ -57,6 +57,7 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -67,6 +68,9 @@ from companion.geo import GeoPoint
 from companion.lab.report import REFORM, settled_after
 from companion.paths import DEFAULT_AUTOPILOTS, REPO, SITL_KINDS
 from companion.link.codec import M, Codec, GlobalPosition, Heartbeat, TrueState
+
+if TYPE_CHECKING:
+    from companion.lab.beacon import TargetPath
 
 log = logging.getLogger(__name__)
 
@@ -220,7 +224,7 @@ class SitlRun:
         self.launcher = launcher(opts.autopilots_dir, opts.kind)
         self.cfg = load_companion(opts.config)
         tgt = self.cfg.mission.target
-        if not tgt.geodetic:
+        if tgt.lat_deg is None or tgt.lon_deg is None:
             raise ValueError(f"{opts.config}: mission.target must be a lat_deg/lon_deg target: every SITL has its own local frame")
         self.target = GeoPoint(tgt.lat_deg, tgt.lon_deg, HOME_ALT_M)
         sc = load_scenario(opts.starts)
@@ -310,6 +314,7 @@ class SitlRun:
             n, e = self.target.ned_of(GeoPoint(m.lat_deg, m.lon_deg))
             tr.ekf.append((now, tr.time_boot_s, n, e, m.vn_m_s, m.ve_m_s))
         elif isinstance(m, TrueState):
+            t: float | None
             if m.time_usec:
                 t = m.time_usec / 1e6
             elif self.opts.kind == "arducopter":
@@ -474,7 +479,7 @@ class SitlRun:
         links = [asyncio.ensure_future(self._ardupilot_link(s, stop)) for s in self.sysids] if o.kind == "arducopter" else [
             asyncio.ensure_future(self._px4_links(stop))]
         if self.path is not None:
-            links.append(asyncio.ensure_future(self._beacon(stop)))
+            links.append(asyncio.ensure_future(self._beacon(self.path, stop)))
         try:
             self.start_sitls()
             for s in self.sysids:
@@ -553,7 +558,7 @@ class SitlRun:
                     m = dataclasses.replace(m, centre=(f.north_m, f.east_m))
             self.missions.append(m)
 
-    async def _beacon(self, stop: asyncio.Event) -> None:
+    async def _beacon(self, path: TargetPath, stop: asyncio.Event) -> None:
         """The moving target: FOLLOW_TARGET on the team bus at BEACON_RATE_HZ of run (vehicle) time."""
         import socket
 
@@ -568,7 +573,7 @@ class SitlRun:
             while not stop.is_set():
                 t = self.run_time() if self.t_engaged_wall is not None else None
                 if t is not None and t >= k / BEACON_RATE_HZ:
-                    for frame in fix_frames(cd, self.path, self.target, t, "follow"):
+                    for frame in fix_frames(cd, path, self.target, t, "follow"):
                         sock.sendto(frame, to)
                     k = int(t * BEACON_RATE_HZ) + 1
                 await asyncio.sleep(0.2 / BEACON_RATE_HZ / self.opts.clock_rate)
@@ -603,8 +608,12 @@ class SitlRun:
 
     def _about(self, ser: dict[str, np.ndarray], m: JudgedMission) -> dict[str, np.ndarray]:
         """A vehicle's samples about the centre of mission ``m`` (the beacon's true position when following)."""
+        cn: np.ndarray | float
+        ce: np.ndarray | float
         if m.follow:
-            fixes = [self.path.at(t) for t in ser["t_run"]]
+            path = self.path
+            assert path is not None  # a mission follows only with a beacon (a follow event without one does not)
+            fixes = [path.at(t) for t in ser["t_run"]]
             cn, ce = np.array([f.north_m for f in fixes]), np.array([f.east_m for f in fixes])
         else:
             cn, ce = m.centre
@@ -733,7 +742,8 @@ def reform_time(series: dict[int, dict[str, np.ndarray]], radius_m: float, rate_
         grid, gap_err = gap_errors(angles_at, t0, t1)
         streams.append((grid, np.max(np.stack(list(gap_err.values())), axis=0) <= b.gap_tol_rad))
     times = [settled_after(t, ok, t0, t1 + 1e-9) for t, ok in streams]
-    return None if not times or None in times else max(times)
+    settled = [t for t in times if t is not None]
+    return None if not times or len(settled) < len(times) else max(settled)
 
 
 STALL_WINDOW_S = 4.0  # a sample's run time: its own clock plus the least arrival lag this close to it

@@ -121,10 +121,10 @@ class _Gcs(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         for m in self.codec.decode(data):
-            tr = self.tracks.setdefault(m.sysid, _Track()) if isinstance(m, (LocalPosition, Heartbeat)) else None
             if isinstance(m, Heartbeat):
-                tr.heartbeat = m
+                self.tracks.setdefault(m.sysid, _Track()).heartbeat = m
             elif isinstance(m, LocalPosition):
+                tr = self.tracks.setdefault(m.sysid, _Track())
                 n, e = (m.north_m, m.east_m) if self.frames is None else self.frames.to_common(m.sysid, m.north_m, m.east_m)
                 tr.raw.append((m.time_boot_ms / 1000.0, (n, e, m.vn_m_s, m.ve_m_s, m.down_m)))
 
@@ -358,7 +358,7 @@ async def _watch(sw: Swarm, gcs: _Gcs, on_engaged=None, target_at=None) -> tuple
     sc, o = sw.sc, sw.opts
     sysids = [v.sysid for v in sc.vehicles]
     duration = sc.duration_s if o.duration_s is None else o.duration_s
-    t_start = None
+    t_start: float | None = None
     next_progress = 0.0
     wall_step = min(0.2, 1.0 / o.speedup)
     while True:
@@ -378,6 +378,7 @@ async def _watch(sw: Swarm, gcs: _Gcs, on_engaged=None, target_at=None) -> tuple
                 missing = [s for s in sysids if not gcs.engaged(s, o.altitude_m)]
                 raise RuntimeError(f"vehicles {missing} not engaged after {ENGAGE_TIMEOUT_S:g} s (see logs in {o.log_dir})")
             continue
+        assert t is not None  # every vehicle was heard at t_start, and a track only grows
         if t >= next_progress and t <= t_start + duration:
             print(_fmt_progress(t - t_start, gcs, sc, sysids, None if target_at is None else target_at(t - t_start)), flush=True)
             next_progress += o.progress_interval_s
@@ -417,8 +418,10 @@ class _Changes:
             while (t := self.gcs.world_time(self.sysids)) is None or t < t_start + c.at_s:
                 left_s = t_start + c.at_s - (t if t is not None else t_start)
                 await asyncio.sleep(min(0.05, max(0.002, 0.5 * left_s / o.speedup)))
-            url = f"udpout:127.0.0.1:{gcs_link_port(c.via, o)}"
-            result = await send_update(url, self._update(c), sysid=c.via)
+            via = c.via
+            assert via is not None  # the scenario's checked mission changes all have one
+            url = f"udpout:127.0.0.1:{gcs_link_port(via, o)}"
+            result = await send_update(url, self._update(c), sysid=via)
             self.sent.append((c, t - t_start, result))
             print(f"t {t - t_start:6.1f} s | {c.describe()}: " + "; ".join(x.line() for x in result.outcomes), flush=True)
 
@@ -526,6 +529,7 @@ def run(sc: Scenario, opts: SwarmOptions, csv_path: Path | None = None, plot_pat
         return 1
     t_s, states = _resample(gcs, sysids, t0, t1, sc.control.mpc.dt_s)
     req = sc.swarm_requirements.for_duration(t1 - t0, sc.duration_s).scaled(opts.tolerance_scale)
+    assert changes is not None  # main() made it
     truth = changes.truth()
     applied = changes.applied(truth)
     series, rep, end = live.judge(sc, t_s, states, req, applied, truth=truth)
