@@ -79,10 +79,11 @@ class Start:
             raise ValueError("radius_m must be >= 0")
 
     def position(self, target: Target) -> tuple[float, float]:
-        if self.north_m is not None:
-            return self.north_m, self.east_m  # type: ignore[return-value]
-        a = math.radians(self.angle_deg)  # type: ignore[arg-type]
-        return target.north_m + self.radius_m * math.cos(a), target.east_m + self.radius_m * math.sin(a)  # type: ignore[operator]
+        if self.north_m is not None and self.east_m is not None:
+            return self.north_m, self.east_m
+        assert self.radius_m is not None and self.angle_deg is not None  # __post_init__: Cartesian or polar, both given
+        a = math.radians(self.angle_deg)
+        return target.north_m + self.radius_m * math.cos(a), target.east_m + self.radius_m * math.sin(a)
 
 
 @dataclass(frozen=True)

@@ -267,8 +267,9 @@ class SerialLink(Link):
         asyncio.get_running_loop().add_reader(fd, self._readable)
 
     def _readable(self) -> None:
+        assert self._fd is not None  # read only while open: close() removes the reader
         try:
-            data = os.read(self._fd, 4096)  # type: ignore[arg-type]
+            data = os.read(self._fd, 4096)
         except BlockingIOError:
             return
         except OSError as exc:
