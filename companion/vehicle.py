@@ -4,7 +4,10 @@
 matters: the flight controller's HEARTBEAT (only the first autopilot component of our sysid
 speaks for the vehicle; a changed ``autopilot`` stops every command), its LOCAL_POSITION_NED
 (in order, on its own clock ``time_boot_ms``), its EKF origin, the ACKs (logged, never
-trusted).  Everything else is counted and dropped.  It pins the flight controller as the link's
+trusted).  What is malformed or not from its flight controller is counted and dropped
+(``VEHICLE_DROPS``); any other message goes to ``on_other`` (the daemon's mission desk: a
+ground station's requests the autopilot routes here), and the autopilot's other streams are
+ignored.  It pins the flight controller as the link's
 peer on its first HEARTBEAT, picks the autopilot profile from it, and sends commands: one at a
 time, or ``confirmed`` -- re-sent a bounded number of times until the HEARTBEAT (or the
 telemetry) shows their effect.
