@@ -165,7 +165,7 @@ def run(
             for j in range(dt_ms // sample_ms):  # the vehicle's samples over this control period
                 m = now[s] if j == 0 else (plants[s].estimate if cascaded else plants[s].state)
                 t_ms = k * dt_ms + j * sample_ms
-                _, sp = loops[s].on_position(LocalPosition(s, t_ms, m.north_m, m.east_m, 0.0, m.vn_m_s, m.ve_m_s, 0.0), True)
+                shared, sp = loops[s].on_position(LocalPosition(s, t_ms, m.north_m, m.east_m, 0.0, m.vn_m_s, m.ve_m_s, 0.0), True)
                 if j == 0:  # this period's control step
                     out = loops[s].last_output
                     assert out is not None  # the first tick steps the controller (encircling, the target placed, not stale yet)
@@ -173,12 +173,8 @@ def run(
                     setpoints[s][k] = (out.setpoint_north_m, out.setpoint_east_m)
                     accel[s][k] = _commanded_accel(scenario, now[s], out)
                     modes[s][out.mode] = modes[s].get(out.mode, 0) + 1
-                    if not measured_shares:
-                        live_now = loops[s].now
-                        assert live_now is not None  # (the target placed: set_origin above)
-                        share = out.share if out.share is not None else _measured_share(now[s], live_now, min_r)
-                        if share is not None:
-                            after[s] = TeammateReport(s, *share, t)
+                    if not measured_shares and shared is not None:  # what the daemon would broadcast (none while it holds)
+                        after[s] = TeammateReport(s, shared.angle_rad, shared.rate_rad_s, shared.radius_m, t)
                 if sp is not None:
                     _fly(scenario, plants[s], sp, h)
         if not measured_shares:
