@@ -59,8 +59,9 @@ A setpoint computed from a position sample reaches the vehicle later: the
 sample's trip down, the daemon's queue, the wait for the next send of the
 setpoint stream, the setpoint's trip up (130 ms with 50 ms each way).  The
 velocity change measured over a step is then the vehicle's answer to inputs
-sent up to that long before, not to the last one.  Compared with the last one, the estimate takes ``-delay x du/dt``
-for a disturbance, and cancelling it feeds the input's own change back:
+sent up to that long before, not to the last one.  Compared with the last
+one, the estimate takes ``-delay x du/dt`` for a disturbance, and
+cancelling it feeds the input's own change back:
 through 20 % loss and 50 ms each way the team's rate then wobbled at
 ~1.2 Hz, up to 0.025 rad/s (0.041 on a slow host).  So ``observe`` takes
 the delay (the daemon measures it with TIMESYNC, ``companion.link.latency``;
