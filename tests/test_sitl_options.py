@@ -99,7 +99,7 @@ def test_destalled_follows_a_vehicle_clock_that_runs_slow_and_leaves_a_reboot_al
     from companion.lab.sitl import destalled
 
     t_vehicle = 0.02 * np.arange(3000)
-    arrival = 0.99 * 0.02 * np.arange(3000) * (1 / 0.99) + 0.01 * np.arange(3000) * 0.02  # 1 % drift of the lag
+    arrival = 1.01 * t_vehicle  # the lag (arrival - vehicle time) grows by 1 % of the vehicle time: a slow vehicle clock
     fixed = destalled(arrival, t_vehicle)
     assert np.max(np.abs(fixed - arrival)) <= 0.01 * 2.0 + 1e-9  # the lag moves by at most 1 % of half a window
     rebooted = np.concatenate([t_vehicle[:100], t_vehicle[:100]])
