@@ -29,17 +29,18 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from companion.config import CompanionConfig
-from companion.control.controller import ControlOutput, EncirclementController
+from companion.control.controller import EncirclementController
 from companion.control.model import HorizontalState
 from companion.control.settings import Mission
 from companion.control.polar import SingularPolarState, to_polar
+from companion.control.step import ControlOutput, PolarSegment
 from companion.link import codec
 from companion.link.codec import LocalPosition
 from companion.mission import MissionSpec, MissionTrack, Now, ToLocal
 from companion.team import TeamTable
 
 if TYPE_CHECKING:  # loaded by the engagement, for the trajectory interface only
-    from companion.control.trajectory import PolarSegment, TrajectoryController
+    from companion.control.trajectory import TrajectoryController
 
 log = logging.getLogger(__name__)
 

@@ -113,7 +113,7 @@ class EncircleMission:
         loop, cfg, sysid = eng.loop, eng.cfg, eng.session.sysid
 
         def build() -> EncirclementController | TrajectoryController:
-            from companion.control.controller import make_controller
+            from companion.control.interfaces import make_controller
 
             return make_controller(loop.interface, sysid, loop.mission, cfg.model, cfg.control)
 

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 from companion import autopilots
 from companion.config import load_companion
-from companion.control.controller import make_controller
+from companion.control.interfaces import make_controller
 from companion.daemon import Daemon, Phase
 from companion.link import codec
 from companion.link.codec import (

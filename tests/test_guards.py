@@ -18,8 +18,8 @@ import pytest
 
 from companion import autopilots
 from companion.config import load_companion
-from companion.control.controller import ControlOutput, make_controller
-from companion.control.trajectory import PolarSegment
+from companion.control.interfaces import make_controller
+from companion.control.step import ControlOutput, PolarSegment
 from companion.daemon import Daemon, Phase
 from companion.link import codec
 from companion.link.codec import M, Codec, Heartbeat

@@ -36,6 +36,13 @@ def is_forbidden(module: str) -> bool:
     return top in FORBIDDEN or module == "companion.lab" or module.startswith("companion.lab.") or module in LAB_ONLY
 
 
+def run_fresh(code: str) -> str:
+    """Run ``code`` in a fresh interpreter at the repository; its standard output."""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
 def test_the_daemon_and_everything_it_can_reach_import_no_lab_emulator_or_lab_dependency():
     """Import every flight module, build the CLI's parser and the MPC, in a fresh interpreter."""
     mods = flight_modules()
@@ -51,9 +58,7 @@ def test_the_daemon_and_everything_it_can_reach_import_no_lab_emulator_or_lab_de
         "FastMpc(MpcSettings())  # its solver is imported when it is built\n"
         "print('\\n'.join(sorted(sys.modules)))\n"
     )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
-    assert r.returncode == 0, r.stderr
-    loaded = r.stdout.split()
+    loaded = run_fresh(code).split()
     assert "osqp" in loaded  # the check sees what it should: the daemon's solver is there
     assert [m for m in loaded if is_forbidden(m)] == []
 
@@ -81,3 +86,20 @@ def test_no_flight_module_imports_the_lab_even_inside_a_function():
             if id(node) not in allowed and any(is_forbidden(t) for t in targets):
                 bad.append(f"{path.relative_to(REPO)}:{node.lineno}: {ast.unparse(node)}")
     assert bad == []
+
+
+def test_a_daemon_flying_position_setpoints_never_loads_the_trajectory_interface():
+    """``make_controller`` imports the trajectory module only when that interface is asked for."""
+    code = (
+        "import sys\n"
+        "import companion.daemon\n"
+        "from companion.control.interfaces import make_controller\n"
+        "from companion.control.model import AxisModel, VehicleModel\n"
+        "from companion.control.settings import ControllerSettings, Mission\n"
+        "args = (1, Mission(), VehicleModel(AxisModel(1.2, 1.2, 1.2), AxisModel(1.2, 1.2, 1.2)), ControllerSettings())\n"
+        "make_controller('position', *args)\n"
+        "assert 'companion.control.trajectory' not in sys.modules\n"
+        "make_controller('trajectory', *args)\n"
+        "assert 'companion.control.trajectory' in sys.modules\n"
+    )
+    run_fresh(code)

@@ -18,10 +18,11 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from companion.control.controller import EncirclementController, polar_about_target
+from companion.control.controller import EncirclementController
 from companion.control.model import HorizontalState
 from companion.control.polar import TWO_PI
 from companion.control.settings import FIXED_TARGET, ControllerSettings, DisturbanceObserverSettings, Target, TargetMotion, TeammateReport
+from companion.control.step import polar_about_target
 from companion.control.trajectory import TrajectoryController
 from companion.lab import report
 from companion.lab.scenario import load_scenario

@@ -17,7 +17,8 @@ which closes the loop with its own tuned gains.
 
 The reference
 -------------
-A virtual vehicle about the target, ``PolarSegment``: (r, theta, rdot, thdot)
+A virtual vehicle about the target, ``PolarSegment`` (``companion.control.step``,
+beside the ``ControlOutput`` that carries it): (r, theta, rdot, thdot)
 at ``t0_s`` and the MPC's inputs (u1 = rddot, u2 = thddot), held constant
 until the next control step.  It is exact kinematics: sampled at any time in
 between it gives the position, velocity and acceleration (centripetal and
@@ -73,78 +74,17 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import Counter
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
-from companion.control.controller import (
-    ControlOutput, Mpc, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell,
-)
 from companion.control.model import HorizontalState
-from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R, FastMpc
+from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R
 from companion.control.polar import SingularPolarState, to_polar, wrap_2pi
 from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, TargetMotion, TeammateReport
-
-
-@dataclass(frozen=True)
-class Sample:
-    """The reference at one instant, in the local NED frame (horizontal)."""
-
-    north_m: float
-    east_m: float
-    vn_m_s: float
-    ve_m_s: float
-    an_m_s2: float
-    ae_m_s2: float
-
-
-@dataclass(frozen=True)
-class PolarSegment:
-    """A reference about the target: its polar state at ``t0_s`` and the inputs held from then on.
-
-    The polar state is relative to the target (its centre, at ``target_*_m`` at ``t0_s``), which
-    moves on from there with ``target_motion`` (its velocity and acceleration at ``t0_s``).
-    """
-
-    t0_s: float
-    target_north_m: float
-    target_east_m: float
-    radius_m: float
-    angle_rad: float
-    radial_speed_m_s: float
-    rate_rad_s: float
-    u_radial_m_s2: float = 0.0
-    u_angular_rad_s2: float = 0.0
-    target_motion: TargetMotion = FIXED_TARGET
-
-    def polar_at(self, t_s: float) -> tuple[float, float, float, float]:
-        """(r, theta, rdot, thdot) relative to the target at ``t_s``: the double integrators advanced exactly."""
-        tau = t_s - self.t0_s
-        u1, u2 = self.u_radial_m_s2, self.u_angular_rad_s2
-        return (
-            self.radius_m + self.radial_speed_m_s * tau + 0.5 * u1 * tau * tau,
-            self.angle_rad + self.rate_rad_s * tau + 0.5 * u2 * tau * tau,
-            self.radial_speed_m_s + u1 * tau,
-            self.rate_rad_s + u2 * tau,
-        )
-
-    def at(self, t_s: float) -> Sample:
-        """Position, velocity and acceleration of the reference at ``t_s`` (absolute: the target's motion added)."""
-        r, th, rd, w = self.polar_at(t_s)
-        c, s = math.cos(th), math.sin(th)
-        vt = r * w
-        a_r = self.u_radial_m_s2 - r * w * w
-        a_t = r * self.u_angular_rad_s2 + 2.0 * rd * w
-        tm, tau = self.target_motion, t_s - self.t0_s
-        tvn, tve = tm.vn_m_s + tm.an_m_s2 * tau, tm.ve_m_s + tm.ae_m_s2 * tau
-        tn = self.target_north_m + (tm.vn_m_s + 0.5 * tm.an_m_s2 * tau) * tau
-        te = self.target_east_m + (tm.ve_m_s + 0.5 * tm.ae_m_s2 * tau) * tau
-        return Sample(
-            tn + r * c, te + r * s,
-            rd * c - vt * s + tvn, rd * s + vt * c + tve,
-            a_r * c - a_t * s + tm.an_m_s2, a_r * s + a_t * c + tm.ae_m_s2,
-        )
+from companion.control.step import (
+    ControlOutput, Mpc, PolarSegment, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell,
+)
 
 
 class OffsetEstimator:

@@ -58,7 +58,9 @@ from companion.lab.live import Applied
 from companion.lab.scenario import Scenario, propose_change
 from companion.link.codec import LocalPosition
 from companion.control.feedback_lin import accel_for_setpoint
-from companion.control.controller import ControlOutput, EncirclementController, Mpc, TeammateReport, make_controller
+from companion.control.controller import EncirclementController, TeammateReport
+from companion.control.interfaces import make_controller
+from companion.control.step import ControlOutput, Mpc
 from companion.control.model import HorizontalState
 from companion.control.mpc import MpcSettings
 from companion.control.polar import SingularPolarState, to_polar

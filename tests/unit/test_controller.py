@@ -77,7 +77,7 @@ def test_on_the_orbit_about_a_moving_target_both_interfaces_see_the_orbit_and_ad
 
 import dataclasses  # noqa: E402
 
-from companion.control.controller import formation_reference  # noqa: E402
+from companion.control.step import formation_reference  # noqa: E402
 from companion.control.trajectory import TrajectoryController  # noqa: E402
 
 # four vehicles (at three the slot law's rate is eq. (20)'s: both are the same linear map of the gaps)

@@ -59,7 +59,7 @@ def test_only_the_nearest_teammates_within_reach_are_in_the_cell_and_an_old_shar
 def test_a_lost_teammate_is_a_fixed_obstacle_where_it_was_last_heard_and_out_of_the_formation():
     """Its daemon stopped, its vehicle holds: the cell neither moves it on by its last rate nor turns
     about the target with it, and it is as uncertain as a share just gone stale (not ever more)."""
-    from companion.control.controller import formation_reference
+    from companion.control.step import formation_reference
     from companion.control.settings import ControllerSettings
     from companion.link.codec import TeamShare
     from companion.team import TeamTable

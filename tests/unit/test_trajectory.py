@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 from companion.control.formation import TWO_PI, Member, ring_gaps
 from companion.control.model import HorizontalState
 from companion.control.settings import ControllerSettings, Mission, Target, TargetMotion, TeammateReport, TrajectorySettings
-from companion.control.trajectory import OffsetEstimator, PolarSegment, TrajectoryController
+from companion.control.step import PolarSegment
+from companion.control.trajectory import OffsetEstimator, TrajectoryController
 
 MISSION = Mission(Target(0.0, 0.0), radius_m=2.0, rate_rad_s=0.15)
 finite = st.floats(-5.0, 5.0, allow_nan=False)
