@@ -11,7 +11,7 @@ OUT ?= out
 export OPENBLAS_NUM_THREADS := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo simulate test sitl bench units systemd-test typecheck setup clean
+.PHONY: demo simulate test sitl bench units systemd-test typecheck config-reference setup clean
 
 setup: $(VENV)/.installed
 
@@ -55,6 +55,10 @@ systemd-test: setup
 typecheck: setup
 	$(BIN)/python -m pip install --quiet -e '.[typecheck]'
 	$(BIN)/python -m mypy
+
+# docs/configuration-reference.md from the config dataclasses (tests/test_config_reference.py fails when it is stale)
+config-reference: setup
+	$(BIN)/python scripts/config_reference.py
 
 bench: setup
 	$(BIN)/python benchmarks/control_step.py

@@ -376,7 +376,7 @@ class _CompanionFile:
     mission: Mission = field(default_factory=Mission)
     model: Any = None
     control: Any = None
-    status_interval_s: Positive = 5.0
+    status_interval_s: Positive = 5.0  # a status line is logged this often [s]
 
 
 @dataclass(frozen=True)

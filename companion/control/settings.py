@@ -25,9 +25,9 @@ class MpcWeights:
 
 @dataclass(frozen=True)
 class MpcLimits:
-    u_radial_m_s2: Positive = 1.0
-    u_angular_rad_s2: Positive = 0.5
-    radial_speed_m_s: Positive = 0.5
+    u_radial_m_s2: Positive = 1.0  # |rddot|, the radial input, on every move
+    u_angular_rad_s2: Positive = 0.5  # |thddot|, the angular input, on every move
+    radial_speed_m_s: Positive = 0.5  # |rdot| over the horizon
 
 
 @dataclass(frozen=True)
@@ -41,9 +41,9 @@ class SolverSettings:
 
 @dataclass(frozen=True)
 class MpcSettings:
-    dt_s: Annotated[float, Range(gt=0.0, le=1.0)] = 0.1
-    horizon: Annotated[int, Range(ge=1, le=100)] = 8
-    control_horizon: Annotated[int, Range(ge=1, le=100)] = 2
+    dt_s: Annotated[float, Range(gt=0.0, le=1.0)] = 0.1  # control period = prediction step [s]
+    horizon: Annotated[int, Range(ge=1, le=100)] = 8  # prediction horizon Np, in steps of dt_s (the paper: 8)
+    control_horizon: Annotated[int, Range(ge=1, le=100)] = 2  # control horizon Nc <= horizon (the paper: 2); moves after the Nc-th are held
     weights: MpcWeights = field(default_factory=MpcWeights)
     limits: MpcLimits = field(default_factory=MpcLimits)
     solver: SolverSettings = field(default_factory=SolverSettings)
@@ -155,8 +155,8 @@ class Mission:
     """What the team is asked to do: circle ``target`` at ``radius_m`` and ``rate_rad_s``."""
 
     target: Target = field(default_factory=Target)
-    radius_m: Positive = 2.0
-    rate_rad_s: float = 0.15
+    radius_m: Positive = 2.0  # the circle's radius about the target [m]
+    rate_rad_s: float = 0.15  # the angular rate along the circle [rad/s]; positive: clockwise seen from above
     # No two vehicles closer than this, in transit and on the circle [m] (companion.control.separation);
     # 0: no separation kept (the paper's formulation).  Every teammate must fly the same value.
     min_separation_m: NonNeg = 1.0

@@ -203,7 +203,7 @@ class _ScenarioFile:
 
     name: str
     vehicles: tuple[VehicleSpec, ...]
-    duration_s: Positive = 120.0
+    duration_s: Positive = 120.0  # the run's length from engagement [s]
     description: str = ""
     model: Any = None
     plant_model: Any = None
