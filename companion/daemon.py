@@ -38,7 +38,7 @@ from companion.engagement import EncircleMission, Engagement, Mission, Outcome, 
 from companion.link import codec
 from companion.link.codec import M, Codec, FollowTarget, GlobalPosition, LocalPosition, TeamMission, TeamShare
 from companion.link.transport import Link, TeamBus, TlogWriter, UdpLink, make_link
-from companion.operator import MissionDesk
+from companion.operator import MissionDesk, Notice, Notices
 from companion.sdnotify import ControlHealth, Notifier
 from companion.team import TeamTable
 from companion.vehicle import VEHICLE_DROPS, Stopped, VehicleSession
@@ -91,6 +91,11 @@ class Daemon:
         # Live missions: a ground station's updates (GCS link, or routed by the autopilot), the team's agreement.
         self.desk = MissionDesk(sysid, self.loop, self.team, lambda: self.session.vehicle_time_s, cfg.team.mission_share_s)
         self.session.on_other = lambda msg: self.desk.on_message(msg, self.codec, self._send)
+        # The GCS link's message panel: phase changes and refusals (STATUSTEXT), rate-limited.
+        self.notices = Notices(self.clock.now)
+        self._gcs_heard = False
+        self.engagement.on_phase = lambda old, new, why: self._tell_gcs(self.notices.phase(old, new, why))
+        self.desk.announce = lambda text: self._tell_gcs(self.notices.refusal(text))
         self.tick_cpu_us_max = 0.0  # CPU time of the slowest control tick (preemption excluded)
         self._step_sample_ms: int | None = None  # the last control step's sample, until a setpoint carries its output
         self.first_setpoint_wall_s: float | None = None
@@ -163,13 +168,27 @@ class Daemon:
     def _on_gcs_data(self, data: bytes, stream: bool) -> None:
         assert self.gcs_link is not None
         send = self._send_gcs
-        for msg in (self.gcs_codec.decode_stream(data) if stream else self.gcs_codec.decode(data)):
-            if not self.desk.on_message(msg, self.gcs_codec, send):
+        msgs = self.gcs_codec.decode_stream(data) if stream else self.gcs_codec.decode(data)
+        if msgs and not self._gcs_heard:  # a ground station heard for the first time: where the companion is now
+            self._gcs_heard = True
+            log.info("ground station heard on the GCS link")
+            self._tell_gcs(self.notices.phase(None, self.phase))
+        for msg in msgs:
+            if not self.desk.on_message(msg, self.gcs_codec, send, gcs_link=True):
                 self.stats["gcs_ignored"] += 1
 
     def _send_gcs(self, frame: bytes) -> None:
         if self.gcs_link is not None:
             self.gcs_link.send(frame)
+
+    def _tell_gcs(self, notices: list[Notice]) -> None:
+        """Notices as STATUSTEXT on the GCS link, when a ground station is there to read them."""
+        if not notices or self.gcs_link is None or not self.gcs_link.connected:
+            return
+        for n in notices:
+            for frame in self.gcs_codec.statustexts(n.text, n.severity):
+                self.gcs_link.send(frame)
+            self.stats["gcs_notices"] += 1
 
     # -- periodic ------------------------------------------------------------------
 
@@ -183,6 +202,7 @@ class Daemon:
             self._send(self.codec.heartbeat(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
             if self.gcs_link is not None and self.gcs_link.connected:  # so a ground station sees this component
                 self.gcs_link.send(self.gcs_codec.heartbeat(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
+                self._tell_gcs(self.notices.due())  # a phase change folded by the rate limit
             await self._every(interval)
 
     async def _status_loop(self) -> None:
@@ -288,6 +308,7 @@ class Daemon:
             "bus_rx_errors": dict(self.bus_codec.rx_errors),
             "gcs_rx_errors": dict(self.gcs_codec.rx_errors),
             "mission": dict(self.desk.counts, seq=self.desk.spec.seq, origin=self.desk.spec.origin_sysid),
+            "gcs_notices_withheld": dict(self.notices.withheld),
             "bus_faults": self.bus.fault_counts() if self.bus is not None else {},
             "controller_events": dict(ctrl.events) if ctrl is not None else {},
             "tick_cpu_us_max": round(self.tick_cpu_us_max, 1),

@@ -154,13 +154,16 @@ class Engagement:
         self.stats = session.stats
         self.phase = Phase.WAIT_VEHICLE
         self._reengage_now = False  # after_override: reengage has waited its delay: take the vehicle back once
+        self.on_phase: Callable[[Phase, Phase, str], None] | None = None  # (old, new, why) on each change
         session.on_origin = self._on_origin
         session.on_autopilot_changed = loop.clear
 
     def set_phase(self, phase: Phase, why: str = "") -> None:
         if phase is not self.phase:
-            log.info("phase %s -> %s%s", self.phase.value, phase.value, f": {why}" if why else "")
-            self.phase = phase
+            old, self.phase = self.phase, phase
+            log.info("phase %s -> %s%s", old.value, phase.value, f": {why}" if why else "")
+            if self.on_phase is not None:
+                self.on_phase(old, phase, why)
         self.loop.encircling = phase is Phase.ENCIRCLE
 
     # -- the one loop ------------------------------------------------------------

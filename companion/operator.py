@@ -21,6 +21,11 @@ messages to it.  The messages (their fields: ``companion.link.codec``):
 Signing: each link's codec accepts only frames signed with its key when it has one, so an
 unsigned or wrongly signed update never reaches this module (the codec counts it).
 
+Unasked, the GCS link's ground station is told (``Notices``, STATUSTEXT) each phase change and
+each refusal of a mission update that came another way (through the vehicle link, or a
+teammate's mission this vehicle may not fly); a refusal of one from the GCS link is said to
+its sender already.
+
 An accepted update is the next mission (``companion.mission.propose``): this vehicle flies it
 and shares it on the team bus (``MissionDesk.share_due``), where every teammate flies the
 newest it hears (``on_team_mission``).  The desk also takes the followed system's positions
@@ -33,10 +38,12 @@ import dataclasses
 import logging
 import math
 from collections import Counter
+from dataclasses import dataclass
 from typing import Callable
 
 from companion.control.settings import Target
 from companion.control_loop import ControlLoop
+from companion.engagement import Phase
 from companion.link import codec
 from companion.link.codec import (
     M, Codec, Command, FollowTarget, GlobalPosition, LatLon, NorthEast, ParamRequestList, ParamRequestRead, ParamSet, TeamMission,
@@ -64,6 +71,8 @@ class MissionDesk:
         self._next_share_s: float | None = None
         self._refused_from: dict[tuple[int, int, int], str] = {}  # a teammate's mission refused once: said once
         self._wire = Codec(sysid, OUR_COMPONENT)  # the team bus's format, unsigned: to fly what teammates read
+        # A refusal the GCS link's ground station did not ask for (the daemon: a STATUSTEXT there, rate-limited).
+        self.announce: Callable[[str], None] | None = None
 
     @property
     def spec(self) -> MissionSpec:
@@ -91,8 +100,9 @@ class MissionDesk:
             return target_system in (0, self.sysid) and target_component in (0, OUR_COMPONENT)
         return target_system == self.sysid and target_component == OUR_COMPONENT
 
-    def on_message(self, msg: object, cd: Codec, send: Send) -> bool:
-        """A message from a ground station link (or routed by the autopilot); True if it was ours to handle."""
+    def on_message(self, msg: object, cd: Codec, send: Send, *, gcs_link: bool = False) -> bool:
+        """A message from a ground station link (or routed by the autopilot); True if it was ours to handle.
+        ``gcs_link``: it came on the GCS link (its refusal is not announced there again)."""
         if isinstance(msg, ParamRequestList):
             if not self._for_us(msg.target_system, msg.target_component, broadcast_ok=True):
                 return False
@@ -112,27 +122,26 @@ class MissionDesk:
         if isinstance(msg, ParamSet):
             if not self._for_us(msg.target_system, msg.target_component):
                 return False
-            self._param_set(msg, cd, send)
+            self._param_set(msg, cd, send, gcs_link)
             return True
         if isinstance(msg, Command):
             if not self._for_us(msg.target_system, msg.target_component):
                 return False
-            self._command(msg, cd, send)
+            self._command(msg, cd, send, gcs_link)
             return True
         if isinstance(msg, (GlobalPosition, FollowTarget)):
             return self.on_target_fix(msg)
         return False
 
-    def _param_set(self, msg: ParamSet, cd: Codec, send: Send) -> None:
+    def _param_set(self, msg: ParamSet, cd: Codec, send: Send, gcs_link: bool) -> None:
         i = self._param_index(msg.param_id)
         if i is None:
-            self.counts["update_refused"] += 1
-            _say(cd, send, f"no parameter {msg.param_id}")
+            self._refused(cd, send, gcs_link, f"no parameter {msg.param_id}")
             send(cd.param_error(msg.sysid, msg.compid, msg.param_id, -1, M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
             return
         name = codec.MISSION_PARAMS[i].name
         if codec.MISSION_PARAMS[i].read_only:
-            self._refuse_param(cd, send, msg, i, M.MAV_PARAM_ERROR_READ_ONLY, f"{name} is read-only")
+            self._refuse_param(cd, send, gcs_link, msg, i, M.MAV_PARAM_ERROR_READ_ONLY, f"{name} is read-only")
             return
         v = msg.value
         if name == codec.PARAM_ENC_RADIUS:
@@ -141,22 +150,22 @@ class MissionDesk:
             change = Change(rate_rad_s=v)
         else:
             if not (math.isfinite(v) and v == int(v) and 0 <= v <= 255):
-                self._refuse_param(cd, send, msg, i, M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, f"{name}: expected a system id 0-255, got {v:g}")
+                self._refuse_param(cd, send, gcs_link, msg, i, M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+                                   f"{name}: expected a system id 0-255, got {v:g}")
                 return
             change = self._follow_change(int(v))
         why = self._update(change, f"{name} = {v:g} from {msg.sysid}/{msg.compid}")
         if why is not None:
-            self._refuse_param(cd, send, msg, i, M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, why)
+            self._refuse_param(cd, send, gcs_link, msg, i, M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, why)
             return
         send(self._param_value(cd, i))
 
-    def _refuse_param(self, cd: Codec, send: Send, msg: ParamSet, index: int, error: int, why: str) -> None:
-        self.counts["update_refused"] += 1
-        _say(cd, send, f"refused: {why}")  # before the answer: a ground station has the reason when the answer comes
+    def _refuse_param(self, cd: Codec, send: Send, gcs_link: bool, msg: ParamSet, index: int, error: int, why: str) -> None:
+        self._refused(cd, send, gcs_link, f"refused: {why}")  # before the answer: a ground station has the reason when it comes
         send(cd.param_error(msg.sysid, msg.compid, msg.param_id, index, error))
         send(self._param_value(cd, index))  # the value kept (what a GCS without PARAM_ERROR reads as a refusal)
 
-    def _command(self, msg: Command, cd: Codec, send: Send) -> None:
+    def _command(self, msg: Command, cd: Codec, send: Send, gcs_link: bool) -> None:
         why: str | None  # None: accepted
         if msg.command == M.MAV_CMD_DO_ORBIT:
             try:
@@ -178,9 +187,15 @@ class MissionDesk:
         if why is None:  # result_param2: the mission's sequence number now
             send(cd.command_ack(msg.command, M.MAV_RESULT_ACCEPTED, msg.sysid, msg.compid, result_param2=self.spec.seq))
             return
-        self.counts["update_refused"] += 1
-        _say(cd, send, f"refused: {why}")
+        self._refused(cd, send, gcs_link, f"refused: {why}")
         send(cd.command_ack(msg.command, M.MAV_RESULT_DENIED, msg.sysid, msg.compid))
+
+    def _refused(self, cd: Codec, send: Send, gcs_link: bool, text: str) -> None:
+        """A refused update: why, to its sender, and to the GCS link's ground station when it came another way."""
+        self.counts["update_refused"] += 1
+        _say(cd, send, text)
+        if not gcs_link and self.announce is not None:
+            self.announce(text)
 
     def _orbit_change(self, msg: Command) -> Change:
         """DO_ORBIT: param1 radius (sign: direction; NaN keep), param2 speed along the circle (NaN keep), x/y the centre."""
@@ -280,6 +295,8 @@ class MissionDesk:
                 self._refused_from[(m.sysid, m.seq, m.origin_sysid)] = why
                 log.error("teammate %d shares mission %d (from %d) this vehicle may not fly: %s; keeping mission %d",
                           m.sysid, m.seq, m.origin_sysid, why, cur.seq)
+                if self.announce is not None:
+                    self.announce(f"refused teammate {m.sysid}'s mission {m.seq}: {why}; keeping mission {cur.seq}")
             return
         self.counts["team_mission_taken"] += 1
         self._fly(spec, t, f"teammate {m.sysid} shares a newer mission")
@@ -342,6 +359,80 @@ def point_of(target: Target) -> LatLon | NorthEast:
     if target.lat_deg is not None and target.lon_deg is not None:  # geodetic
         return LatLon(target.lat_deg, target.lon_deg)
     return NorthEast(target.north_m, target.east_m)
+
+
+# -- what the ground station is told unasked ------------------------------------------------
+
+# A phase's STATUSTEXT severity: flying the mission (or handing the vehicle back) NOTICE, the
+# vehicle in someone else's hands or out of sight WARNING, the rest of the way there INFO.
+PHASE_SEVERITY = {
+    Phase.ENCIRCLE: M.MAV_SEVERITY_NOTICE, Phase.STEP_TEST: M.MAV_SEVERITY_NOTICE, Phase.STOPPING: M.MAV_SEVERITY_NOTICE,
+    Phase.PILOT: M.MAV_SEVERITY_WARNING, Phase.TELEMETRY_LOST: M.MAV_SEVERITY_WARNING, Phase.REFUSED: M.MAV_SEVERITY_WARNING,
+}
+REFUSAL_SEVERITY = M.MAV_SEVERITY_WARNING
+
+
+@dataclass(frozen=True)
+class Notice:
+    severity: int  # MAV_SEVERITY_*
+    text: str
+
+
+class Notices:
+    """What a ground station's message panel is told unasked: each phase change, and each refusal it
+    did not hear as the answer to its own request.  No I/O (the daemon sends them as STATUSTEXT).
+
+    One notice per change, at most ``burst`` in a row and then one per ``refill_s`` (a token
+    bucket on ``clock``): phase changes coming faster (something flapping) are folded into one,
+    the newest, said when the bucket allows (``due``, polled) with how many were folded; refusals
+    beyond it are dropped.  Both are counted in ``withheld``.
+    """
+
+    def __init__(self, clock: Callable[[], float], burst: int = 10, refill_s: float = 2.0) -> None:
+        self.clock = clock
+        self.burst = burst
+        self.refill_s = refill_s
+        self.withheld: Counter[str] = Counter()
+        self._tokens = float(burst)
+        self._at: float | None = None
+        self._pending: tuple[Phase | None, Phase, str] | None = None  # the newest phase change not said yet
+        self._folded = 0  # changes since the last one said, the pending one included
+
+    def phase(self, old: Phase | None, new: Phase, why: str = "") -> list[Notice]:
+        """``old`` -> ``new`` (``old`` None: the phase as it is, to a ground station heard for the first time)."""
+        if self._pending is not None:
+            self.withheld["phase"] += 1
+        self._pending, self._folded = (old, new, why), self._folded + 1
+        return self.due()
+
+    def refusal(self, text: str) -> list[Notice]:
+        if not self._take():
+            self.withheld["refusal"] += 1
+            return []
+        return [Notice(REFUSAL_SEVERITY, text)]
+
+    def due(self) -> list[Notice]:
+        """The folded phase change, once the bucket allows it (nothing otherwise)."""
+        if self._pending is None or not self._take():
+            return []
+        (old, new, why), folded = self._pending, self._folded
+        self._pending, self._folded = None, 0
+        text = f"phase {new.value}" if old is None or folded > 1 else f"phase {old.value} -> {new.value}"
+        if why:
+            text += f": {why}"
+        if folded > 1:
+            text += f" ({folded - 1} earlier changes not shown)"
+        return [Notice(PHASE_SEVERITY.get(new, M.MAV_SEVERITY_INFO), text)]
+
+    def _take(self) -> bool:
+        now = self.clock()
+        if self._at is not None:
+            self._tokens = min(float(self.burst), self._tokens + max(0.0, now - self._at) / self.refill_s)
+        self._at = now
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
 
 
 def _say(cd: Codec, send: Send, text: str) -> None:

@@ -370,3 +370,40 @@ def test_an_update_routed_by_the_autopilot_arrives_on_the_vehicle_link_and_is_an
         assert ds[1].desk.counts["update_refused"] == 0 and ds[1].desk.spec.seq == 1
         await b.run_until(lambda: all(d.desk.spec.radius_m == 2.5 for d in ds.values()), 2, "the team to agree")
     run(scenario)
+
+
+def _texts(msgs: list) -> list[tuple[int, str]]:
+    """(severity, text) of each STATUSTEXT, its chunks joined."""
+    out: list[tuple[int, str]] = []
+    for s in msgs:
+        if isinstance(s, StatusText):
+            if s.id and s.chunk_seq > 0:
+                out[-1] = (out[-1][0], out[-1][1] + s.text)
+            else:
+                out.append((s.severity, s.text))
+    return out
+
+
+def test_the_gcs_links_ground_station_is_told_the_phase_changes_and_the_refusals_it_did_not_ask_for(log):
+    async def scenario(b: Bench):
+        ds = _team(b)
+        gcs = Gcs(b, 1)
+        await b.run_until(lambda: ds[1].phase.value == "prestream", 30, "daemon 1 to stream")
+        before = len(gcs.replies)
+        gcs.send(gcs.codec.heartbeat(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID))  # a ground station heard: where it is now
+        assert _texts(gcs.replies[before:]) == [(M.MAV_SEVERITY_INFO, "phase prestream")]
+        await _engaged_and_formed(b, ds)
+        said = _texts(gcs.replies)
+        assert (M.MAV_SEVERITY_NOTICE, "phase climb -> encircle") in said
+        assert [t for _, t in said if t.startswith("phase ")].count("phase climb -> encircle") == 1
+
+        # Routed by the autopilot: refused on the vehicle link, and the GCS link's ground station is told too.
+        before = len(gcs.replies)
+        ds[1]._on_vehicle_data(Codec(255, 190).param_set(1, 191, codec.PARAM_ENC_RADIUS, 100.0, codec.MAV_PARAM_TYPE_REAL32), False)
+        assert _texts(gcs.replies[before:]) == [(M.MAV_SEVERITY_WARNING, "refused: radius: 100 m is outside mission.limits [1, 30] m")]
+        # Its own refused request: the answer says why, once.
+        before = len(gcs.replies)
+        gcs.param_set(codec.PARAM_ENC_RADIUS, 100.0)
+        assert [t for _, t in _texts(gcs.replies[before:])] == ["refused: radius: 100 m is outside mission.limits [1, 30] m"]
+        assert ds[1].desk.counts["update_refused"] == 2
+    run(scenario)
