@@ -11,7 +11,7 @@ OUT ?= out
 export OPENBLAS_NUM_THREADS := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo simulate test sitl bench units systemd-test typecheck config-reference setup clean
+.PHONY: demo simulate test sitl bench units systemd-test typecheck config-reference docs setup clean
 
 setup: $(VENV)/.installed
 
@@ -55,6 +55,11 @@ systemd-test: setup
 typecheck: setup
 	$(BIN)/python -m pip install --quiet -e '.[typecheck]'
 	$(BIN)/python -m mypy
+
+# The documentation site (mkdocs.yml, docs/) into out/site; --strict: a broken link or anchor fails
+docs: setup
+	$(BIN)/python -m pip install --quiet -e '.[docs]'
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 # docs/configuration-reference.md from the config dataclasses (tests/test_config_reference.py fails when it is stale)
 config-reference: setup
