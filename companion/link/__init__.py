@@ -1,1 +1,1 @@
-"""MAVLink link layer: the pure codec (``codec``) and asyncio transports (``transport``)."""
+"""MAVLink link layer: the pure codec (``codec``, its message families in ``messages``) and asyncio transports (``transport``)."""
