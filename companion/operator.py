@@ -17,6 +17,9 @@ messages to it.  The messages (their fields: ``companion.link.codec``):
 * COMMAND_LONG / COMMAND_INT MAV_CMD_DO_FOLLOW: follow system param1 (0: stop, circling
   where the target is now).
   Both answered with COMMAND_ACK (ACCEPTED, DENIED with a STATUSTEXT saying why, UNSUPPORTED).
+* FILE_TRANSFER_PROTOCOL (MAVLink FTP), any request -> its NAK, error UnknownCommand: this
+  component has no files, so a ground station that asks for the parameter file first (MAVProxy)
+  asks by PARAM_REQUEST_LIST at once instead of after its FTP timeout (``FTP_ANSWER``).
 
 Signing: each link's codec accepts only frames signed with its key when it has one, so an
 unsigned or wrongly signed update never reaches this module (the codec counts it).
@@ -46,7 +49,8 @@ from companion.control_loop import ControlLoop
 from companion.engagement import Phase
 from companion.link import codec
 from companion.link.codec import (
-    M, Codec, Command, FollowTarget, GlobalPosition, LatLon, NorthEast, ParamRequestList, ParamRequestRead, ParamSet, TeamMission,
+    M, Codec, Command, FollowTarget, FtpMessage, GlobalPosition, LatLon, NorthEast, ParamRequestList, ParamRequestRead, ParamSet,
+    TeamMission,
 )
 from companion.mission import Change, Fix, MissionSpec, Refused, check, propose
 from companion.team import TeamTable
@@ -55,6 +59,12 @@ log = logging.getLogger(__name__)
 
 Send = Callable[[bytes], None]
 OUR_COMPONENT = codec.MAV_COMP_ID_ONBOARD_COMPUTER
+# The NAK to every MAVLink FTP request: UnknownCommand, the MAVLink FTP service's error for an opcode a
+# server does not implement (this one implements none).  MAVProxy ends a download on any NAK but
+# NoSessionsAvailable (it waits and retries) and then asks by PARAM_REQUEST_LIST; QGroundControl's
+# FTPManager ends one on any NAK; MAVSDK reports this error as "unsupported".  Not Fail: MAVProxy takes
+# Fail to an OpenFileRO it sent again as "the file is open already" and reads on.
+FTP_ANSWER = codec.FTP_ERR_UNKNOWN_COMMAND
 
 
 class MissionDesk:
@@ -128,6 +138,17 @@ class MissionDesk:
             if not self._for_us(msg.target_system, msg.target_component):
                 return False
             self._command(msg, cd, send, gcs_link)
+            return True
+        if isinstance(msg, FtpMessage):
+            # only a request to this component: a reply is no one's to answer, and a NAK to a broadcast could
+            # beat the autopilot's own answer to a ground station's transfer from it
+            if not (msg.is_request and self._for_us(msg.target_system, msg.target_component)):
+                return False
+            if not self.counts["ftp_nak"]:
+                log.info("MAVLink FTP request (opcode %d) from %d/%d: answered NAK (no files here; the parameters are "
+                         "PARAM_REQUEST_LIST's)", msg.opcode, msg.sysid, msg.compid)
+            self.counts["ftp_nak"] += 1
+            send(cd.ftp_nak(msg, FTP_ANSWER))
             return True
         if isinstance(msg, (GlobalPosition, FollowTarget)):
             return self.on_target_fix(msg)

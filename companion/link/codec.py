@@ -39,6 +39,9 @@ Message families
   with the team, the team bus mission.
 * Positions, setpoints and their type masks: ``companion.link.messages.position``.
 * HEARTBEAT and the autopilots' modes, STATUSTEXT, TIMESYNC: ``companion.link.messages.system``.
+* MAVLink FTP (FILE_TRANSFER_PROTOCOL), which the companion answers with a NAK (it has no
+  files: a ground station then asks for the parameters by PARAM_REQUEST_LIST at once):
+  ``companion.link.messages.ftp``.
 
 Any other well-formed message is passed on as ``Other``.
 """
@@ -56,6 +59,14 @@ from companion.link.messages import DECODERS, Encoders
 from companion.link.messages.base import M, mavlink  # noqa: F401 (re-exported)
 from companion.link.messages.commands import (  # noqa: F401 (re-exported)
     GCS_SYSID, MAV_CMD_DO_FOLLOW, MAV_CMD_DO_ORBIT, MAV_COMP_ID_MISSIONPLANNER, Command, CommandAck,
+)
+from companion.link.messages.ftp import (  # noqa: F401 (re-exported)
+    FTP_ACK, FTP_DATA_LEN, FTP_ERR_EOF, FTP_ERR_FAIL, FTP_ERR_FAIL_ERRNO, FTP_ERR_FILE_EXISTS, FTP_ERR_FILE_NOT_FOUND,
+    FTP_ERR_FILE_PROTECTED, FTP_ERR_INVALID_DATA_SIZE, FTP_ERR_INVALID_SESSION, FTP_ERR_NO_SESSIONS_AVAILABLE, FTP_ERR_NONE,
+    FTP_ERR_UNKNOWN_COMMAND, FTP_HEADER_LEN, FTP_NAK, FTP_OP_BURST_READ_FILE, FTP_OP_CALC_FILE_CRC32, FTP_OP_CREATE_DIRECTORY,
+    FTP_OP_CREATE_FILE, FTP_OP_LIST_DIRECTORY, FTP_OP_NONE, FTP_OP_OPEN_FILE_RO, FTP_OP_OPEN_FILE_WO, FTP_OP_READ_FILE,
+    FTP_OP_REMOVE_DIRECTORY, FTP_OP_REMOVE_FILE, FTP_OP_RENAME, FTP_OP_RESET_SESSIONS, FTP_OP_TERMINATE_SESSION,
+    FTP_OP_TRUNCATE_FILE, FTP_OP_WRITE_FILE, FTP_PAYLOAD_LEN, FtpMessage,
 )
 from companion.link.messages.params import (  # noqa: F401 (re-exported)
     MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, MISSION_PARAMS, PARAM_ENC_FOLLOW, PARAM_ENC_MIS_SEQ, PARAM_ENC_RADIUS,

@@ -83,6 +83,9 @@ PINNED = {
     "param_error": "2063d11ec5c9b108",
     "team_share": "fee3e05713c6f855",
     "team_mission": "1533d9906fe17187",
+    # added after the split: as when they were added
+    "ftp": "cfeae48e026a2a98",
+    "ftp_nak": "413e4bd43502a600",
 }
 
 
@@ -117,6 +120,9 @@ def frames() -> dict[str, bytes]:
         "team_share": fresh().team_share("encircle", 10**12, 1.0, 0.15, 2.0),
         "team_mission": fresh().team_mission(seq=5, origin_sysid=2, radius_m=3.0, rate_rad_s=-0.2, follow_sysid=9,
                                              target=NorthEast(1.25, -3.5)),
+        "ftp": fresh().ftp(7, 191, 41, codec.FTP_OP_OPEN_FILE_RO, b"@PARAM/param.pck", session=3),
+        "ftp_nak": fresh().ftp_nak(codec.FtpMessage(255, 190, 0, 7, 191, 41, 3, codec.FTP_OP_OPEN_FILE_RO, 0, 0, 0, b"@PARAM/param.pck"),
+                                   codec.FTP_ERR_UNKNOWN_COMMAND),
     }
 
 

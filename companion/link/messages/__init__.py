@@ -12,6 +12,7 @@ that build a message with ``self.mav`` and return ``self._pack(message)``, the f
 * ``commands``  COMMAND_LONG, COMMAND_INT, COMMAND_ACK (the live missions' DO_ORBIT, DO_FOLLOW)
 * ``params``    PARAM_REQUEST_LIST, PARAM_REQUEST_READ, PARAM_SET, PARAM_VALUE, PARAM_ERROR
 * ``team``      the team bus: DEBUG_VECT shares, the team mission (a COMMAND_INT)
+* ``ftp``       FILE_TRANSFER_PROTOCOL (MAVLink FTP): requests, and the NAK of a component without files
 * ``points``    (not a family) a point as COMMAND_INT's x/y carry it
 
 Adding a family (say MAVLink FTP, FILE_TRANSFER_PROTOCOL):
@@ -28,10 +29,10 @@ That test fails until all four are done.  A message no family decodes reaches ca
 
 from __future__ import annotations
 
-from companion.link.messages import commands, params, position, system, team
+from companion.link.messages import commands, ftp, params, position, system, team
 from companion.link.messages.base import Decoder
 
-FAMILIES = (system, position, commands, params, team)
+FAMILIES = (system, position, commands, params, team, ftp)
 
 
 def _decoders() -> dict[str, Decoder]:
@@ -49,5 +50,5 @@ DECODERS = _decoders()
 
 
 class Encoders(system.SystemEncoders, position.PositionEncoders, commands.CommandEncoders, params.ParamEncoders,
-               team.TeamEncoders):
+               team.TeamEncoders, ftp.FtpEncoders):
     """Every family's encoders: the methods ``Codec`` sends with."""
