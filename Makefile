@@ -20,6 +20,9 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,lab]'
+	@# MAVProxy, the ground station of tests/integration/test_ground_station.py, without its GUI modules'
+	@# requirements (vtk, opencv, ~1 GB): headless it imports none of them (pymavlink, pyserial come above)
+	$(BIN)/python -m pip install --quiet --no-deps 'MAVProxy==1.8.75'
 	@touch $@
 
 demo: setup
