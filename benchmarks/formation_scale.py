@@ -61,7 +61,7 @@ from companion.lab import report, simulate  # noqa: E402
 from companion.lab.scenario import Requirements, load_scenario, random_starts, with_team  # noqa: E402
 
 TOL = Requirements(after_s=0.0, radius_tol_m=0.05, rate_tol_rad_s=0.01, gap_tol_rad=0.05)
-# The cascaded autopilot flies on a noisy estimate: 5 cm is within its own estimator error (README,
+# The cascaded autopilot flies on a noisy estimate: 5 cm is within its own estimator error (docs/status.md,
 # "Known limits"), so those runs are judged by case2-cascaded's bounds.
 TOL_CASCADED = Requirements(after_s=0.0, radius_tol_m=0.08, rate_tol_rad_s=0.02, gap_tol_rad=0.06)
 FIXED_RADIUS_M = 10.0

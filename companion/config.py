@@ -295,7 +295,7 @@ class VehicleLinkSettings:
     # HEARTBEAT says otherwise, the daemon refuses (a wrong mode number can mean RTL).
     autopilot: Literal["detect", "px4", "ardupilot"] = "detect"
     engage: Literal["auto", "manual"] = "auto"  # manual: wait for the pilot to select OFFBOARD/GUIDED and arm
-    # What the setpoints are (README, "Setpoint interfaces"): "position", the paper's path (a
+    # What the setpoints are (docs/how-it-works.md, "Setpoint interfaces"): "position", the paper's path (a
     # position setpoint from feedback linearization through the identified model: a Qball-like
     # position loop); "trajectory", the MPC's planned reference as position + velocity +
     # acceleration, tracked by the autopilot's own cascaded loops (PX4, ArduCopter); "auto",

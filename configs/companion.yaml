@@ -22,12 +22,12 @@ team:
   stale_after_s: 1.0                  # a teammate unheard this long leaves N...
   lost_obstacle_s: 600.0              # ...and stays an obstacle where it was last heard this much longer (or until heard again)
   # faults: {tx: {loss_pct: 20, latency_ms: 50}, rx: {}}   # test/bench knob only: impair the bus
-  #   (README "Fault injection"); latency/jitter in wall ms, blackouts on the vehicle clock
+  #   (docs/faults.md); latency/jitter in wall ms, blackouts on the vehicle clock
   signing_key_file: null              # the team's 32-byte key (`companion keygen team.key`), mode 0600; null: unsigned bus
   mission_share_s: 1.0                # the mission flown after a live update, shared this often (a missed update catches up)
 gcs:
   # Ground stations and scripts (`companion mission`) change the mission in flight here, or through
-  # the vehicle link when the autopilot routes its GCS's messages to component 191 (README "Live missions").
+  # the vehicle link when the autopilot routes its GCS's messages to component 191 (docs/missions.md).
   url: "udpin:127.0.0.1:{gcs_port}"   # {gcs_port} = 14600 + sysid - 1; this host only (a radio or router: 0.0.0.0); null: none
   signing_key_file: null              # a 32-byte key, mode 0600: unsigned or wrongly signed updates dropped (null: unsigned)
 mission:

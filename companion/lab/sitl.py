@@ -83,7 +83,7 @@ BEACON_SYSID, BEACON_RATE_HZ = 200, 5.0
 # the next one, for at least this long before the run's end [s].
 REFORM_MIN_HELD_S = 5.0
 GCS_SYSID, GCS_COMPID = 255, 190
-# PX4 SIH, beyond the launcher's tuning (README, "PX4 SIH tuning"), given at boot as PX4_PARAM_<NAME>
+# PX4 SIH, beyond the launcher's tuning (docs/autopilots.md, "PX4 SIH"), given at boot as PX4_PARAM_<NAME>
 # (EKF2 sizes its buffers when it starts).  SIH's sensors have no delay (the airframe sets
 # SENS_GPS0_DELAY 0; baro and magnetometer are 0 by default), so the fusion horizon need not trail
 # the IMU by EKF2_DELAY_MAX's 200 ms (EKF2 raises it to the largest sensor delay: the airspeed

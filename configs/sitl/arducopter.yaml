@@ -1,12 +1,12 @@
 # The daemon against ArduCopter SITL (../shared/autopilots/arducopter-sitl), one instance per
 # vehicle: `companion --sysid N --config configs/sitl/arducopter.yaml`, N = instance + 1.
 # SITL instance i sends its companion link (SERIAL1) to UDP 127.0.0.1:14540+i, as PX4 SITL does;
-# `companion sitl arducopter` starts a team of them with this file (README, "Flying the real autopilots").
+# `companion sitl arducopter` starts a team of them with this file (docs/autopilots.md).
 vehicle:
   url: "udpin:127.0.0.1:{offboard_port}"
   autopilot: ardupilot
   # position + velocity + acceleration of the MPC's reference; ArduCopter's own loops track it
-  # (README, "Setpoint interfaces").  `position` would fly the paper's FL path with `model:` below.
+  # (docs/how-it-works.md, "Setpoint interfaces").  `position` would fly the paper's FL path with `model:` below.
   interface: trajectory
   altitude_m: 2.0
 team:
@@ -21,6 +21,6 @@ mission:
   rate_rad_s: 0.15
 # Used by `interface: position` only (the trajectory interface plans on the kinematic model):
 # identified on this very SITL by `companion steptest --axis both` + `companion identify`; the
-# file says how.  Flown that way the team is about 3x worse (README).
+# file says how.  Flown that way the team is about 3x worse (docs/autopilots.md).
 model: arducopter-model.yaml
 control: ../control.yaml

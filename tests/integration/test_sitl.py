@@ -109,7 +109,7 @@ def test_three_arducopter_sitl_fly_live_mission_updates_and_re_form_after_each(t
 # companion's SIH estimator settings at boot (sitl.PX4_SIH_TUNING, the default) two runs reached
 # 0.18-0.23 m, 0.11-0.14 rad/s, 0.16-0.19 rad (worst), and 0.04-0.06 m mean radius error,
 # 0.032-0.034 rad/s rms rate error, 0.04-0.05 rad mean gap error.  The rate and gap bounds
-# (0.03 rad/s, 0.10 rad) are below that floor (README, "Flying the real autopilots"); its radius
+# (0.03 rad/s, 0.10 rad) are below that floor (docs/autopilots.md); its radius
 # bound (0.25 m) was met in those runs, but a worst instant of three vehicles over 80 s is too close
 # to it to assert.
 PX4_WORST = (0.35, 0.2, 0.3)  # radius m, rate rad/s, gap rad: the worst instant of the worst vehicle

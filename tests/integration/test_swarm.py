@@ -74,12 +74,10 @@ def test_case2_on_emulated_cascaded_autopilots_with_the_trajectory_interface(pro
         assert "trajectory setpoints" in p.read_text()
 
 
-@pytest.mark.timeout(400)
-@pytest.mark.parametrize("name", ["case2"])  # case1 and case2-mismatch: in process (tests/test_closed_loop.py)
-def test_paper_cases_over_mavlink_at_speedup(procs, tmp_path, name):
-    t, states, log = run_swarm(procs, tmp_path, name, speedup=4.0, duration_s=60)  # judged over its last half
-    judge(name, t, states)
-    assert "requirements MET" in log
+# Plain Case 2 over MAVLink, judged as above over the last half: flown by the signed team of
+# tests/integration/test_spoof.py (the spoofer beside it must change nothing), and, unsigned as shipped,
+# after the hostile datagrams of tests/integration/test_fuzz.py; `make demo` flies it too. Case 1 and
+# case2-mismatch: in process (tests/test_closed_loop.py).
 
 
 @pytest.mark.timeout(400)

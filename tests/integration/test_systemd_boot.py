@@ -58,7 +58,7 @@ pytestmark = [
 UNIT = "companion@1"
 VEHICLE_UNIT = "sim-vehicle@1"
 ENCIRCLING = "phase encircle, team 1"
-# The cascaded plant flies on an estimate that wanders from its truth (README: 1.90-2.07 m over 10
+# The cascaded plant flies on an estimate that wanders from its truth (docs/emulator.md: 1.90-2.07 m over 10
 # seeds on the 2 m circle); measured here 1.91-2.03 m over 5 s windows.
 RADIUS_TOL_M = 0.15
 ALTITUDE_TOL_M = 0.20
