@@ -83,6 +83,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from companion.control import qp
 from companion.control.linalg import expm
 from companion.control.settings import MpcLimits, MpcReference, MpcSettings, MpcWeights, SolverSettings  # noqa: F401 (re-exported)
 
@@ -105,6 +106,9 @@ class MpcSolution:
     # How far the plan enters the vehicle's separation cell, worst teammate [m] (0: kept).
     cell_violation_m: float = 0.0
 
+
+# The reductions without ndarray.sum/max/min's Python wrappers (~1 us each, several a step): float results.
+_add, _max, _min = np.add.reduce, np.maximum.reduce, np.minimum.reduce
 
 SLACK_QUADRATIC = 1.0  # s^2/2 on each cell slack: keeps the QP with cells strictly convex
 
@@ -207,8 +211,29 @@ class MpcProblem:
         centre[self.rows_radial_speed, self.param_w] = -lam[:, RDOT]
         self._affine = m
         self._param = np.zeros(N_STATES + 3 + N_INPUTS)
+        self._both = np.empty(self.n_z + n_rows)
 
         self.a = np.vstack([np.eye(self.n_z), gam[:, RDOT, :]])
+        # Checking a plan against a cell (``cell_kept``): the predicted displacements from now,
+        # r_k - r_0 and theta_k - theta_0 (k = 1..Np), are affine in [x0, z, w]: one matvec.
+        self.disp_x = slice(0, N_STATES)
+        self.disp_z = slice(N_STATES, N_STATES + self.n_z)
+        self.disp_w = N_STATES + self.n_z
+        rows_dr, rows_dth = slice(0, np_), slice(np_, 2 * np_)
+        disp = np.zeros((2 * np_, N_STATES + self.n_z + 1))
+        for rows, idx in ((rows_dr, R), (rows_dth, THETA)):
+            disp[rows, self.disp_x] = phi[:, idx, :]
+            disp[rows, idx] -= 1.0
+            disp[rows, self.disp_z] = gam[:, idx, :]
+            disp[rows, self.disp_w] = lam[:, idx]
+        self._disp_map = disp
+        self._disp_in = np.zeros(N_STATES + self.n_z + 1)
+        # Teammate p's row for step k is  a dr_k + c dth_k - c w_p t_k - room = cell @ [dr; dth; t; 1]:
+        # the first two rows of this (4, Np) buffer are the matvec's output, the others fixed.
+        self._cell_basis = np.empty((4, np_))
+        self._cell_basis[2] = self.t_s
+        self._cell_basis[3] = 1.0
+        self._cell_disp = self._cell_basis[:2].reshape(-1)  # a view: where the matvec writes
         self._gam_r, self._gam_theta = gam[:, R, :], gam[:, THETA, :]
         self._phi_r, self._phi_theta = phi[:, R, :], phi[:, THETA, :]
         self._lam_r, self._lam_theta = lam[:, R], lam[:, THETA]
@@ -249,9 +274,9 @@ class MpcProblem:
         p[self.param_radius] = ref.radius_m
         p[self.param_rate] = ref.rate_rad_s
         p[self.param_d] = disturbance
-        if not math.isfinite(float(p.sum())):  # one reduction catches NaN and inf anywhere
+        if not math.isfinite(_add(p)):  # one reduction catches NaN and inf anywhere
             return None
-        both = self._affine @ p
+        both = np.dot(self._affine, p, out=self._both)
         q, centre = both[self._rows_q], both[self._rows_centre]
         rdot0 = float(x0[RDOT])
         if abs(rdot0) > self.settings.limits.radial_speed_m_s:  # relaxed (else the bound is the limit)
@@ -284,6 +309,24 @@ class MpcProblem:
             return None
         return coef.reshape(k * self.settings.horizon, self.n_z), upper
 
+    def cell_kept(self, x0: np.ndarray, w_rad_s: float, cell, plan: np.ndarray) -> bool:
+        """Whether ``plan`` keeps every row of ``cell`` (finite, within 1e-9 m): then it is the optimum with the cell too.
+
+        The cheap test ``cell_qp`` makes first, nearly always true in flight; the same rows as
+        ``cell_rows`` (rounded differently) without building them.  False when anything is not
+        finite: ``cell_rows`` then says so.
+        """
+        v = self._disp_in
+        v[self.disp_x] = x0
+        v[self.disp_z] = plan
+        v[self.disp_w] = w_rad_s
+        np.dot(self._disp_map, v, out=self._cell_disp)
+        r0 = float(x0[R])
+        rows = np.array([(a, b * r0, -b * r0 * w, -room)
+                         for a, b, w, room in zip(cell.radial, cell.along, cell.rate_rad_s, cell.room_m)])
+        over = rows @ self._cell_basis  # (K, Np): how far each predicted step enters each half-plane
+        return float(_max(over, None)) <= 1e-9 and math.isfinite(_min(over, None))  # NaN fails the first, -inf the second
+
     def cell_qp(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray, cell, q: np.ndarray,
                 lower: np.ndarray, upper: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
         """The plan (moves, slacks, status) of the QP with ``cell``, from a plan that keeps the other rows.
@@ -292,8 +335,8 @@ class MpcProblem:
         ``plan`` already keeps the cell it is the optimum (slacks 0) and is returned as it is.
         None when the cell is not finite.
         """
-        from companion.control import qp
-
+        if self.cell_kept(x0, ref.neighbour_rate_rad_s, cell, plan):
+            return plan, np.zeros(len(cell)), "solved"
         rows = self.cell_rows(x0, ref.neighbour_rate_rad_s, cell)
         if rows is None:
             return None
@@ -364,10 +407,17 @@ class FastMpc:
             eps_rel=sol.eps_rel,
             max_iter=sol.max_iter,
         )
-        self._solved = osqp.SolverStatus.OSQP_SOLVED
+        # The extension's solver object under the public wrapper: its ``update``/``solve`` cost
+        # ~40 us a step in Python (a constant lookup through importlib per bound, a namespace of
+        # every info field per solve) around a ~10 us C solve.  Called directly, as they do:
+        # the bounds clamped to +-OSQP_INFTY, the vectors set, the status read every solve.
+        self._ext = self._solver._solver
+        self._infinity = float(osqp.constant("OSQP_INFTY"))
+        self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         self.failures: Counter[str] = Counter()
         self.solves = 0
         self.last_plan: np.ndarray | None = None  # z of the last successful solve
+        self._first_move = pr.move(0)  # the move applied now
 
     def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None, cell=None) -> MpcSolution:
         """The applied input for state ``x0``; ``disturbance`` is [d1, d2] in the input units (default 0);
@@ -378,16 +428,22 @@ class FastMpc:
         if vecs is None:
             return self._fail(x0, "non_finite_input", d)
         q, lower, upper = vecs
-        # OSQP's public API only: update the vectors, warm-started solve, status checked every time.
-        self._solver.update(q=q, l=lower, u=upper)
-        res = self._solver.solve(raise_error=False)
-        x = res.x
-        if res.info.status_val != self._solved:
-            return self._fail(x0, str(res.info.status).lower().replace(" ", "_"), d)
-        if not math.isfinite(float(x.sum())):
+        # Update the vectors (bounds clamped as OSQP.update does), warm-started solve, status checked every time.
+        np.maximum(lower, -self._infinity, out=lower)
+        np.minimum(upper, self._infinity, out=upper)
+        ext = self._ext
+        ext.update_data_vec(q, lower, upper)
+        ext.solve()
+        info = ext.info
+        if info.status_val != self._solved:
+            return self._fail(x0, str(info.status).lower().replace(" ", "_"), d)
+        x = ext.solution.x  # a fresh copy each time
+        if not math.isfinite(_add(x)):
             return self._fail(x0, "non_finite_solution", d)
         violation = 0.0
-        if cell is not None and len(cell):
+        # A plan that keeps the cell is the optimum with it too (nearly always, in flight): checked here
+        # without cell_qp's slacks.
+        if cell is not None and len(cell) and not self.problem.cell_kept(x0, ref.neighbour_rate_rad_s, cell, x):
             res = self.problem.cell_qp(x0, ref, d, cell, q, lower, upper, x)
             if res is None:
                 return self._fail(x0, "non_finite_input", d)
@@ -395,13 +451,14 @@ class FastMpc:
             if cell_status != "solved":
                 self.failures[f"cell_{cell_status}"] += 1  # still feasible: the best plan found
             violation = max(float(slacks.max()), 0.0)
-        self.last_plan = x.copy()  # in net inputs v = u + d
+        self.last_plan = x  # in net inputs v = u + d (x is the solver's copy, or cell_qp's own array)
         lim = self.problem.settings.limits
-        v = x[self.problem.move(0)]
+        v1, v2 = x[self._first_move].tolist()
+        d1, d2 = d.tolist()
         # Applied = net - disturbance.  The solver meets the box to its
         # tolerance; the sent value meets it exactly.
-        u1 = min(max(float(v[U_RADIAL] - d[U_RADIAL]), -lim.u_radial_m_s2), lim.u_radial_m_s2)
-        u2 = min(max(float(v[U_ANGULAR] - d[U_ANGULAR]), -lim.u_angular_rad_s2), lim.u_angular_rad_s2)
+        u1 = min(max(v1 - d1, -lim.u_radial_m_s2), lim.u_radial_m_s2)
+        u2 = min(max(v2 - d2, -lim.u_angular_rad_s2), lim.u_angular_rad_s2)
         return MpcSolution(u1, u2, ok=True, status="solved", cell_violation_m=violation)
 
     def _fail(self, x0: np.ndarray, status: str, disturbance: np.ndarray) -> MpcSolution:

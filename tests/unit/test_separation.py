@@ -152,6 +152,26 @@ def random_cell(rng, k, r0):
                            tuple(rng.uniform(-0.3, 0.5, k)), tuple(range(2, 2 + k)), tuple(np.ones(k)))
 
 
+def test_the_quick_check_that_a_plan_keeps_its_cell_agrees_with_the_cell_rows():
+    """``cell_kept`` (one matvec, the solver's hot path) says what the rows ``cell_rows`` builds say."""
+    pr = FastMpc(MpcSettings()).problem
+    rng = np.random.default_rng(7)
+    kept = 0
+    for _ in range(400):
+        x0 = np.array([rng.uniform(1, 12), rng.uniform(0, 6.28), rng.uniform(-0.6, 0.6), rng.uniform(-0.3, 0.3), rng.uniform(-1, 1)])
+        w = rng.uniform(-0.3, 0.3)
+        cell = random_cell(rng, int(rng.integers(1, SEP.max_neighbours + 1)), x0[R])
+        plan = rng.uniform(-0.3, 0.3, pr.n_z)
+        coef, cap = pr.cell_rows(x0, w, cell)
+        over = float(np.max(coef @ plan - cap))
+        if abs(over - 1e-9) > 1e-12:  # not on the threshold itself, where rounding decides
+            assert pr.cell_kept(x0, w, cell, plan) == (over <= 1e-9)
+            kept += over <= 1e-9
+    assert 40 <= kept <= 360  # both answers were tested
+    bad = separation.Cell(2.0, (1.0,), (0.0,), (0.0,), (math.inf,), (2,), (1.0,))
+    assert pr.cell_rows(x0, 0.0, bad) is None and not pr.cell_kept(x0, 0.0, bad, plan)  # not finite: not kept
+
+
 def test_the_fast_path_with_a_cell_matches_the_cvxpy_reference():
     fast, ref = FastMpc(MpcSettings()), ReferenceMpc(MpcSettings(), cells=SEP.max_neighbours)
     plain = FastMpc(MpcSettings())
