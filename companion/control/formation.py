@@ -68,8 +68,9 @@ thdot_Di = thdot_D: a plain orbit.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Final, Iterable, Sequence
 
 TWO_PI = 2.0 * math.pi
 
@@ -120,26 +121,66 @@ def ring_gaps(members: Sequence[Member]) -> list[tuple[Member, float]]:
     return list(zip(ring, gaps))
 
 
+# Fields of a ``Ring`` entry, (angle mod 2*pi, sysid, rate).
+ANGLE: Final = 0
+SYSID: Final = 1
+RATE: Final = 2
+_ANGLE_SYSID = operator.itemgetter(ANGLE, SYSID)
+
+
+class Ring:
+    """The live team (own + teammates, own echoes ignored) sorted by angle, ties by sysid: what both laws read.
+
+    Sorted once for both (``neighbours`` and ``slots`` build one each); entries are
+    (angle mod 2*pi, sysid, rate) tuples, so a control step builds no ``Member`` at all.
+    """
+
+    __slots__ = ("entries", "own_index", "rate_sum")
+
+    def __init__(self, own_sysid: int, own_angle_rad: float, own_rate_rad_s: float,
+                 teammates: Iterable[tuple[int, float, float]]) -> None:
+        """``teammates``: (sysid, angle, rate) of each teammate heard."""
+        team: list[tuple[float, int, float]] = [(own_angle_rad % TWO_PI, own_sysid, own_rate_rad_s)]
+        team += [(a % TWO_PI, s, w) for s, a, w in teammates if s != own_sysid]
+        self.rate_sum = sum(e[RATE] for e in team)  # in team order, own first (as the slots' mean rate always was)
+        self.entries = sorted(team, key=_ANGLE_SYSID)  # stable: as ``_sorted``
+        self.own_index = next(k for k, e in enumerate(self.entries) if e[SYSID] == own_sysid)
+
+    @classmethod
+    def of(cls, own: Member, teammates: Sequence[Member]) -> "Ring":
+        return cls(own.sysid, own.angle_rad, own.rate_rad_s, ((m.sysid, m.angle_rad, m.rate_rad_s) for m in teammates))
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def neighbours(self) -> Neighbours:
+        """The ahead/behind neighbours of own (as ``neighbours``)."""
+        ring, i = self.entries, self.own_index
+        n = len(ring)
+        ahead, own, behind = ring[(i + 1) % n], ring[i], ring[(i - 1) % n]
+        # gap from each member to the next, the last one's closing the ring (as ``ring_gaps``)
+        gap_ahead = ahead[ANGLE] - own[ANGLE] if i + 1 < n else TWO_PI - (own[ANGLE] - ring[0][ANGLE])
+        gap_behind = own[ANGLE] - behind[ANGLE] if i > 0 else TWO_PI - (behind[ANGLE] - own[ANGLE])
+        return Neighbours(n, gap_ahead, gap_behind, ahead[SYSID], behind[SYSID], ahead[RATE], behind[RATE])
+
+    def slots(self, gain_per_s: float, max_correction_rad_s: float) -> Slots:
+        """The slot law for own (as ``slots``)."""
+        ring = self.entries
+        n = len(ring)
+        deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(ring)]
+        phi = sum(deltas) / n
+        largest = gain_per_s * max(abs(phi - d) for d in deltas)
+        scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
+        e_own = phi - deltas[self.own_index]
+        return Slots(n, scale * e_own, scale * gain_per_s * e_own, self.rate_sum / n, scale)
+
+
 def neighbours(own: Member, teammates: Sequence[Member]) -> Neighbours:
     """The ahead/behind neighbours of ``own`` in the live team (own + teammates).
 
     Teammates with ``own.sysid`` are ignored (own echoes).
     """
-    team = [own] + [m for m in teammates if m.sysid != own.sysid]
-    ring = ring_gaps(team)
-    n = len(ring)
-    i = next(k for k, (m, _) in enumerate(ring) if m.sysid == own.sysid)
-    ahead, gap_ahead = ring[(i + 1) % n][0], ring[i][1]
-    behind, gap_behind = ring[(i - 1) % n][0], ring[(i - 1) % n][1]
-    return Neighbours(
-        n_vehicles=n,
-        gap_ahead_rad=gap_ahead,
-        gap_behind_rad=gap_behind,
-        ahead_sysid=ahead.sysid,
-        behind_sysid=behind.sysid,
-        ahead_rate_rad_s=ahead.rate_rad_s,
-        behind_rate_rad_s=behind.rate_rad_s,
-    )
+    return Ring.of(own, teammates).neighbours()
 
 
 def desired_rate(rate_d_rad_s: float, gain: float, nb: Neighbours) -> float:
@@ -181,16 +222,4 @@ def slot_errors(members: Sequence[Member]) -> list[tuple[Member, float]]:
 
 def slots(own: Member, teammates: Sequence[Member], gain_per_s: float, max_correction_rad_s: float) -> Slots:
     """The slot law for ``own`` in the live team (own + teammates; own echoes ignored)."""
-    team = [own] + [m for m in teammates if m.sysid != own.sysid]
-    errors = slot_errors(team)
-    n = len(errors)
-    largest = gain_per_s * max(abs(e) for _, e in errors)
-    scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
-    e_own = next(e for m, e in errors if m.sysid == own.sysid)
-    return Slots(
-        n_vehicles=n,
-        error_rad=scale * e_own,
-        correction_rad_s=scale * gain_per_s * e_own,
-        slot_rate_rad_s=sum(m.rate_rad_s for m in team) / n,
-        scale=scale,
-    )
+    return Ring.of(own, teammates).slots(gain_per_s, max_correction_rad_s)

@@ -153,36 +153,38 @@ def cell(
         return None
     d_c = cell_distance_m(mission, settings)
     reach = d_c + settings.reach_m
-    ci, si = math.cos(angle_rad), math.sin(angle_rad)
+    unc, lost_cap = settings.uncertainty_m_s, settings.lost_uncertainty_s
+    cos, sin, hypot = math.cos, math.sin, math.hypot
+    ci, si = cos(angle_rad), sin(angle_rad)
     xi, yi = radius_m * ci, radius_m * si
     near = []
     for t in teammates:
         if t.sysid == sysid:
             continue
-        age = max(now_s - t.stamp_s, 0.0)
+        age = now_s - t.stamp_s
+        if age < 0.0:  # as max(age, 0.0), NaN kept
+            age = 0.0
         if t.lost:  # its vehicle holds where it was last heard: a fixed point, as uncertain as a share just stale
-            th, rate_j, u_j = t.angle_rad, None, settings.uncertainty_m_s * min(age, settings.lost_uncertainty_s)
+            th, rate_j, u_j = t.angle_rad, None, unc * (lost_cap if lost_cap < age else age)
         else:
-            th, rate_j, u_j = t.angle_rad + t.rate_rad_s * min(age, max_extrapolation_s), t.rate_rad_s, settings.uncertainty_m_s * age
-        dx, dy = t.radius_m * math.cos(th) - xi, t.radius_m * math.sin(th) - yi
-        d = math.hypot(dx, dy)
+            th, rate_j, u_j = t.angle_rad + t.rate_rad_s * (max_extrapolation_s if max_extrapolation_s < age else age), t.rate_rad_s, unc * age
+        dx, dy = t.radius_m * cos(th) - xi, t.radius_m * sin(th) - yi
+        d = hypot(dx, dy)
         if d < reach:
             near.append((d, t.sysid, dx, dy, rate_j, u_j))
     if not near:
         return None
     near.sort()
     del near[settings.max_neighbours:]
-    radial, along, rate, room, ids, dist = [], [], [], [], [], []
+    rows = []
     for d, j, dx, dy, rate_j, u_j in near:
         if d > 1e-9:
             nx, ny = dx / d, dy / d
         else:  # the same point: the lower sysid goes in, the higher out (both agree)
-            s = 1.0 if j > sysid else -1.0
-            nx, ny = s * ci, s * si
-        radial.append(nx * ci + ny * si)
-        along.append(-nx * si + ny * ci)
-        rate.append(0.0 if rate_j is None else 0.5 * (rate_rad_s + rate_j))  # a fixed obstacle's half-plane does not turn
-        room.append(0.5 * (d - d_c) - u_j)
-        ids.append(j)
-        dist.append(d)
-    return Cell(radius_m, tuple(radial), tuple(along), tuple(rate), tuple(room), tuple(ids), tuple(dist))
+            sgn = 1.0 if j > sysid else -1.0
+            nx, ny = sgn * ci, sgn * si
+        # a, b, the rate it turns at (a fixed obstacle's half-plane does not), room, teammate, distance
+        rows.append((nx * ci + ny * si, -nx * si + ny * ci, 0.0 if rate_j is None else 0.5 * (rate_rad_s + rate_j),
+                     0.5 * (d - d_c) - u_j, j, d))
+    radial, along, rate, room, ids, dist = zip(*rows)
+    return Cell(radius_m, radial, along, rate, room, ids, dist)

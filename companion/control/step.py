@@ -146,12 +146,11 @@ def formation_reference(
     rate.  Without ``radius_m`` no cell is built.
     """
     cap = settings.max_extrapolation_s
-    members = [
-        formation.Member(t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s)
+    ring = formation.Ring(sysid, angle_rad, rate_rad_s, [
+        (t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s)
         for t in teammates if t.sysid != sysid and not t.lost  # a lost teammate is only an obstacle (separation)
-    ]
-    own = formation.Member(sysid, angle_rad, rate_rad_s)
-    nb = formation.neighbours(own, members)
+    ])
+    nb = ring.neighbours()
     n = nb.n_vehicles
     sep_s = settings.separation
     circle = separation.circle_radius_m(mission, n, sep_s)
@@ -159,7 +158,7 @@ def formation_reference(
         sysid, angle_rad, radius_m, rate_rad_s, teammates, now_s, mission, sep_s, cap)
     wide = circle > mission.radius_m
     if settings.formation_law == "slots":
-        sl = formation.slots(own, members, settings.slots.gain_per_s, settings.slots.max_speed_m_s / circle)
+        sl = ring.slots(settings.slots.gain_per_s, settings.slots.max_speed_m_s / circle)
         rate_ref = mission.rate_rad_s + sl.correction_rad_s
         if n > 1:
             return FormationReference(nb, rate_ref, sl.error_rad, sl.slot_rate_rad_s, circle, cell, wide)
