@@ -10,7 +10,10 @@ The parts, each in its own module:
   runs it too);
 * ``companion.engagement.Engagement``: the policy from whatever the vehicle does to flying the
   mission, and what ends it, on an injected clock; its mission is a strategy (``EncircleMission``,
-  or ``companion.steptest.StepTestMission``).
+  or ``companion.steptest.StepTestMission``);
+* ``companion.gcs.GroundStationLink``: the GCS link (a ground station's requests to the mission
+  desk, this component's HEARTBEAT, the phase changes and refusals as STATUSTEXT);
+* ``companion.status``: the status line and the final stats, read from all of them.
 
 The daemon sends what they ask for, runs the periodic tasks (HEARTBEAT, the status line, the
 systemd notifications and watchdog) in one TaskGroup beside the engagement, and stops as
@@ -35,16 +38,17 @@ from companion.clock import Clock, LoopClock
 from companion.config import CompanionConfig, expand_address
 from companion.control_loop import ControlLoop, Setpoint
 from companion.engagement import EncircleMission, Engagement, Mission, Outcome, Phase  # noqa: F401 (Phase re-exported)
+from companion.gcs import GroundStationLink
 from companion.link import codec
 from companion.link.codec import M, Codec, FollowTarget, GlobalPosition, LocalPosition, TeamMission, TeamShare
 from companion.link.transport import Link, TeamBus, TlogWriter, UdpLink, make_link
-from companion.operator import MissionDesk, Notice, Notices
+from companion.operator import MissionDesk
 from companion.sdnotify import ControlHealth, Notifier
+from companion.status import final_stats, status_line
 from companion.team import TeamTable
-from companion.vehicle import VEHICLE_DROPS, Stopped, VehicleSession
+from companion.vehicle import Stopped, VehicleSession
 
 log = logging.getLogger(__name__)
-LINK_DELAY_STALE_S = 5.0  # the link delay shown with its age when no TIMESYNC reply came for this long
 
 LINK_ID_VEHICLE, LINK_ID_TEAM, LINK_ID_GCS = 0, 1, 2  # MAVLink 2 signing link ids of the daemon's links
 
@@ -71,8 +75,8 @@ class Daemon:
         # MAVLink 2 signing per link (a key from the config, or none); each link its own link id.
         self.codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.vehicle_key, LINK_ID_VEHICLE)
         self.bus_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.team_key, LINK_ID_TEAM)
-        self.gcs_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.gcs_key, LINK_ID_GCS)
-        self.gcs_url = None if cfg.gcs.url is None else expand_address(cfg.gcs.url, sysid, cfg.source, "gcs.url")
+        gcs_codec = Codec(sysid, codec.MAV_COMP_ID_ONBOARD_COMPUTER, cfg.gcs_key, LINK_ID_GCS)
+        gcs_url = None if cfg.gcs.url is None else expand_address(cfg.gcs.url, sysid, cfg.source, "gcs.url")
         self.team = TeamTable(sysid, cfg.team.name, cfg.team.stale_after_s, cfg.team.lost_obstacle_s)
         self.join_team = join_team
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
@@ -80,7 +84,6 @@ class Daemon:
             self.codec.on_frame = self.tlog.write
         self.link: Link | None = None
         self.bus: TeamBus | None = None
-        self.gcs_link: Link | None = None
         self.stats: Counter[str] = Counter()
         self.session = VehicleSession(sysid, cfg.vehicle, self.codec, self._send, self.clock, self.should_exit, self.stats)
         self.loop = ControlLoop(sysid, cfg, self.team, self.stats)
@@ -91,11 +94,10 @@ class Daemon:
         # Live missions: a ground station's updates (GCS link, or routed by the autopilot), the team's agreement.
         self.desk = MissionDesk(sysid, self.loop, self.team, lambda: self.session.vehicle_time_s, cfg.team.mission_share_s)
         self.session.on_other = lambda msg: self.desk.on_message(msg, self.codec, self._send)
-        # The GCS link's message panel: phase changes and refusals (STATUSTEXT), rate-limited.
-        self.notices = Notices(self.clock.now)
-        self._gcs_heard = False
-        self.engagement.on_phase = lambda old, new, why: self._tell_gcs(self.notices.phase(old, new, why))
-        self.desk.announce = lambda text: self._tell_gcs(self.notices.refusal(text))
+        # A ground station's own link: its requests to the desk; its message panel told the phase changes and refusals.
+        self.gcs = GroundStationLink(gcs_url, gcs_codec, self.desk, lambda: self.phase, self.clock, self.stats)
+        self.engagement.on_phase = self.gcs.on_phase
+        self.desk.announce = self.gcs.on_refusal
         self.tick_cpu_us_max = 0.0  # CPU time of the slowest control tick (preemption excluded)
         self._step_sample_ms: int | None = None  # the last control step's sample, until a setpoint carries its output
         self.first_setpoint_wall_s: float | None = None
@@ -165,31 +167,6 @@ class Daemon:
             else:
                 self.team.dropped["not_a_share"] += 1  # nothing else belongs on the team bus
 
-    def _on_gcs_data(self, data: bytes, stream: bool) -> None:
-        assert self.gcs_link is not None
-        send = self._send_gcs
-        msgs = self.gcs_codec.decode_stream(data) if stream else self.gcs_codec.decode(data)
-        if msgs and not self._gcs_heard:  # a ground station heard for the first time: where the companion is now
-            self._gcs_heard = True
-            log.info("ground station heard on the GCS link")
-            self._tell_gcs(self.notices.phase(None, self.phase))
-        for msg in msgs:
-            if not self.desk.on_message(msg, self.gcs_codec, send, gcs_link=True):
-                self.stats["gcs_ignored"] += 1
-
-    def _send_gcs(self, frame: bytes) -> None:
-        if self.gcs_link is not None:
-            self.gcs_link.send(frame)
-
-    def _tell_gcs(self, notices: list[Notice]) -> None:
-        """Notices as STATUSTEXT on the GCS link, when a ground station is there to read them."""
-        if not notices or self.gcs_link is None or not self.gcs_link.connected:
-            return
-        for n in notices:
-            for frame in self.gcs_codec.statustexts(n.text, n.severity):
-                self.gcs_link.send(frame)
-            self.stats["gcs_notices"] += 1
-
     # -- periodic ------------------------------------------------------------------
 
     async def _every(self, interval_s: float) -> None:
@@ -200,9 +177,7 @@ class Daemon:
         interval = 1.0 / self.cfg.vehicle.heartbeat_rate_hz
         while not self.should_exit.is_set():
             self._send(self.codec.heartbeat(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
-            if self.gcs_link is not None and self.gcs_link.connected:  # so a ground station sees this component
-                self.gcs_link.send(self.gcs_codec.heartbeat(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
-                self._tell_gcs(self.notices.due())  # a phase change folded by the rate limit
+            self.gcs.heartbeat()  # so a ground station sees this component
             await self._every(interval)
 
     async def _status_loop(self) -> None:
@@ -252,71 +227,10 @@ class Daemon:
     # -- reporting ---------------------------------------------------------------------
 
     def status_line(self) -> str:
-        out, t = self.loop.last_output, self.vehicle_time_s
-        n = self.team.size(t) if t is not None else 1
-        parts = [f"phase {self.phase.value}", f"team {n}"]
-        now = self.loop.now
-        if now is not None and now.spec.seq > 0:
-            m = now.mission
-            follow = f" following {now.spec.follow_sysid}" if now.spec.follow_sysid else ""
-            parts.append(f"mission {now.spec.seq} (from {now.spec.origin_sysid}): r {m.radius_m:.2f} m rate {m.rate_rad_s:+.3f} rad/s"
-                         f"{follow}{' (target stale)' if now.stale else ''}{' (moving to it)' if now.transition else ''}")
-        if out is not None and out.polar is not None:
-            p, nb = out.polar, out.neighbours
-            parts.append(f"r {p.radius_m:.3f} m rate {p.rate_rad_s:.4f} rad/s")
-            if nb is not None and nb.n_vehicles > 1:
-                parts.append(f"gaps ahead {nb.gap_ahead_rad:.3f} behind {nb.gap_behind_rad:.3f} rad")
-            if out.trajectory is not None:
-                parts.append(f"tracking offset radial {out.offset_radial_m:+.3f} along {out.offset_along_m:+.3f} "
-                             f"north {out.offset_north_m:+.3f} east {out.offset_east_m:+.3f} m")
-            elif self.cfg.control.disturbance_observer.enabled:
-                parts.append(f"disturbance radial {out.disturbance_radial_m_s2:+.3f} tangential {out.disturbance_tangential_m_s2:+.3f} m/s^2")
-        drops = dict(self.team.dropped)
-        drops |= {f"vehicle_{k}": v for k, v in self.codec.rx_errors.items()}
-        drops |= {f"vehicle_{k}": self.stats[k] for k in VEHICLE_DROPS if self.stats[k]}
-        drops |= {f"vehicle_{k}": v for k, v in self.session.link_delay.dropped.items()}
-        drops |= {f"bus_{k}": v for k, v in self.bus_codec.rx_errors.items()}
-        drops |= {f"gcs_{k}": v for k, v in self.gcs_codec.rx_errors.items()}
-        if isinstance(self.link, UdpLink) and self.link.rx_other_peer:
-            drops["vehicle_other_sender"] = self.link.rx_other_peer
-        if drops:
-            parts.append("dropped " + ",".join(f"{k}={v}" for k, v in sorted(drops.items())))
-        if self.stats["missed_deadlines"]:
-            parts.append(f"missed deadlines {self.stats['missed_deadlines']}")
-        ld = self.session.link_delay
-        if ld.delay_s is not None:
-            age_s = None if ld.last_reply_sample_ms is None or self.session.vehicle_time_ms is None else \
-                (self.session.vehicle_time_ms - ld.last_reply_sample_ms) / 1000.0
-            stale = f" (no reply for {age_s:.0f} s)" if age_s is not None and age_s > LINK_DELAY_STALE_S else ""
-            parts.append(f"link delay {ld.delay_s * 1000:.0f} ms{stale}")
-        ctrl = self.loop.controller
-        ev = dict(ctrl.events) if ctrl is not None else {}
-        if ev:
-            parts.append("events " + ",".join(f"{k}={v}" for k, v in sorted(ev.items())))
-        return "status: " + "; ".join(parts)
+        return status_line(self)
 
     def final_stats(self) -> dict:
-        ctrl = self.loop.controller
-        return {
-            "sysid": self.sysid,
-            "phase": self.phase.value,
-            "stats": dict(self.stats),
-            "team_dropped": dict(self.team.dropped),
-            "team_accepted": self.team.accepted,
-            "vehicle_rx_errors": dict(self.codec.rx_errors),
-            "vehicle_other_sender": self.link.rx_other_peer if isinstance(self.link, UdpLink) else 0,
-            "bus_rx_errors": dict(self.bus_codec.rx_errors),
-            "gcs_rx_errors": dict(self.gcs_codec.rx_errors),
-            "mission": dict(self.desk.counts, seq=self.desk.spec.seq, origin=self.desk.spec.origin_sysid),
-            "gcs_notices_withheld": dict(self.notices.withheld),
-            "bus_faults": self.bus.fault_counts() if self.bus is not None else {},
-            "controller_events": dict(ctrl.events) if ctrl is not None else {},
-            "tick_cpu_us_max": round(self.tick_cpu_us_max, 1),
-            "first_setpoint_s": None if self.first_setpoint_wall_s is None else round(self.first_setpoint_wall_s, 3),
-            "link_delay_ms": None if (d := self.session.link_delay.delay_s) is None else round(d * 1000.0, 1),
-            "link_delay_replies": self.session.link_delay.replies,
-            "link_delay_dropped": dict(self.session.link_delay.dropped),
-        }
+        return final_stats(self)
 
     # -- lifecycle -------------------------------------------------------------------
 
@@ -354,11 +268,9 @@ class Daemon:
                      t.name, t.broadcast_address, t.port, _signing(self.bus_codec))
         else:
             log.info("companion %d: vehicle link %s (%s; not joining the team)", self.sysid, self.url, _signing(self.codec))
-        if self.gcs_url is not None:
-            if self.gcs_link is None:
-                self.gcs_link = make_link(self.gcs_url, self._on_gcs_data)
-            await self.gcs_link.open()
-            log.info("ground station link %s (%s)", self.gcs_url, _signing(self.gcs_codec))
+        if self.gcs.url is not None:
+            await self.gcs.open()
+            log.info("ground station link %s (%s)", self.gcs.url, _signing(self.gcs.codec))
         if self.notifier.enabled:
             self.notifier.notify("READY=1", f"STATUS=phase {self.phase.value}")
             wd = self.notifier.watchdog_interval_s
@@ -389,8 +301,7 @@ class Daemon:
             self.link.close()
             if self.bus is not None:
                 self.bus.close()
-            if self.gcs_link is not None:
-                self.gcs_link.close()
+            self.gcs.close()
             if self.tlog is not None:
                 self.tlog.close()
             print("companion stats " + json.dumps(self.final_stats()), file=sys.stderr, flush=True)

@@ -247,7 +247,7 @@ class Bench:
         self.sent[sysid] = Sent()
         d.link = _Pipe(self, lambda data, s=sysid: self._to_vehicle(s, data), self.sent[sysid].frames)
         d.bus = _Bus(self, sysid) if join_team else None
-        d.gcs_link = _Pipe(self, lambda data: None)  # no ground station unless a test puts one there
+        d.gcs.link = _Pipe(self, lambda data: None)  # no ground station unless a test puts one there
         self.daemons[sysid] = d
         self.tasks[sysid] = asyncio.ensure_future(d.run())
         return d

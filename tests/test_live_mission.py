@@ -35,10 +35,10 @@ class Gcs:
         self.codec = Codec(gcs_sysid, 190, key)
         self.replies: list = []
         rx = Codec(0, 0, key)
-        self.d.gcs_link = _Pipe(b, lambda data: self.replies.extend(rx.decode(data)))
+        self.d.gcs.link = _Pipe(b, lambda data: self.replies.extend(rx.decode(data)))
 
     def send(self, frame: bytes) -> None:
-        self.d._on_gcs_data(frame, False)
+        self.d.gcs.on_data(frame, False)
 
     def param_set(self, name: str, value: float) -> None:
         ptype = next(p.param_type for p in codec.MISSION_PARAMS if p.name == name)
@@ -196,7 +196,7 @@ def test_with_signing_on_an_unsigned_or_wrongly_signed_update_is_dropped_and_cou
         await _engaged_and_formed(b, ds)
         Gcs(b, 1).param_set(codec.PARAM_ENC_RADIUS, 3.0)
         Gcs(b, 1, key=bytes(32)).param_set(codec.PARAM_ENC_RADIUS, 3.0)
-        assert ds[1].gcs_codec.rx_errors["unsigned"] == 1 and ds[1].gcs_codec.rx_errors["bad_signature"] == 1
+        assert ds[1].gcs.codec.rx_errors["unsigned"] == 1 and ds[1].gcs.codec.rx_errors["bad_signature"] == 1
         good = Gcs(b, 1, key=KEY)
         good.param_set(codec.PARAM_ENC_RADIUS, 3.0)
         assert good.of(ParamValue)[0].value == 3.0

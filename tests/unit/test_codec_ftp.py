@@ -96,7 +96,7 @@ class _Link:
 def _daemon() -> tuple[Daemon, _Link, _Link]:
     d = Daemon(1, CFG, clock=FakeClock())
     vehicle, gcs = _Link(), _Link()
-    d.link, d.gcs_link = vehicle, gcs  # type: ignore[assignment]
+    d.link, d.gcs.link = vehicle, gcs  # type: ignore[assignment]
     return d, vehicle, gcs
 
 
@@ -109,12 +109,12 @@ def test_the_daemon_naks_every_request_to_its_component_on_the_link_it_came_by()
     d, vehicle, gcs = _daemon()
     for seq, opcode in enumerate((codec.FTP_OP_OPEN_FILE_RO, codec.FTP_OP_LIST_DIRECTORY, codec.FTP_OP_TERMINATE_SESSION,
                                   codec.FTP_OP_RESET_SESSIONS, codec.FTP_OP_NONE, 16)):
-        d._on_gcs_data(Codec(*MAVPROXY).ftp(1, 191, 2 * seq, opcode, session=5), False)
+        d.gcs.on_data(Codec(*MAVPROXY).ftp(1, 191, 2 * seq, opcode, session=5), False)
     naks = _ftp_replies(gcs.sent)
     assert [(n.opcode, n.req_opcode, n.seq, n.session, n.data) for n in naks] == [
         (codec.FTP_NAK, op, 2 * k + 1, 5, bytes([FTP_ANSWER])) for k, op in enumerate((4, 3, 1, 2, 0, 16))]
     assert FTP_ANSWER == codec.FTP_ERR_UNKNOWN_COMMAND
-    d._on_gcs_data(_open_ro(seq=0), False)  # sent again (its NAK lost): the same answer
+    d.gcs.on_data(_open_ro(seq=0), False)  # sent again (its NAK lost): the same answer
     assert _ftp_replies(gcs.sent[-1:])[0].seq == 1
     d._on_vehicle_data(_open_ro(seq=9), False)  # routed by the autopilot: answered on the vehicle link
     assert [n.seq for n in _ftp_replies(vehicle.sent)] == [10]
@@ -132,9 +132,9 @@ def test_the_daemon_answers_no_ftp_frame_that_is_not_a_request_to_its_component(
         gs.ftp(1, 191, 1, codec.FTP_ACK, req_opcode=4),
     ]
     for f in frames:
-        d._on_gcs_data(f, False)
-    d._on_gcs_data(_raw_ftp(struct.pack("<HBBBBBBI", 0, 0, 4, 255, 0, 0, 0, 0)), False)  # malformed: dropped by the codec
+        d.gcs.on_data(f, False)
+    d.gcs.on_data(_raw_ftp(struct.pack("<HBBBBBBI", 0, 0, 4, 255, 0, 0, 0, 0)), False)  # malformed: dropped by the codec
     assert _ftp_replies(gcs.sent) == [] and d.desk.counts["ftp_nak"] == 0
-    assert d.stats["gcs_ignored"] == len(frames) and d.gcs_codec.rx_errors == {"ftp_malformed": 1}
+    assert d.stats["gcs_ignored"] == len(frames) and d.gcs.codec.rx_errors == {"ftp_malformed": 1}
     d._on_vehicle_data(_open_ro(target_component=1), False)
     assert _ftp_replies(vehicle.sent) == []
