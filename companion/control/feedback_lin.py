@@ -99,9 +99,10 @@ def setpoint_for_accel(
     """
     n, e = model.north, model.east
     if hold_s is not None:
-        dn, de = n.discretize(hold_s), e.discretize(hold_s)
-        sp_n = (vn_m_s + an_m_s2 * hold_s - dn.ad[1, 0] * north_m - dn.ad[1, 1] * vn_m_s) / dn.bd[1]
-        sp_e = (ve_m_s + ae_m_s2 * hold_s - de.ad[1, 0] * east_m - de.ad[1, 1] * ve_m_s) / de.bd[1]
+        n10, n11, nb = n.discretize(hold_s).velocity_row
+        e10, e11, eb = e.discretize(hold_s).velocity_row
+        sp_n = (vn_m_s + an_m_s2 * hold_s - n10 * north_m - n11 * vn_m_s) / nb
+        sp_e = (ve_m_s + ae_m_s2 * hold_s - e10 * east_m - e11 * ve_m_s) / eb
         return sp_n, sp_e
     sp_n = (an_m_s2 + n.a1_per_s * vn_m_s + n.a0_per_s2 * north_m) / n.b_per_s2
     sp_e = (ae_m_s2 + e.a1_per_s * ve_m_s + e.a0_per_s2 * east_m) / e.b_per_s2

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 from typing import TYPE_CHECKING
 
@@ -44,7 +44,8 @@ class HorizontalState:
     ve_m_s: float
 
     def is_finite(self) -> bool:
-        return all(math.isfinite(v) for v in (self.north_m, self.east_m, self.vn_m_s, self.ve_m_s))
+        isfinite = math.isfinite
+        return isfinite(self.north_m) and isfinite(self.east_m) and isfinite(self.vn_m_s) and isfinite(self.ve_m_s)
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,11 @@ class DiscreteAxis:
     ad: np.ndarray  # (2, 2)
     bd: np.ndarray  # (2,)
     ed: np.ndarray  # (2,)
+
+    @cached_property
+    def velocity_row(self) -> tuple[float, float, float]:
+        """(ad[1, 0], ad[1, 1], bd[1]) as floats: the velocity update, which the sampled FL inverts every step."""
+        return float(self.ad[1, 0]), float(self.ad[1, 1]), float(self.bd[1])
 
 
 @lru_cache(maxsize=256)

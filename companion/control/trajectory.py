@@ -71,7 +71,6 @@ Pure: no sockets, clocks or logging; ``step(own, teammates, now_s)``.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import Counter
 from typing import Sequence
@@ -83,7 +82,7 @@ from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R
 from companion.control.polar import SingularPolarState, to_polar, wrap_2pi
 from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, TargetMotion, TeammateReport
 from companion.control.step import (
-    ControlOutput, Mpc, PolarSegment, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell,
+    ControlOutput, FormationReference, Mpc, PolarSegment, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell,
 )
 
 
@@ -231,7 +230,8 @@ class TrajectoryController:
         # reference's displacement in it (the vehicle moves with its reference).
         fr = formation_reference(self.sysid, own_angle, rp.rate_rad_s, teammates, now_s, m, s, own_radius)
         nb, rate_ref = fr.neighbours, fr.rate_rad_s
-        fr = dataclasses.replace(fr, radius_m=fr.radius_m - d_r)
+        fr = FormationReference(fr.neighbours, fr.rate_rad_s, fr.separation_rad, fr.neighbour_rate_rad_s, fr.radius_m - d_r,
+                                fr.cell, fr.circle_widened)  # the circle less the radial offset
         x0 = self._x0
         x0[R], x0[THETA], x0[RDOT], x0[THETADOT], x0[SEP] = rp.radius_m, rp.angle_rad, rp.radial_speed_m_s, rp.rate_rad_s, fr.separation_rad
         sol = solve_with_cell(self.mpc, x0, fr, None, self.events)
