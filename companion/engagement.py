@@ -9,6 +9,9 @@ ACK alone; ``VehicleSession.confirmed``), every command is retried a bounded num
       -> arm -> climb (ArduCopter: NAV_TAKEOFF first) -> the mission (encircle, or a step test)
     (engage: manual waits for the pilot to select the mode and arm instead)
 
+The start-up before taking the vehicle (the position stream, the GPS origin and the target placed
+in this vehicle's frame) is ``companion.startup``.
+
 Each step returns an ``Outcome`` to one loop (``Engagement.run``): ENGAGED (fly the mission),
 OVERRIDDEN (the vehicle left the control mode while we could see it: ``after_override``), LOST
 (no position for ``telemetry_timeout_s``), RETRY (start over from what the vehicle does now),
@@ -32,11 +35,11 @@ import logging
 import math
 from typing import TYPE_CHECKING, Callable, Protocol
 
-from companion import geo
 from companion.config import CompanionConfig
 from companion.control_loop import ControlLoop, Setpoint
-from companion.link.codec import M, GpsOrigin
-from companion.vehicle import AutopilotChanged, Stopped, VehicleSession, ack_name
+from companion.link.codec import M
+from companion.startup import place_target, request_position_stream, resolve_origin
+from companion.vehicle import AutopilotChanged, Stopped, VehicleSession
 
 if TYPE_CHECKING:  # the control core is imported while the vehicle climbs (EncircleMission.prepare)
     from companion.control.controller import EncirclementController
@@ -155,7 +158,7 @@ class Engagement:
         self.phase = Phase.WAIT_VEHICLE
         self._reengage_now = False  # after_override: reengage has waited its delay: take the vehicle back once
         self.on_phase: Callable[[Phase, Phase, str], None] | None = None  # (old, new, why) on each change
-        session.on_origin = self._on_origin
+        session.on_origin = lambda o: place_target(session, loop, cfg.mission.target)
         session.on_autopilot_changed = loop.clear
 
     def set_phase(self, phase: Phase, why: str = "") -> None:
@@ -201,103 +204,15 @@ class Engagement:
         log.info("autopilot profile %s: control mode %s, hold mode %s; %s setpoints%s", pr.name, pr.control_mode_name, pr.hold_mode_name,
                  loop.interface, " (position + velocity + acceleration)" if loop.interface == "trajectory" else "")
         self.set_phase(Phase.WAIT_POSITION)
-        await self._request_position_stream()
+        await request_position_stream(s, self.cfg.vehicle)
         m = self.cfg.mission
         if m.target.geodetic or m.follow.sysid is not None:
-            await self._resolve_target()
+            self.set_phase(Phase.WAIT_ORIGIN, "the target is given as latitude/longitude" if m.target.geodetic
+                           else "the target to follow comes as latitude/longitude")
+            await resolve_origin(s, self.cfg.vehicle, loop, m.target)
         elif s.origin is None:  # not needed to start; a live update to a lat/lon target (or to follow) will need it
             s.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         return Outcome.RETRY
-
-    # -- start-up ------------------------------------------------------------------
-
-    async def _request_position_stream(self) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED, then wait for the stream.
-
-        An autopilot that accepted the request (ACK) but sends nothing yet has no EKF origin:
-        ArduPilot sends no local position before (25-40 s after boot at speedup 1, after a GPS
-        fix).  That is a normal state, said once and then every ``stream_wait_report_s``; only
-        after ``stream_wait_warn_s`` without a position does it become a warning.  No answer at
-        all (or a refusal) is re-asked a bounded number of times, and then it is an error: the
-        request does not reach the autopilot, or the link is not its companion port.
-        """
-        s, v, clock = self.session, self.cfg.vehicle, self.session.clock
-        interval_us = round(1e6 / v.position_rate_hz)
-        t0 = clock.now()
-        attempts, accepted_at, next_report, warned, gave_up = 0, None, 0.0, False, False
-        has_position = lambda: s.position is not None  # noqa: E731
-        while True:
-            ack = s.acks.get(M.MAV_CMD_SET_MESSAGE_INTERVAL)
-            if accepted_at is None and ack == M.MAV_RESULT_ACCEPTED:
-                accepted_at = clock.now()
-                log.info("the autopilot accepted the LOCAL_POSITION_NED stream (%g Hz); waiting for its EKF to have an "
-                         "origin (no local position before it: ArduPilot needs a GPS fix, 25-40 s after boot)", v.position_rate_hz)
-                next_report = accepted_at + v.stream_wait_report_s
-            if accepted_at is None and not gave_up:
-                answer = "no answer" if ack is None else f"ACK {ack_name(ack)}"
-                if attempts == v.command_retries:
-                    gave_up = True
-                    self.stats["position_stream_missing"] += 1
-                    log.error("no LOCAL_POSITION_NED and %s after %d requests: the request does not reach the autopilot, "
-                              "or this is not its companion link; nothing engaged, listening for positions", answer, attempts)
-                else:
-                    if attempts:
-                        self.stats["position_stream_missing"] += 1
-                        log.warning("no LOCAL_POSITION_NED %g s after asking and %s (attempt %d/%d): asking again",
-                                    v.stream_timeout_s, answer, attempts, v.command_retries)
-                    attempts += 1
-                    s.acks.pop(M.MAV_CMD_SET_MESSAGE_INTERVAL, None)
-                    s.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us)
-            if await s.until(has_position, v.stream_timeout_s):
-                if accepted_at is not None or attempts > 1:
-                    log.info("LOCAL_POSITION_NED arriving, %.1f s after the first request", clock.now() - t0)
-                return
-            now = clock.now()
-            if accepted_at is not None and now >= next_report:
-                waited = now - accepted_at
-                next_report = now + v.stream_wait_report_s
-                if waited >= v.stream_wait_warn_s and not warned:
-                    warned = True
-                    log.warning("still no LOCAL_POSITION_NED %.0f s after the autopilot accepted the stream: check its GPS fix "
-                                "and EKF (a vehicle indoors or without GPS never has an origin); nothing engaged", waited)
-                elif not warned:
-                    log.info("waiting for the EKF origin: no local position yet, %.0f s after the stream was accepted", waited)
-
-    async def _resolve_target(self) -> None:
-        """A geodetic target: ask for GPS_GLOBAL_ORIGIN until it comes; the target is then known locally."""
-        s, v = self.session, self.cfg.vehicle
-        self.set_phase(Phase.WAIT_ORIGIN, "the target is given as latitude/longitude" if self.cfg.mission.target.geodetic
-                       else "the target to follow comes as latitude/longitude")
-        self._place_target()  # an origin heard before the profile was known; later ones: _on_origin
-        placed = lambda: self.loop.target_placed  # noqa: E731
-        for attempt in range(1, v.command_retries + 1):
-            if placed():
-                return
-            log.info("asking for GPS_GLOBAL_ORIGIN (attempt %d/%d)", attempt, v.command_retries)
-            s.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-            if await s.until(placed, v.command_retry_interval_s):
-                return
-            self.stats["origin_missing"] += 1
-        log.error("no GPS_GLOBAL_ORIGIN after %d requests: the lat/lon target cannot be placed; "
-                  "nothing engaged, listening for one", v.command_retries)
-        await s.until(placed)
-
-    def _on_origin(self, o: GpsOrigin) -> None:
-        self._place_target()
-
-    def _place_target(self) -> None:
-        """This vehicle's frame from its GPS origin, with its autopilot's own projection: lat/lon targets and fixes placed."""
-        o, tgt, pr = self.session.origin, self.cfg.mission.target, self.session.profile
-        if o is None or pr is None:
-            return
-        proj = geo.PROJECTIONS[pr.projection]
-        self.loop.set_origin(lambda lat_deg, lon_deg: proj.forward(o.lat_deg, o.lon_deg, lat_deg, lon_deg),
-                             lambda north_m, east_m: proj.inverse(o.lat_deg, o.lon_deg, north_m, east_m))
-        if tgt.lat_deg is None or tgt.lon_deg is None:  # not a geodetic target
-            return
-        n, e = proj.forward(o.lat_deg, o.lon_deg, tgt.lat_deg, tgt.lon_deg)
-        log.info("target %.7f, %.7f is %.2f m north, %.2f m east of this vehicle's origin %.7f, %.7f (%s projection)",
-                 tgt.lat_deg, tgt.lon_deg, n, e, o.lat_deg, o.lon_deg, pr.projection)
 
     # -- taking the vehicle ----------------------------------------------------------
 

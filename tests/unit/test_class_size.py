@@ -8,7 +8,6 @@ REPO = Path(__file__).resolve().parents[2]
 MAX_LINES = 300
 # Over the limit when the check came in, to be split (each entry goes when its class is under).
 NOT_YET = {
-    "companion/engagement.py:Engagement",
     "companion/lab/sitl.py:SitlRun",
     "sim_vehicle/server.py:SimVehicleServer",
 }
