@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 from companion.config import CompanionConfig
 from companion.control.controller import EncirclementController
 from companion.control.model import HorizontalState
-from companion.control.settings import Mission
+from companion.control.settings import Mission, Target, TargetMotion, TeammateReport
 from companion.control.polar import SingularPolarState, to_polar
 from companion.control.step import ControlOutput, PolarSegment
 from companion.link import codec
@@ -83,7 +83,9 @@ class ControlLoop:
         self.live = MissionTrack(cfg.mission)
         self.now: Now | None = None  # the mission at the last control tick
         self._target_hold = False  # holding because the followed target is stale (follow.on_stale: stop) or unheard
-        self._last_seen: dict[int, tuple[float, float]] = {}  # teammate sysid -> where it was last (north_m, east_m)
+        # teammate sysid -> its last fresh share and the tick it was fresh at (t, target, motion): where it
+        # was last, worked out only once it is lost (``_teammates``)
+        self._last_seen: dict[int, tuple[TeammateReport, float, Target, TargetMotion]] = {}
         self.controller: EncirclementController | TrajectoryController | None = None  # the control core, loaded by the engagement once the vehicle is engaged
         self.interface = "position"  # what the controller's setpoints are: position | trajectory
         self.position_mask = codec.TYPE_MASK_POSITION  # the autopilot profile's position-only mask
@@ -219,15 +221,17 @@ class ControlLoop:
         fresh = self.team.fresh(t)
         tgt, mo = now.mission.target, now.motion
         seen = self._last_seen
-        for r in fresh:  # where it was when it shared: about the target as it was then
-            age = t - r.stamp_s
-            seen[r.sysid] = (tgt.north_m - mo.vn_m_s * age + r.radius_m * math.cos(r.angle_rad),
-                             tgt.east_m - mo.ve_m_s * age + r.radius_m * math.sin(r.angle_rad))
+        for r in fresh:
+            seen[r.sysid] = (r, t, tgt, mo)
         lost = []
         for r in self.team.lost(t):
-            p = seen.get(r.sysid)
-            if p is not None:
-                dn, de = p[0] - tgt.north_m, p[1] - tgt.east_m
+            last = seen.get(r.sysid)
+            if last is not None:  # where it was when it last shared: about the target as it was then
+                fr, ft, ftgt, fmo = last
+                age = ft - fr.stamp_s
+                pn = ftgt.north_m - fmo.vn_m_s * age + fr.radius_m * math.cos(fr.angle_rad)
+                pe = ftgt.east_m - fmo.ve_m_s * age + fr.radius_m * math.sin(fr.angle_rad)
+                dn, de = pn - tgt.north_m, pe - tgt.east_m
                 r = dataclasses.replace(r, angle_rad=math.atan2(de, dn) % (2 * math.pi), radius_m=math.hypot(dn, de))
             lost.append(r)
         return fresh + lost

@@ -360,6 +360,9 @@ class MissionTrack:
         self._was_stale = config.follow.sysid is not None  # a followed target not heard yet: its first fix blends onto it
         self._follow_since: float | None = None  # following since (a target not heard this long after is stale)
         self._last_at_s = -math.inf  # the latest time asked for (at)
+        # The Mission ``at`` last built, with the (config, n, e, r, w) it was built from: asked twice a
+        # tick (the simulator, the control step), and for a fixed circle the same every tick.
+        self._placed_mission: tuple[Mission, float, float, float, float, Mission] | None = None
         self.placed = not (config.target.geodetic or config.follow.sysid is not None)  # a local fixed target needs nothing
 
     # -- inputs ----------------------------------------------------------------
@@ -448,11 +451,20 @@ class MissionTrack:
             self._start_blend_from(live, t_stale, n, e, 0.0, 0.0, stop_s)
         self._was_stale = stale
         (n, e, vn, ve, an, ae), r, w, moving = self._blended(t_s, n, e, vn, ve, an, ae)
+        m = self._placed(n, e, r, w)
+        motion = FIXED_TARGET if (vn, ve, an, ae) == (0.0, 0.0, 0.0, 0.0) else TargetMotion(vn, ve, an, ae)
+        return Now(m, motion, self.spec, stale, hold, moving)
+
+    def _placed(self, n: float, e: float, r: float, w: float) -> Mission:
+        """The config with the target at (n, e) in this frame and the circle (r, w): the one built last when unchanged."""
+        last = self._placed_mission
+        if last is not None and last[0] is self.config and last[1:5] == (n, e, r, w):
+            return last[5]
         m = dataclasses.replace(self.config, target=dataclasses.replace(self.config.target, north_m=n, east_m=e,
                                                                           lat_deg=None, lon_deg=None),
                                 radius_m=r, rate_rad_s=w)
-        motion = FIXED_TARGET if (vn, ve, an, ae) == (0.0, 0.0, 0.0, 0.0) else TargetMotion(vn, ve, an, ae)
-        return Now(m, motion, self.spec, stale, hold, moving)
+        self._placed_mission = (self.config, n, e, r, w, m)
+        return m
 
     def _track_state(self, t_s: float) -> tuple[float, float, float, float, float, float]:
         x = self.track.at(t_s)
