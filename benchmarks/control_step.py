@@ -10,7 +10,9 @@ settings, so the disturbance observer is on and both MPCs get its estimate.
     python benchmarks/control_step.py [--steps N]
 
 Last line: JSON with fast_step_us_median, fast_step_us_p99,
-cvxpy_step_us_median, speedup, max_abs_diff, trajectory_step_us_median, trajectory_step_us_p99.
+cvxpy_step_us_median, cvxpy_step_us_p99, speedup (cvxpy median / fast median, both from this run),
+max_abs_diff, cells_on (the fraction of steps with a separation cell), trajectory_step_us_median,
+trajectory_step_us_p99.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from companion.control.controller import EncirclementController, TeammateReport 
 from companion.control.model import HorizontalState  # noqa: E402
 from companion.control.mpc_cvxpy import ReferenceMpc  # noqa: E402
 from companion.control.polar import to_polar  # noqa: E402
+from companion.control.step import formation_reference  # noqa: E402
 
 
 def recorded_steps(scenario_name: str, duration_s: float):
@@ -59,6 +62,7 @@ def time_controllers(sc, steps, mpc_factory):
              for v in sc.vehicles}
     times = np.empty(len(steps))
     outs = np.empty((len(steps), 2))
+    polars = []
     clock = time.perf_counter_ns
     for i, (s, own, mates, t) in enumerate(steps):
         c = ctrls[s]
@@ -66,7 +70,18 @@ def time_controllers(sc, steps, mpc_factory):
         out = c.step(own, mates, t)
         times[i] = (clock() - t0) / 1000.0
         outs[i] = (out.u_radial_m_s2, out.u_angular_rad_s2)
-    return times, outs
+        polars.append(out.polar)
+    return times, outs, polars
+
+
+def cells_on(sc, steps, outs_polar) -> np.ndarray:
+    """Whether each step had a separation cell (computed again, outside the timing)."""
+    on = np.zeros(len(steps), dtype=bool)
+    for i, ((s, own, mates, t), p) in enumerate(zip(steps, outs_polar)):
+        if p is not None:
+            fr = formation_reference(s, p.angle_rad, p.rate_rad_s, mates, t, sc.mission, sc.control, p.radius_m)
+            on[i] = fr.cell is not None
+    return on
 
 
 def time_trajectory(sc, steps):
@@ -86,14 +101,16 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2400, help="steps per scenario (>= 2000 in all)")
     args = ap.parse_args()
-    all_fast, all_ref, all_traj, worst = [], [], [], 0.0
+    all_fast, all_ref, all_traj, all_cells, worst = [], [], [], [], 0.0
     print(f"python {platform.python_version()} on {platform.machine()}, {os.cpu_count()} cores")
     for name in ("case2", "hex6"):
         sc, steps = recorded_steps(name, 120.0)
         steps = steps[: args.steps]
         time_controllers(sc, steps[:200], None)  # warm up imports and caches
-        fast_t, fast_u = time_controllers(sc, steps, None)
-        ref_t, ref_u = time_controllers(sc, steps, lambda s: ReferenceMpc(s, cells=sc.control.separation.max_neighbours))
+        fast_t, fast_u, polars = time_controllers(sc, steps, None)
+        on = cells_on(sc, steps, polars)
+        all_cells.append(on)
+        ref_t, ref_u, _ = time_controllers(sc, steps, lambda s: ReferenceMpc(s, cells=sc.control.separation.max_neighbours))
         time_trajectory(sc, steps[:200])
         traj_t = time_trajectory(sc, steps)
         all_traj.append(traj_t)
@@ -102,8 +119,9 @@ def main() -> None:
         all_fast.append(fast_t)
         all_ref.append(ref_t)
         print(
-            f"{name}: {len(steps)} steps  fast median {np.median(fast_t):.1f} us p99 {np.percentile(fast_t, 99):.1f} us  "
-            f"cvxpy median {np.median(ref_t):.1f} us  max |du| {diff:.2e}  "
+            f"{name}: {len(steps)} steps ({on.mean():.0%} with a cell)  fast median {np.median(fast_t):.1f} us "
+            f"p99 {np.percentile(fast_t, 99):.1f} us  cvxpy median {np.median(ref_t):.1f} us "
+            f"({np.median(ref_t) / np.median(fast_t):.1f}x)  max |du| {diff:.2e}  "
             f"trajectory median {np.median(traj_t):.1f} us p99 {np.percentile(traj_t, 99):.1f} us"
         )
     fast = np.concatenate(all_fast)
@@ -112,8 +130,10 @@ def main() -> None:
         "fast_step_us_median": round(float(np.median(fast)), 2),
         "fast_step_us_p99": round(float(np.percentile(fast, 99)), 2),
         "cvxpy_step_us_median": round(float(np.median(ref)), 2),
+        "cvxpy_step_us_p99": round(float(np.percentile(ref, 99)), 2),
         "speedup": round(float(np.median(ref) / np.median(fast)), 1),
         "max_abs_diff": float(f"{worst:.3e}"),
+        "cells_on": round(float(np.concatenate(all_cells).mean()), 3),
         "trajectory_step_us_median": round(float(np.median(np.concatenate(all_traj))), 2),
         "trajectory_step_us_p99": round(float(np.percentile(np.concatenate(all_traj), 99)), 2),
         "steps": int(fast.size),
