@@ -42,7 +42,7 @@ import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Annotated, Literal
+from typing import Annotated, Callable, Literal
 
 import numpy as np
 
@@ -169,6 +169,63 @@ class Endpoints:
     gcs: tuple[str, int] | None
 
 
+class Pacer:
+    """The emulator's clock against the wall clock: ``speedup`` times faster.  After a stall it
+    catches up at most ``max_catch_up_steps`` physics steps at once and lets the rest slip; with a
+    world clock it also waits for the slowest emulator of the swarm (``WorldClock``)."""
+
+    def __init__(self, sysid: int, speedup: float, dt: float, world: str | None, stats: Counter[str]) -> None:
+        self.speedup, self.dt, self.stats = speedup, dt, stats
+        self.max_catch_up_steps = 2
+        self.world = WorldClock(world, sysid, self.max_catch_up_steps * dt) if world else None
+        self.world_waits = 0
+        self.clock_slip_s = 0.0
+        self.clock_slip_armed_s = 0.0
+        self._wall: Callable[[], float] = time.monotonic
+        self._wall0 = 0.0
+
+    def start(self, wall: Callable[[], float]) -> None:
+        self._wall, self._wall0 = wall, wall()
+
+    def until(self, t_s: float, armed: bool) -> float:
+        """How far the emulator, at ``t_s``, may advance now (emulator time)."""
+        wall, dt = self._wall, self.dt
+        emu_now = (wall() - self._wall0) * self.speedup
+        if emu_now - t_s > self.max_catch_up_steps * dt:
+            # The process was not scheduled for a while.  Catching up in one burst
+            # would run many physics steps with no chance for a setpoint to arrive
+            # (a stall of 30 ms at speedup 4 is 120 ms of flight without control):
+            # let the emulator clock slip instead, as a real-time simulator does.
+            self.stats["clock_slips"] += 1
+            slip = emu_now - t_s - self.max_catch_up_steps * dt
+            self.clock_slip_s += slip
+            if armed:
+                self.clock_slip_armed_s += slip
+            self._wall0 = wall() - (t_s + self.max_catch_up_steps * dt) / self.speedup
+            emu_now = t_s + self.max_catch_up_steps * dt
+        if self.world is not None:
+            self.world.publish(t_s)
+            limit = self.world.limit()
+            if emu_now > limit:
+                # a teammate's emulator is behind: wait for it, on our clock too
+                self.world_waits += 1
+                self._wall0 = wall() - max(limit, t_s) / self.speedup
+                emu_now = max(limit, t_s)
+        return emu_now
+
+    def delay_s(self, wake_t_s: float) -> float:
+        """Wall seconds until emulator time ``wake_t_s``."""
+        return self._wall0 + wake_t_s / self.speedup - self._wall()
+
+    def publish(self, t_s: float) -> None:
+        if self.world is not None:
+            self.world.publish(t_s)
+
+    def close(self) -> None:
+        if self.world is not None:
+            self.world.close()
+
+
 class _Proto(asyncio.DatagramProtocol):
     def __init__(self, owner: "SimVehicleServer", name: str) -> None:
         self.owner, self.name = owner, name
@@ -217,13 +274,7 @@ class SimVehicleServer:
         self.max_setpoint_gap_s = 0.0
         self.max_setpoint_offset_m = 0.0  # horizontal, of every setpoint taken, from where the vehicle was
         self._last_sp_t: float | None = None
-        # After a stall, catch up at most this many physics steps at once, then slip.
-        self.max_catch_up_steps = 2
-        dt = 1.0 / settings.physics_rate_hz
-        self.world = WorldClock(world, sysid, self.max_catch_up_steps * dt) if world else None
-        self.world_waits = 0
-        self.clock_slip_s = 0.0
-        self.clock_slip_armed_s = 0.0
+        self.pacer = Pacer(sysid, speedup, 1.0 / settings.physics_rate_hz, world, self.stats)
         # Fault injection on the offboard link (the GCS link stays clean); times in emulator time.
         f = settings.faults
         self.uplink = Impairer.maybe(f.uplink, lambda data, addr: self._process("offboard", data, addr),
@@ -426,36 +477,14 @@ class SimVehicleServer:
         dt = 1.0 / self.settings.physics_rate_hz
         self._next_hb_s = 0.0
         self._next_pos_s = 0.0
-        wall0 = loop.time()
+        pace = self.pacer
+        pace.start(loop.time)
         log.info("sim-vehicle %d: offboard -> %s:%d, gcs -> %s, speedup %g", self.sysid, *self.endpoints.offboard,
                  "%s:%d" % self.endpoints.gcs if self.endpoints.gcs else "off", self.speedup)
         while not stop.is_set():
-            emu_now = (loop.time() - wall0) * self.speedup
-            if emu_now - self.t_s > self.max_catch_up_steps * dt:
-                # The process was not scheduled for a while.  Catching up in one burst
-                # would run many physics steps with no chance for a setpoint to arrive
-                # (a stall of 30 ms at speedup 4 is 120 ms of flight without control):
-                # let the emulator clock slip instead, as a real-time simulator does.
-                self.stats["clock_slips"] += 1
-                slip = emu_now - self.t_s - self.max_catch_up_steps * dt
-                self.clock_slip_s += slip
-                if self.autopilot.armed:
-                    self.clock_slip_armed_s += slip
-                wall0 = loop.time() - (self.t_s + self.max_catch_up_steps * dt) / self.speedup
-                emu_now = self.t_s + self.max_catch_up_steps * dt
-            if self.world is not None:
-                self.world.publish(self.t_s)
-                limit = self.world.limit()
-                if emu_now > limit:
-                    # a teammate's emulator is behind: wait for it, on our clock too
-                    self.world_waits += 1
-                    wall0 = loop.time() - max(limit, self.t_s) / self.speedup
-                    emu_now = max(limit, self.t_s)
-            self.advance(emu_now)
-            wake = min(self._next_pos_s, self._next_hb_s, self.t_s + dt)
-            delay = wall0 + wake / self.speedup - loop.time()
-            if self.world is not None:
-                self.world.publish(self.t_s)
+            self.advance(pace.until(self.t_s, self.autopilot.armed))
+            delay = pace.delay_s(min(self._next_pos_s, self._next_hb_s, self.t_s + dt))
+            pace.publish(self.t_s)
             try:
                 async with asyncio.timeout(max(delay, 0.0)):
                     await stop.wait()
@@ -468,32 +497,34 @@ class SimVehicleServer:
                 imp.close()
         for tr in self._transports.values():
             tr.close()
-        if self.world is not None:
-            self.world.close()
+        self.pacer.close()
 
-    def final_stats(self) -> dict:
-        return {
-            "sysid": self.sysid,
-            "t_s": round(self.t_s, 3),
-            "autopilot": self.settings.autopilot,
-            "model": dataclasses.asdict(self.vehicle.model) if dataclasses.is_dataclass(getattr(self.vehicle, "model", None)) else None,
-            "disturbance": dataclasses.asdict(self.settings.disturbance),
-            "plant": self.settings.plant,
-            "cascaded": dataclasses.asdict(self.settings.cascaded) if self.settings.plant == "cascaded" else None,
-            "mode_log": [(round(t, 2), m) for t, m in self.autopilot.mode_log],
-            "mode_requests": [(round(t, 2), b, m, sub) for t, b, m, sub in self.autopilot.mode_requests],
-            "autopilot_events": dict(self.autopilot.events),
-            "last_offboard_target": None if self.autopilot.offboard_target is None else dataclasses.asdict(self.autopilot.offboard_target),
-            "stats": dict(self.stats),
-            "max_setpoint_gap_s": round(self.max_setpoint_gap_s, 4),
-            "max_setpoint_offset_m": round(self.max_setpoint_offset_m, 4),
-            "clock_slip_s": round(self.clock_slip_s, 4),
-            "clock_slip_armed_s": round(self.clock_slip_armed_s, 4),
-            "world_waits": self.world_waits,
-            "rx_errors": {k: dict(c.rx_errors) for k, c in self.codecs.items()},
-            "faults": {k: dict(imp.counts) for k, imp in (("uplink", self.uplink), ("downlink", self.downlink)) if imp is not None},
-        }
+
+def final_stats(server: SimVehicleServer) -> dict:
+    """What the emulator prints at exit (``sim-vehicle stats {json}``): the tests and benchmarks read its keys."""
+    pace = server.pacer
+    return {
+        "sysid": server.sysid,
+        "t_s": round(server.t_s, 3),
+        "autopilot": server.settings.autopilot,
+        "model": dataclasses.asdict(server.vehicle.model) if dataclasses.is_dataclass(getattr(server.vehicle, "model", None)) else None,
+        "disturbance": dataclasses.asdict(server.settings.disturbance),
+        "plant": server.settings.plant,
+        "cascaded": dataclasses.asdict(server.settings.cascaded) if server.settings.plant == "cascaded" else None,
+        "mode_log": [(round(t, 2), m) for t, m in server.autopilot.mode_log],
+        "mode_requests": [(round(t, 2), b, m, sub) for t, b, m, sub in server.autopilot.mode_requests],
+        "autopilot_events": dict(server.autopilot.events),
+        "last_offboard_target": None if server.autopilot.offboard_target is None else dataclasses.asdict(server.autopilot.offboard_target),
+        "stats": dict(server.stats),
+        "max_setpoint_gap_s": round(server.max_setpoint_gap_s, 4),
+        "max_setpoint_offset_m": round(server.max_setpoint_offset_m, 4),
+        "clock_slip_s": round(pace.clock_slip_s, 4),
+        "clock_slip_armed_s": round(pace.clock_slip_armed_s, 4),
+        "world_waits": pace.world_waits,
+        "rx_errors": {k: dict(c.rx_errors) for k, c in server.codecs.items()},
+        "faults": {k: dict(imp.counts) for k, imp in (("uplink", server.uplink), ("downlink", server.downlink)) if imp is not None},
+    }
 
 
 def print_final_stats(server: SimVehicleServer) -> None:
-    print("sim-vehicle stats " + json.dumps(server.final_stats()), file=sys.stderr, flush=True)
+    print("sim-vehicle stats " + json.dumps(final_stats(server)), file=sys.stderr, flush=True)

@@ -9,7 +9,6 @@ MAX_LINES = 300
 # Over the limit when the check came in, to be split (each entry goes when its class is under).
 NOT_YET = {
     "companion/lab/sitl.py:SitlRun",
-    "sim_vehicle/server.py:SimVehicleServer",
 }
 
 
