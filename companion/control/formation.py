@@ -140,11 +140,12 @@ class Ring:
     def __init__(self, own_sysid: int, own_angle_rad: float, own_rate_rad_s: float,
                  teammates: Iterable[tuple[int, float, float]]) -> None:
         """``teammates``: (sysid, angle, rate) of each teammate heard."""
-        team: list[tuple[float, int, float]] = [(own_angle_rad % TWO_PI, own_sysid, own_rate_rad_s)]
+        own = (own_angle_rad % TWO_PI, own_sysid, own_rate_rad_s)
+        team: list[tuple[float, int, float]] = [own]
         team += [(a % TWO_PI, s, w) for s, a, w in teammates if s != own_sysid]
-        self.rate_sum = sum(e[RATE] for e in team)  # in team order, own first (as the slots' mean rate always was)
+        self.rate_sum = sum([e[RATE] for e in team])  # in team order, own first (as the slots' mean rate always was)
         self.entries = sorted(team, key=_ANGLE_SYSID)  # stable: as ``_sorted``
-        self.own_index = next(k for k, e in enumerate(self.entries) if e[SYSID] == own_sysid)
+        self.own_index = self.entries.index(own)  # the only entry with own's sysid
 
     @classmethod
     def of(cls, own: Member, teammates: Sequence[Member]) -> "Ring":
@@ -169,7 +170,7 @@ class Ring:
         n = len(ring)
         deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(ring)]
         phi = sum(deltas) / n
-        largest = gain_per_s * max(abs(phi - d) for d in deltas)
+        largest = gain_per_s * max([abs(phi - d) for d in deltas])
         scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
         e_own = phi - deltas[self.own_index]
         return Slots(n, scale * e_own, scale * gain_per_s * e_own, self.rate_sum / n, scale)

@@ -107,8 +107,9 @@ class MpcSolution:
     cell_violation_m: float = 0.0
 
 
-# The reductions without ndarray.sum/max/min's Python wrappers (~1 us each, several a step): float results.
-_add, _max, _min = np.add.reduce, np.maximum.reduce, np.minimum.reduce
+# Finiteness of the few numbers a step handles: summed as Python floats (``sum(a.tolist())``,
+# ~0.4 us for ten, where a numpy reduction costs ~1.4 us); NaN and inf anywhere give a sum that
+# is not finite (so does an overflow: then the slower path that follows checks again).
 
 SLACK_QUADRATIC = 1.0  # s^2/2 on each cell slack: keeps the QP with cells strictly convex
 
@@ -274,7 +275,7 @@ class MpcProblem:
         p[self.param_radius] = ref.radius_m
         p[self.param_rate] = ref.rate_rad_s
         p[self.param_d] = disturbance
-        if not math.isfinite(_add(p)):  # one reduction catches NaN and inf anywhere
+        if not math.isfinite(sum(p.tolist())):  # one sum catches NaN and inf anywhere
             return None
         both = np.dot(self._affine, p, out=self._both)
         q, centre = both[self._rows_q], both[self._rows_centre]
@@ -324,8 +325,8 @@ class MpcProblem:
         r0 = float(x0[R])
         rows = np.array([(a, b * r0, -b * r0 * w, -room)
                          for a, b, w, room in zip(cell.radial, cell.along, cell.rate_rad_s, cell.room_m)])
-        over = rows @ self._cell_basis  # (K, Np): how far each predicted step enters each half-plane
-        return float(_max(over, None)) <= 1e-9 and math.isfinite(_min(over, None))  # NaN fails the first, -inf the second
+        over = (rows @ self._cell_basis).ravel().tolist()  # (K, Np): how far each predicted step enters each half-plane
+        return math.isfinite(sum(over)) and max(over) <= 1e-9  # all finite first: max() skips a NaN
 
     def cell_qp(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray, cell, q: np.ndarray,
                 lower: np.ndarray, upper: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
@@ -438,7 +439,8 @@ class FastMpc:
         if info.status_val != self._solved:
             return self._fail(x0, str(info.status).lower().replace(" ", "_"), d)
         x = ext.solution.x  # a fresh copy each time
-        if not math.isfinite(_add(x)):
+        xs = x.tolist()
+        if not math.isfinite(sum(xs)):
             return self._fail(x0, "non_finite_solution", d)
         violation = 0.0
         # A plan that keeps the cell is the optimum with it too (nearly always, in flight): checked here
