@@ -97,7 +97,9 @@ def test_the_retarget_sequence_over_mavlink_every_change_acked(procs, tmp_path):
     sent = re.findall(r"^t +[0-9.]+ s \| (t \d+ s via \d): (.*)$", out, re.M)
     assert [head for head, _ in sent] == ["t 30 s via 1", "t 60 s via 2", "t 90 s via 3"]
     for _, answers in sent:
-        assert answers.endswith(": accepted") or ": accepted (mission" in answers, answers
+        # accepted, and what the companion's message panel said meanwhile (its first words to a new
+        # ground station are the phase it is in: "phase encircle")
+        assert re.search(r": accepted( \(mission [^)]*\))?(: .*)?$", answers), answers
     assert "mission changes: 3 of 3 accepted" in out
     assert sorted((st["process"], st["mission"]["seq"]) for st in stats if st["process"].startswith("companion")) == [
         ("companion-1", 3), ("companion-2", 3), ("companion-3", 3)]
