@@ -412,7 +412,10 @@ class FastMpc:
         # ~40 us a step in Python (a constant lookup through importlib per bound, a namespace of
         # every info field per solve) around a ~10 us C solve.  Called directly, as they do:
         # the bounds clamped to +-OSQP_INFTY, the vectors set, the status read every solve.
-        self._ext = self._solver._solver
+        # The wrapper keeps it as ``_solver`` (osqp 1.x, private): used when it has what is called
+        # here, else the public API (the same answers, ~40 us slower; tests/unit/test_mpc.py checks both).
+        ext = getattr(self._solver, "_solver", None)
+        self._ext = ext if all(hasattr(ext, a) for a in ("update_data_vec", "solve", "info", "solution")) else None
         self._infinity = float(osqp.constant("OSQP_INFTY"))
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         self.failures: Counter[str] = Counter()
@@ -433,12 +436,17 @@ class FastMpc:
         np.maximum(lower, -self._infinity, out=lower)
         np.minimum(upper, self._infinity, out=upper)
         ext = self._ext
-        ext.update_data_vec(q, lower, upper)
-        ext.solve()
-        info = ext.info
+        if ext is not None:
+            ext.update_data_vec(q, lower, upper)
+            ext.solve()
+            info = ext.info
+            x = ext.solution.x  # a fresh copy each time
+        else:
+            self._solver.update(q=q, l=lower, u=upper)
+            res = self._solver.solve(raise_error=False)
+            info, x = res.info, res.x
         if info.status_val != self._solved:
             return self._fail(x0, str(info.status).lower().replace(" ", "_"), d)
-        x = ext.solution.x  # a fresh copy each time
         xs = x.tolist()
         if not math.isfinite(sum(xs)):
             return self._fail(x0, "non_finite_solution", d)

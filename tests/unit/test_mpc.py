@@ -96,6 +96,24 @@ def test_measured_radial_speed_beyond_the_limit_stays_feasible():
     assert bound[0] == pytest.approx(0.8) and bound[-1] == pytest.approx(0.5)
 
 
+def test_the_extension_called_directly_and_the_public_api_give_the_same_answers():
+    """FastMpc calls OSQP's extension object when the wrapper has it (osqp 1.x), else the public API:
+    the same applied inputs, statuses and failures either way (the absurd state included)."""
+    direct, public = FastMpc(MpcSettings()), FastMpc(MpcSettings())
+    assert direct._ext is not None
+    public._ext = None
+    rng = np.random.default_rng(5)
+    lim = MpcSettings().limits
+    for i in range(200):
+        x0, ref = random_case(rng)
+        if i == 100:
+            x0 = np.array([1e30, 1.0, 0.0, 0.0, 0.0])  # fails: both reset their warm start alike
+        d = random_disturbance(rng, lim)
+        a, b = direct.solve(x0, ref, d), public.solve(x0, ref, d)
+        assert (a.u_radial_m_s2, a.u_angular_rad_s2, a.ok, a.status) == (b.u_radial_m_s2, b.u_angular_rad_s2, b.ok, b.status)
+    assert direct.failures == public.failures and sum(direct.failures.values()) >= 1
+
+
 def test_failed_solve_gives_a_safe_output_and_is_counted():
     s = MpcSettings(solver=SolverSettings(max_iter=1))
     fast = FastMpc(s)
