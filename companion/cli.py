@@ -1,6 +1,6 @@
 """The ``companion`` command.
 
-    companion --sysid N [--config PATH] [--tlog PATH]        the per-vehicle daemon
+    companion --sysid N [--config PATH] [--tlog PATH] [--state-dir DIR]   the per-vehicle daemon
     companion swarm SCENARIO.yaml [--speedup K] [--autopilot px4|ardupilot|mixed] [--team-signing] [--csv PATH] [--plot PATH]
     companion simulate SCENARIO.yaml [--duration-s S] [--csv PATH] [--plot PATH]
     companion steptest --sysid N [--axis both|north|east] [--step-m 1] --tlog PATH [--config PATH]
@@ -19,6 +19,7 @@ This is the only module that configures logging.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import os
@@ -67,6 +68,10 @@ def _run_daemon(args: argparse.Namespace) -> int:
     if not 1 <= args.sysid <= 255:
         raise _Usage(f"--sysid: expected 1-255, got {args.sysid}")
     cfg = load_companion(args.config)
+    if args.state_dir is not None:
+        if not str(args.state_dir):
+            raise _Usage("--state-dir: expected a directory (systemd's ${STATE_DIRECTORY} was empty?)")
+        cfg = dataclasses.replace(cfg, state_dir=str(args.state_dir))
     daemon = Daemon(args.sysid, cfg, tlog_path=str(args.tlog) if args.tlog else None)
     _run_until_signal(daemon)
     return EXIT_OK
@@ -421,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid", type=int, default=None, help="run the daemon for the vehicle with this MAVLink system id")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="daemon config (default: configs/companion.yaml)")
     p.add_argument("--tlog", type=Path, default=None, help="record the vehicle link to this .tlog")
+    p.add_argument("--state-dir", default=None,
+                   help="keep the last mission flown here (mission.json), flown again after a restart (overrides state_dir)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     s = sub.add_parser("simulate", help="run a scenario in-process (N controllers, N emulated plants)")

@@ -377,6 +377,10 @@ class _CompanionFile:
     model: Any = None
     control: Any = None
     status_interval_s: Positive = 5.0  # a status line is logged this often [s]
+    # Where the daemon keeps the last mission it flew (mission.json), so that a team whose daemons all
+    # restart keeps its mission (docs/missions.md); null: not kept.  Relative to this file; the
+    # daemon's --state-dir overrides it (the systemd unit gives its StateDirectory=).
+    state_dir: str | None = None
 
 
 @dataclass(frozen=True)
@@ -392,6 +396,7 @@ class CompanionConfig:
     vehicle_key: bytes | None = field(default=None, repr=False)  # from vehicle.signing_key_file
     gcs: GcsLinkSettings = field(default_factory=GcsLinkSettings)
     gcs_key: bytes | None = field(default=None, repr=False)  # from gcs.signing_key_file
+    state_dir: str | None = None  # the last mission flown is kept here (companion.mission_store); None: not kept
 
 
 def load_companion(path: str | Path) -> CompanionConfig:
@@ -420,9 +425,12 @@ def load_companion(path: str | Path) -> CompanionConfig:
             if not value:
                 raise ConfigError(path, key, "expected a path to a key file, or null for no signing")
             keys[key] = load_key(path.parent / value, path, key)  # an absolute value stays as it is
+    if raw.state_dir is not None and not raw.state_dir:
+        raise ConfigError(path, "state_dir", "expected a directory, or null to keep no mission")
+    state_dir = None if raw.state_dir is None else str(path.parent / raw.state_dir)  # an absolute value stays as it is
     return CompanionConfig(raw.vehicle, raw.team, raw.mission, model, control, raw.status_interval_s, str(path),
                            team_key=keys.get("team.signing_key_file"), vehicle_key=keys.get("vehicle.signing_key_file"),
-                           gcs=raw.gcs, gcs_key=keys.get("gcs.signing_key_file"))
+                           gcs=raw.gcs, gcs_key=keys.get("gcs.signing_key_file"), state_dir=state_dir)
 
 
 def companion_yaml(

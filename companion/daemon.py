@@ -42,6 +42,7 @@ from companion.gcs import GroundStationLink
 from companion.link import codec
 from companion.link.codec import M, Codec, FollowTarget, GlobalPosition, LocalPosition, TeamMission, TeamShare
 from companion.link.transport import Link, TeamBus, TlogWriter, UdpLink, make_link
+from companion.mission_store import MissionStore
 from companion.operator import MissionDesk
 from companion.sdnotify import ControlHealth, Notifier
 from companion.status import final_stats, status_line
@@ -98,6 +99,14 @@ class Daemon:
         self.gcs = GroundStationLink(gcs_url, gcs_codec, self.desk, lambda: self.phase, self.clock, self.stats)
         self.engagement.on_phase = self.gcs.on_phase
         self.desk.announce = self.gcs.on_refusal
+        # The last mission flown, kept in the state directory (a team restarted keeps its mission).
+        self.store: MissionStore | None = None
+        if cfg.state_dir is not None:
+            self.store = MissionStore(cfg.state_dir, sysid, cfg, self.desk.counts)
+            saved = self.store.load()
+            if saved is not None:
+                self.desk.restore(saved, f"flying the mission saved in {self.store.path}")
+            self.desk.on_flown = self.store.save
         self.tick_cpu_us_max = 0.0  # CPU time of the slowest control tick (preemption excluded)
         self._step_sample_ms: int | None = None  # the last control step's sample, until a setpoint carries its output
         self.first_setpoint_wall_s: float | None = None

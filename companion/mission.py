@@ -381,6 +381,16 @@ class MissionTrack:
         self._was_stale = self.spec.follow_sysid is not None
         self._last_at_s = -math.inf
 
+    def restore(self, spec: MissionSpec) -> None:
+        """Fly ``spec`` from the start instead of the configuration's mission (a mission saved before a
+        restart: nothing was flown before it, so no transition).  A latitude/longitude target or a followed
+        system waits for the GPS origin, as the configuration's would."""
+        self.spec = spec
+        self._blends = self._frozen = self._follow_since = None
+        self.track = TargetTrack(self.config.follow.timeout_s, self.config.follow.velocity_time_constant_s)
+        self._was_stale = spec.follow_sysid is not None
+        self.placed = self.to_local is not None or not (spec.target.geodetic or spec.follow_sysid is not None)
+
     def set(self, spec: MissionSpec, t_s: float) -> None:
         """Fly ``spec`` from ``t_s`` on, moving smoothly from the mission flown until now."""
         before = self.at(t_s) if self.placed else None

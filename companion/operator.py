@@ -83,6 +83,8 @@ class MissionDesk:
         self._wire = Codec(sysid, OUR_COMPONENT)  # the team bus's format, unsigned: to fly what teammates read
         # A refusal the GCS link's ground station did not ask for (the daemon: a STATUSTEXT there, rate-limited).
         self.announce: Callable[[str], None] | None = None
+        # Each mission this vehicle starts to fly, with the team size (the daemon saves it: companion.mission_store).
+        self.on_flown: Callable[[MissionSpec, int], object] | None = None
 
     @property
     def spec(self) -> MissionSpec:
@@ -277,22 +279,26 @@ class MissionDesk:
         self.counts["update_accepted"] += 1
         return None
 
-    def _fly(self, spec: MissionSpec, t: float, why: str) -> None:
+    def _fly(self, spec: MissionSpec, t: float, why: str) -> None:  # every mission flown: accepted, or a teammate's
         self.loop.fly_spec(spec, t)
         self._next_share_s = t  # share it now
+        log.info("%s: %s", why, spec.describe())
+        if self.on_flown is not None:
+            self.on_flown(spec, self.team.size(t))
+
+    def restore(self, spec: MissionSpec, why: str) -> None:
+        """Fly ``spec`` from the start (saved before a restart), shared at once; the team's newest still wins."""
+        self.loop.live.restore(spec)
+        self._next_share_s = None
         log.info("%s: %s", why, spec.describe())
 
     def _as_shared(self, spec: MissionSpec) -> MissionSpec:
         """``spec`` as teammates will read it from the bus (float32 radius and rate, the positions' integer
         units): the vehicle that accepts an update flies exactly what its team does."""
-        frame = self._frame(self._wire, spec)
+        frame = mission_frame(self._wire, spec)
         (m,) = self._wire.decode(frame)
         assert isinstance(m, TeamMission)  # the frame just made
-        return self._spec_of(m)
-
-    @staticmethod
-    def _spec_of(m: TeamMission) -> MissionSpec:
-        return MissionSpec(m.seq, m.origin_sysid, target_of(m.target), m.radius_m, m.rate_rad_s, m.follow_sysid or None)
+        return spec_of(m)
 
     # -- the team -----------------------------------------------------------------------
 
@@ -304,7 +310,7 @@ class MissionDesk:
         cur = self.spec
         if t is None or m.key <= (cur.seq, cur.origin_sysid):
             return
-        spec = self._spec_of(m)
+        spec = spec_of(m)
         try:
             check(spec, self.config, self.separation, self.team.size(t), self.loop.live.to_local, self.sysid)
             why = None
@@ -332,12 +338,7 @@ class MissionDesk:
         return False
 
     def team_mission_frame(self, cd: Codec) -> bytes:
-        return self._frame(cd, self.spec)
-
-    @staticmethod
-    def _frame(cd: Codec, s: MissionSpec) -> bytes:
-        return cd.team_mission(seq=s.seq, origin_sysid=s.origin_sysid, radius_m=s.radius_m, rate_rad_s=s.rate_rad_s,
-                               follow_sysid=s.follow_sysid or 0, target=point_of(s.target))
+        return mission_frame(cd, self.spec)
 
     # -- the followed target ------------------------------------------------------------------
 
@@ -366,6 +367,17 @@ class MissionDesk:
         else:
             self.counts["target_fix_out_of_order"] += 1
         return True
+
+
+def spec_of(m: TeamMission) -> MissionSpec:
+    """A teammate's mission as the team bus carried it."""
+    return MissionSpec(m.seq, m.origin_sysid, target_of(m.target), m.radius_m, m.rate_rad_s, m.follow_sysid or None)
+
+
+def mission_frame(cd: Codec, s: MissionSpec) -> bytes:
+    """Mission ``s`` as the team bus carries it (COMMAND_INT MAV_CMD_USER_1)."""
+    return cd.team_mission(seq=s.seq, origin_sysid=s.origin_sysid, radius_m=s.radius_m, rate_rad_s=s.rate_rad_s,
+                           follow_sysid=s.follow_sysid or 0, target=point_of(s.target))
 
 
 def target_of(point: LatLon | NorthEast) -> Target:

@@ -275,7 +275,8 @@ class SitlRun:
     def start_daemon(self, sysid: int) -> None:
         self.daemon_starts[sysid] += 1
         argv = [sys.executable, "-m", "companion", "--sysid", str(sysid), "--config", str(self.opts.config),
-                "--tlog", str(self.opts.log_dir / f"companion-{sysid}-{self.daemon_starts[sysid]}.tlog"), *self.opts.daemon_args]
+                "--tlog", str(self.opts.log_dir / f"companion-{sysid}-{self.daemon_starts[sysid]}.tlog"),
+                "--state-dir", str(self.opts.log_dir / f"state-{sysid}"), *self.opts.daemon_args]  # a restart finds its mission
         self.daemon_procs[sysid] = self._spawn(f"companion-{sysid}", argv)
 
     def kill_daemon(self, sysid: int) -> None:

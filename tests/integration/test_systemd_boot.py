@@ -226,7 +226,7 @@ def test_the_daemon_runs_confined(booted):
         f = line.split()
         mounts[f[4]] = f[5].split(",")
     assert "ro" in mounts["/"], mounts["/"]  # ProtectSystem=strict
-    for rw in ("/var/lib/companion", "/var/log/companion", "/tmp"):  # StateDirectory, LogsDirectory, PrivateTmp
+    for rw in ("/var/lib/companion/1", "/var/log/companion", "/tmp"):  # StateDirectory=companion/%i, LogsDirectory, PrivateTmp
         assert rw in mounts and "rw" in mounts[rw], (rw, mounts.get(rw))
     for hidden in ("/home", "/root", "/run/user"):  # ProtectHome=yes
         assert hidden in mounts, (hidden, sorted(mounts))
