@@ -83,13 +83,40 @@ def test_three_arducopter_sitl_from_the_ground_hold_the_circle(tmp_path):
         assert "waiting for its EKF to have an origin" in text  # said as a normal state, not an error
 
 
+RESTART_KILL_S, RESTART_START_S = 80.0, 85.0  # all three daemons SIGKILLed, then started again (run seconds)
+
+
+def _mean_radius_m(track: dict, sysids, window) -> dict[int, float]:
+    """Each vehicle's mean distance from the configured target over ``window`` (run seconds)."""
+    import numpy as np
+
+    out = {}
+    for s in sysids:
+        t = track[s]["t_run"]
+        k = (t >= window[0]) & (t <= window[1])
+        out[s] = float(np.mean(np.hypot(track[s]["north"][k], track[s]["east"][k])))
+    return out
+
+
 def test_three_arducopter_sitl_fly_live_mission_updates_and_re_form_after_each(tmp_path):
     """A radius, a rate (and direction) and a 10 m retarget sent in flight to three different daemons'
     GCS links: each accepted, the team re-formed after each (truth, report.REFORM held until the next),
-    and the last 60 s within the bounds about the new centre."""
-    result, _ = fly(tmp_path, "arducopter", "--duration-s", "260", "--judge-s", "60", "--speedup", "4", "--first-instance", "0",
-                    "--event", "60:radius:1:3", "--event", "110:rate:2:-0.1", "--event", "160:target:3:10,0")
-    for ev in result["events"]:
+    and the last 60 s within the bounds about the new centre.
+
+    Between the radius update (2 -> 3 m at 60 s) and the next, the whole team restarts: all three
+    daemons SIGKILLed at 80 s and started again at 85 s (their copters hold in GUIDED meanwhile).  Each
+    flies the mission it saved in its state directory (``--state-dir``, companion/mission_store.py),
+    re-attaches to its airborne copter, and the team re-forms on the 3 m circle, not the config's 2 m.
+    Measured (two runs): mean radius 2.98-3.02 m before and after (truth), re-formed 13.4 / 22.5 s after
+    the start in truth, 24.9 / 9.0 s in the estimate; asserted 3 m within 0.05 m and within 40 s."""
+    sysids = (1, 2, 3)
+    restart = [f"{RESTART_KILL_S:g}:kill:{s}" for s in sysids] + [f"{RESTART_START_S:g}:start:{s}" for s in sysids]
+    result, tracks = fly(tmp_path, "arducopter", "--duration-s", "290", "--judge-s", "60", "--speedup", "4", "--first-instance", "0",
+                         "--event", "60:radius:1:3", *(a for ev in restart for a in ("--event", ev)),
+                         "--event", "140:rate:2:-0.1", "--event", "190:target:3:10,0")
+    updates = [ev for ev in result["events"] if ev["action"] in sitl.MISSION_ACTIONS]
+    assert len(updates) == 3
+    for ev in updates:
         assert ev["outcomes"] and all(": accepted" in line for line in ev["outcomes"]), ev
     rows = result["reform_truth"]
     assert [(r["radius_m"], r["rate_rad_s"], tuple(r["centre"])) for r in rows] == [
@@ -98,7 +125,27 @@ def test_three_arducopter_sitl_fly_live_mission_updates_and_re_form_after_each(t
     print("re-formed after", [r["reform_s"] for r in rows], "s")
     for source in ("ekf", "truth"):
         assert_within(result[source], 0.05, 0.01, 0.05)
-    no_errors_logged(daemon_logs(tmp_path, "arducopter"))
+    logs = daemon_logs(tmp_path, "arducopter")
+    no_errors_logged(logs)
+    # the restart: each daemon flies its saved mission from its start and takes its airborne copter back
+    for s in sysids:
+        second = logs[f"companion-{s}.log"].split("vehicle link")[-1]
+        saved = tmp_path / "sitl-arducopter" / f"state-{s}" / "mission.json"
+        assert f"flying the mission saved in {saved}: mission 1 (from 1): r 3 m" in logs[f"companion-{s}.log"]
+        assert "re-attaching: vehicle already in GUIDED, armed, airborne" in second
+        assert "arm (attempt" not in second and "take off" not in second
+        kept = json.loads(saved.read_text())["mission"]  # and it kept saving: the last update's mission at the end
+        assert (kept["seq"], kept["origin_sysid"], kept["radius_m"]) == (3, 3, 3.0) and abs(kept["rate_rad_s"] + 0.1) < 1e-6, kept
+    for source in ("truth", "ekf"):
+        before = _mean_radius_m(tracks[source], sysids, (70, RESTART_KILL_S))
+        after = _mean_radius_m(tracks[source], sysids, (120, 140))
+        reform = sitl.reform_time(tracks[source], 3.0, 0.15, (RESTART_START_S, 140))
+        print(f"{source}: mean radius before the restart {before}, after it {after}; "
+              f"re-formed {reform} s after the daemons were started again")
+        assert reform is not None and reform <= 40.0, reform
+        assert all(abs(r - 3.0) < 0.05 for r in (*before.values(), *after.values())), (before, after)
+        rep = sitl.judge(tracks[source], 3.0, 0.15, (RESTART_START_S + reform, 140), source)
+        assert_within(rep, 0.05, 0.01, 0.05)
 
 
 # PX4 SIH does not track a perfect circle closer than this by itself.  SIH simulates a deliberately
