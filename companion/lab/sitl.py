@@ -11,10 +11,12 @@ daemons do everything (stream requests, mode, arming, take-off, encircle).
   default Case 2), its home placed there around the config's latitude/longitude
   target, so each has its own EKF origin (its own local frame).
 * The judge listens like a ground station, never to the daemons: ArduCopter's
-  SERIAL0 (TCP 5760+10i) gives GLOBAL_POSITION_INT (the EKF) and SIMSTATE (the
-  simulator's true position); PX4 gives GLOBAL_POSITION_INT on its GCS link
-  (UDP 14550) and its true state as HIL_STATE_QUATERNION on the SIH display
-  link (UDP 19410+i).  Positions are put about the target in true metres.
+  SERIAL0 (TCP 5760+10i) gives GLOBAL_POSITION_INT (the EKF) and SIM_STATE (the
+  simulator's true position, altitude and velocity; SIMSTATE has no altitude);
+  PX4 gives GLOBAL_POSITION_INT on its GCS link (UDP 14550) and its true state
+  as HIL_STATE_QUATERNION on the SIH display link (UDP 19410+i).  Positions are
+  put about the target in true metres, heights above each vehicle's home (the
+  homes share ``HOME_ALT_M``, so the heights are in one frame).
 * The run's t = 0 is when every vehicle is armed, in its control mode and at
   altitude; it lasts ``--duration-s`` (vehicle time) and the metrics are taken
   over the last ``--judge-s``.  The angular rate is the slope of a vehicle's
@@ -93,6 +95,10 @@ GCS_SYSID, GCS_COMPID = 255, 190
 PX4_SIH_TUNING: tuple[tuple[str, float], ...] = (
     ("EKF2_DELAY_MAX", 20.0), ("EKF2_ASP_DELAY", 0.0), ("EKF2_TAU_VEL", 0.05), ("EKF2_TAU_POS", 0.1))
 ENGAGED_ALT_TOL_M = 0.2
+# tracks.csv's columns after source,sysid: the series key of each (SitlRun.series, load_tracks)
+TRACKS_CSV_COLUMNS = {"t_run_s": "t_run", "t_vehicle_s": "t_vehicle", "north_m": "north", "east_m": "east",
+                      "vn_m_s": "vn", "ve_m_s": "ve", "up_m": "up"}
+TRACK_COLUMNS = 7  # a Track row: wall, vehicle_s, north, east, vn, ve, up
 
 
 class SitlUnavailable(RuntimeError):
@@ -179,9 +185,10 @@ class SitlOptions:
 class Track:
     """What the judge heard from one vehicle."""
 
-    # (wall, vehicle_s, north, east, vn, ve); a velocity the source does not give is NaN
-    truth: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
-    ekf: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
+    # (wall, vehicle_s, north, east, vn, ve, up): up is the height above the vehicle's home [m] (truth: its
+    # altitude less the home's; the EKF: GLOBAL_POSITION_INT's relative_alt); what the source does not give is NaN
+    truth: list[tuple[float, float, float, float, float, float, float]] = field(default_factory=list)
+    ekf: list[tuple[float, float, float, float, float, float, float]] = field(default_factory=list)
     heartbeat: Heartbeat | None = None
     relative_alt_m: float | None = None
     time_boot_s: float | None = None  # of the last time-stamped message
@@ -313,23 +320,24 @@ class SitlRun:
             tr.time_boot_s = m.time_boot_ms / 1000.0
             tr.relative_alt_m = m.relative_alt_m
             n, e = self.target.ned_of(GeoPoint(m.lat_deg, m.lon_deg))
-            tr.ekf.append((now, tr.time_boot_s, n, e, m.vn_m_s, m.ve_m_s))
+            tr.ekf.append((now, tr.time_boot_s, n, e, m.vn_m_s, m.ve_m_s, m.relative_alt_m))
         elif isinstance(m, TrueState):
             t: float | None
             if m.time_usec:
                 t = m.time_usec / 1e6
             elif self.opts.kind == "arducopter":
-                t = tr.time_boot_s  # SIMSTATE follows the GLOBAL_POSITION_INT of the same pass, on one TCP stream
+                t = tr.time_boot_s  # SIM_STATE follows the GLOBAL_POSITION_INT of the same pass, on one TCP stream
             else:
                 t = now  # SIH's display link stamps nothing (time_usec 0); PX4 SIH runs in real time
             if t is None:
                 return
             n, e = self.target.ned_of(GeoPoint(m.lat_deg, m.lon_deg))
-            tr.truth.append((now, t, n, e, math.nan if m.vn_m_s is None else m.vn_m_s, math.nan if m.ve_m_s is None else m.ve_m_s))
+            up = math.nan if m.alt_m is None else m.alt_m - self.homes[m.sysid].alt_m
+            tr.truth.append((now, t, n, e, math.nan if m.vn_m_s is None else m.vn_m_s, math.nan if m.ve_m_s is None else m.ve_m_s, up))
             tr.last_truth_wall = now
 
     async def _ardupilot_link(self, sysid: int, stop: asyncio.Event) -> None:
-        """ArduCopter SERIAL0 (TCP 5760+10i): HEARTBEAT, GLOBAL_POSITION_INT, SIMSTATE."""
+        """ArduCopter SERIAL0 (TCP 5760+10i): HEARTBEAT, GLOBAL_POSITION_INT, SIM_STATE."""
         port = 5760 + 10 * (sysid - 1)
         codec = Codec(GCS_SYSID, GCS_COMPID, dialect="ardupilotmega")
         self.codecs[sysid] = codec
@@ -347,7 +355,9 @@ class SitlRun:
                     now = time.monotonic()
                     if now - asked > 2.0 and (not tr.truth or now - tr.last_truth_wall > 1.0):
                         asked = now
-                        for msg_id in (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 164):  # 164: SIMSTATE (ardupilotmega)
+                        # SIM_STATE, not SIMSTATE (ardupilotmega): the same true lat/lon (its degE7 lat_int/lon_int)
+                        # and the altitude too; sent right after GLOBAL_POSITION_INT in the same pass
+                        for msg_id in (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SIM_STATE):
                             writer.write(codec.command_long(sysid, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 20000))
                         writer.write(codec.heartbeat(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID))
                     try:
@@ -588,18 +598,19 @@ class SitlRun:
             if not tr.truth:
                 cells.append(f"{s}: -")
                 continue
-            _, _, n, e, _, _ = tr.truth[-1]
-            cells.append(f"{s}: r {math.hypot(n, e):5.2f} {tr.mode()}")
+            _, _, n, e, _, _, up = tr.truth[-1]
+            cells.append(f"{s}: r {math.hypot(n, e):5.2f} h {up:4.2f} {tr.mode()}")
         return f"t {t:6.1f} s | " + " | ".join(cells)
 
     # -- judging ---------------------------------------------------------------
 
     def series(self, sysid: int, source: str = "truth") -> dict[str, np.ndarray]:
-        """One vehicle's samples: run time (judge clock, 0 at engagement), its own clock, north, east, vn, ve."""
-        rows = np.array(getattr(self.tracks[sysid], source) or np.zeros((0, 6)), dtype=float).reshape(-1, 6)
-        wall, tv, n, e, vn, ve = rows.T
+        """One vehicle's samples: run time (judge clock, 0 at engagement), its own clock, north, east, vn, ve,
+        up (height above its home; NaN where the source gave no altitude)."""
+        rows = np.array(getattr(self.tracks[sysid], source) or np.zeros((0, TRACK_COLUMNS)), dtype=float).reshape(-1, TRACK_COLUMNS)
+        wall, tv, n, e, vn, ve, up = rows.T
         t_run = destalled((wall - self.t_engaged_wall) * self.opts.clock_rate, tv)
-        return {"t_run": t_run, "t_vehicle": tv, "north": n, "east": e, "vn": vn, "ve": ve}
+        return {"t_run": t_run, "t_vehicle": tv, "north": n, "east": e, "vn": vn, "ve": ve, "up": up}
 
     def judge(self, source: str = "truth", window: tuple[float, float] | None = None, sysids: list[int] | None = None) -> dict:
         """Radius, rate and gap errors over ``window`` (run seconds; default the last judge_s), about the last mission."""
@@ -643,11 +654,11 @@ class SitlRun:
 
     def write_tracks(self, path: Path) -> None:
         with path.open("w") as fh:
-            fh.write("source,sysid,t_run_s,t_vehicle_s,north_m,east_m,vn_m_s,ve_m_s\n")
+            fh.write("source,sysid," + ",".join(TRACKS_CSV_COLUMNS) + "\n")
             for source in ("truth", "ekf"):
                 for s in self.sysids:
                     ser = self.series(s, source)
-                    for row in zip(ser["t_run"], ser["t_vehicle"], ser["north"], ser["east"], ser["vn"], ser["ve"]):
+                    for row in zip(*(ser[k] for k in TRACKS_CSV_COLUMNS.values())):
                         fh.write(f"{source},{s}," + ",".join(f"{v:.4f}" for v in row) + "\n")
 
 
@@ -775,19 +786,105 @@ def destalled(arrival_run_s: np.ndarray, t_vehicle_s: np.ndarray, window_s: floa
 
 
 def load_tracks(path: Path) -> dict[str, dict[int, dict[str, np.ndarray]]]:
-    """A ``tracks.csv`` back as {source: {sysid: series}} (the shape ``judge`` takes)."""
+    """A ``tracks.csv`` back as {source: {sysid: series}} (the shape ``judge`` takes).  A file written
+    before ``up_m`` was recorded loads with "up" NaN."""
     import csv
 
     rows: dict[tuple[str, int], list] = defaultdict(list)
     with Path(path).open() as fh:
         for r in csv.DictReader(fh):
-            rows[(r["source"], int(r["sysid"]))].append([float(r[k]) for k in ("t_run_s", "t_vehicle_s", "north_m", "east_m", "vn_m_s", "ve_m_s")])
+            rows[(r["source"], int(r["sysid"]))].append([math.nan if k == "up_m" and not r.get(k) else float(r[k])
+                                                          for k in TRACKS_CSV_COLUMNS])  # up_m: NaN in an older file
     out: dict[str, dict[int, dict[str, np.ndarray]]] = defaultdict(dict)
     for (source, s), vals in rows.items():
-        a = np.array(vals)
-        out[source][s] = {"t_run": destalled(a[:, 0], a[:, 1]), "t_vehicle": a[:, 1], "north": a[:, 2], "east": a[:, 3],
-                          "vn": a[:, 4], "ve": a[:, 5]}
+        a = np.array(vals, dtype=float).reshape(-1, len(TRACKS_CSV_COLUMNS))
+        ser = {key: a[:, j] for j, key in enumerate(TRACKS_CSV_COLUMNS.values())}
+        out[source][s] = {**ser, "t_run": destalled(ser["t_run"], ser["t_vehicle"])}
     return dict(out)
+
+
+CLOSEST_MAX_GAP_S = 1.0  # closest_approach does not interpolate across a longer gap between a vehicle's samples
+
+
+def _bridged(t: np.ndarray, grid: np.ndarray, max_gap_s: float) -> np.ndarray:
+    """Which instants of ``grid`` (within [t[0], t[-1]]) fall on a sample of the sorted ``t`` or between two
+    samples at most ``max_gap_s`` apart."""
+    i = np.searchsorted(t, grid, side="right")  # t[i-1] <= g < t[i]
+    left = t[np.clip(i - 1, 0, t.size - 1)]
+    right = t[np.clip(i, 0, t.size - 1)]
+    on_sample = left == grid
+    return on_sample | ((i < t.size) & (right - left <= max_gap_s))
+
+
+def closest_approach(series: dict[int, dict[str, np.ndarray]], window: tuple[float, float] | None = None,
+                     step_s: float = 0.1) -> dict:
+    """How close the vehicles came to one another: every pair's positions (``north``, ``east`` and ``up``,
+    as ``SitlRun.series`` or ``load_tracks`` give them) interpolated onto common instants of run time
+    (multiples of ``step_s`` within ``window``, default all of it), where both have samples on either
+    side (never extrapolated) no more than ``CLOSEST_MAX_GAP_S`` apart.  An instant where either height
+    is NaN has no 3D distance; its horizontal one still counts.
+
+    {"min_3d_m", "min_3d_pair" [a, b], "min_3d_t_run_s", "min_horizontal_m", "min_horizontal_pair",
+    "min_horizontal_t_run_s", "vertical_at_min_horizontal_m" (|up a - up b| then), "pairs": one such
+    row per pair ({"pair", "instants", the same keys without "_pair"})}; NaN (pair None) where no
+    instant had the distance."""
+    t0, t1 = window if window is not None else (-math.inf, math.inf)
+    on: dict[int, dict[str, np.ndarray]] = {}
+    for s in sorted(series):
+        ser = series[s]
+        t = np.asarray(ser["t_run"], dtype=float)
+        order = np.argsort(t, kind="stable")
+        up = ser.get("up")
+        up = np.full(t.size, math.nan) if up is None else np.asarray(up, dtype=float)
+        if t.size:
+            on[s] = {"t": t[order], "north": np.asarray(ser["north"], dtype=float)[order],
+                     "east": np.asarray(ser["east"], dtype=float)[order], "up": up[order]}
+    nan_row = {"min_3d_m": math.nan, "min_3d_t_run_s": math.nan, "min_horizontal_m": math.nan,
+               "min_horizontal_t_run_s": math.nan, "vertical_at_min_horizontal_m": math.nan}
+    out: dict = {"min_3d_m": math.nan, "min_3d_pair": None, "min_3d_t_run_s": math.nan,
+                 "min_horizontal_m": math.nan, "min_horizontal_pair": None, "min_horizontal_t_run_s": math.nan,
+                 "vertical_at_min_horizontal_m": math.nan, "pairs": []}
+    ids = sorted(on)
+    for k, a in enumerate(ids):
+        for b in ids[k + 1:]:
+            A, B = on[a], on[b]
+            lo, hi = max(A["t"][0], B["t"][0], t0), min(A["t"][-1], B["t"][-1], t1)
+            row: dict = {"pair": [a, b], "instants": 0, **nan_row}
+            out["pairs"].append(row)
+            if lo > hi:
+                continue
+            grid = np.round(np.arange(math.ceil(lo / step_s - 1e-9), math.floor(hi / step_s + 1e-9) + 1) * step_s, 9)
+            grid = grid[(grid >= lo) & (grid <= hi)]
+            grid = grid[_bridged(A["t"], grid, CLOSEST_MAX_GAP_S) & _bridged(B["t"], grid, CLOSEST_MAX_GAP_S)]
+            row["instants"] = int(grid.size)
+            if not grid.size:
+                continue
+            d = {key: np.interp(grid, B["t"], B[key]) - np.interp(grid, A["t"], A[key]) for key in ("north", "east", "up")}
+            horizontal = np.hypot(d["north"], d["east"])
+            full = np.sqrt(horizontal ** 2 + d["up"] ** 2)  # NaN where either height is
+            if np.isfinite(horizontal).any():
+                j = int(np.nanargmin(horizontal))
+                row.update(min_horizontal_m=float(horizontal[j]), min_horizontal_t_run_s=float(grid[j]),
+                           vertical_at_min_horizontal_m=float(abs(d["up"][j])))
+            if np.isfinite(full).any():
+                j = int(np.nanargmin(full))
+                row.update(min_3d_m=float(full[j]), min_3d_t_run_s=float(grid[j]))
+            for kind in ("3d", "horizontal"):
+                v, best = row[f"min_{kind}_m"], out[f"min_{kind}_m"]
+                if math.isfinite(v) and (math.isnan(best) or v < best):  # a tie: the first pair
+                    out.update({f"min_{kind}_m": v, f"min_{kind}_pair": [a, b], f"min_{kind}_t_run_s": row[f"min_{kind}_t_run_s"]})
+                    if kind == "horizontal":
+                        out["vertical_at_min_horizontal_m"] = row["vertical_at_min_horizontal_m"]
+    return out
+
+
+def format_closest(c: dict, source: str) -> str:
+    """``closest_approach``'s figures in one line."""
+    def at(kind: str) -> str:
+        pair = c[f"min_{kind}_pair"]
+        return "none" if pair is None else f"{c[f'min_{kind}_m']:.2f} m ({pair[0]}-{pair[1]} at {c[f'min_{kind}_t_run_s']:.1f} s)"
+    vertical = "" if c["min_horizontal_pair"] is None else f", {c['vertical_at_min_horizontal_m']:.2f} m apart vertically then"
+    return f"closest approach ({source}): 3D {at('3d')}, horizontal {at('horizontal')}{vertical}"
 
 
 def window_slopes(t_s: np.ndarray, y: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -880,6 +977,10 @@ def main(opts: SitlOptions, json_path: Path | None = None, csv_path: Path | None
                         print(f"  {source}: update at {r['t_s']:.0f} s (r {r['radius_m']:g} m, rate {r['rate_rad_s']:+g} rad/s"
                               f"{', following' if r['follow'] else ''}): {when}; then radius {r['radius_err_max_m']:.3f} m, "
                               f"rate {r['rate_err_max_rad_s']:.4f} rad/s, gaps {r['gap_err_max_rad']:.3f} rad")
+        # how close the vehicles came, over the whole run after engagement (3D and horizontal)
+        result["closest_approach"] = closest = {
+            source: closest_approach({s: run.series(s, source) for s in run.sysids}, (0.0, math.inf)) for source in ("truth", "ekf")}
+        print(format_closest(closest["truth"], "truth, run >= 0 s"))
         run.write_tracks(csv_path or opts.log_dir / "tracks.csv")
     (json_path or opts.log_dir / "result.json").write_text(json.dumps(result, indent=1))
     print(f"logs, tracks.csv and result.json in {opts.log_dir}")

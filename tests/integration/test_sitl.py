@@ -5,7 +5,7 @@ Each test runs ``companion sitl`` (``companion/lab/sitl.py``) in a network names
 another test or a developer's SITL.  Homes are placed around the latitude/longitude target at the
 Case 2 starts (each vehicle its own EKF origin); the daemons use the ``configs/sitl/`` files and do
 everything themselves (streams, mode, arming, take-off, encircle).  The judge is a ground station:
-GLOBAL_POSITION_INT (the autopilot's estimate) and the simulator's true state (ArduCopter: SIMSTATE;
+GLOBAL_POSITION_INT (the autopilot's estimate) and the simulator's true state (ArduCopter: SIM_STATE;
 PX4 SIH: HIL_STATE_QUATERNION on its display link).  Skipped, saying why, when
 ``../shared/autopilots`` or network namespaces are missing.  ``make sitl`` runs them.
 """

@@ -1,6 +1,6 @@
 """Positions and setpoints: LOCAL_POSITION_NED, SET_POSITION_TARGET_LOCAL_NED (and its type masks),
 GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN, HOME_POSITION, FOLLOW_TARGET, and a simulator's ground truth
-(HIL_STATE_QUATERNION, SIMSTATE).
+(HIL_STATE_QUATERNION, SIM_STATE, SIMSTATE).
 
 A LOCAL_POSITION_NED that is not finite, or beyond ``MAX_LOCAL_POSITION_M`` / ``MAX_LOCAL_SPEED_M_S``,
 is dropped and counted (``non_finite``, ``position_out_of_range``).
@@ -119,8 +119,10 @@ class FollowTarget:
 
 @dataclass(frozen=True)
 class TrueState:
-    """A simulator's ground truth, not the estimate: SIMSTATE (ArduPilot SITL; ardupilotmega dialect,
-    no timestamp: ``time_usec`` is None) or HIL_STATE_QUATERNION (PX4 SIH's display link)."""
+    """A simulator's ground truth, not the estimate: SIM_STATE (ArduPilot SITL: position, altitude and
+    velocity; no timestamp: ``time_usec`` is None), SIMSTATE (ArduPilot SITL, ardupilotmega dialect:
+    the position alone, it has no altitude) or HIL_STATE_QUATERNION (PX4 SIH's display link).
+    A part the message does not give (or gives non-finite) is None."""
 
     sysid: int
     time_usec: int | None
@@ -128,6 +130,7 @@ class TrueState:
     lon_deg: float
     vn_m_s: float | None = None
     ve_m_s: float | None = None
+    alt_m: float | None = None  # altitude AMSL [m]
 
 
 def _local_position(src: int, comp: int, m) -> LocalPosition | str:
@@ -172,6 +175,26 @@ def _follow_target(src: int, comp: int, m) -> FollowTarget | str:
     return FollowTarget(src, comp, m.timestamp, caps, lat, lon, alt, vel, acc)
 
 
+def _sim_state(src: int, comp: int, m) -> TrueState | str:
+    """SIM_STATE.  ArduPilot fills the int32 extensions ``lat_int``/``lon_int`` (degE7, as SIMSTATE's
+    ``lat``/``lng``) and, against the spec's degrees, puts degE7 in the float ``lat``/``lon`` too (which
+    float32 resolves to ~0.4 m only): the extensions when either is set, else the floats (degE7 when beyond
+    a latitude/longitude's range).  ``alt`` is metres AMSL; ``vn``/``ve`` m/s."""
+    if getattr(m, "lat_int", 0) or getattr(m, "lon_int", 0):
+        lat, lon = m.lat_int / DEG_E7, m.lon_int / DEG_E7
+    else:
+        if not finite(m.lat, m.lon):
+            return "non_finite"
+        lat, lon = (m.lat / DEG_E7, m.lon / DEG_E7) if abs(m.lat) > 90.0 or abs(m.lon) > 180.0 else (m.lat, m.lon)
+    if not lat_lon_ok(lat, lon):
+        return "true_state_out_of_range"
+
+    def opt(v: float) -> float | None:
+        return float(v) if math.isfinite(v) else None
+
+    return TrueState(src, None, lat, lon, opt(m.vn), opt(m.ve), opt(m.alt))
+
+
 def _gps_global_origin(src: int, comp: int, m) -> GpsOrigin | str:
     lat, lon = m.latitude / 1e7, m.longitude / 1e7
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
@@ -184,8 +207,10 @@ DECODERS: dict[str, Decoder] = {
     "SET_POSITION_TARGET_LOCAL_NED": _position_target,
     "GLOBAL_POSITION_INT": _global_position,
     "FOLLOW_TARGET": _follow_target,
-    "HIL_STATE_QUATERNION": lambda src, comp, m: TrueState(src, m.time_usec, m.lat / 1e7, m.lon / 1e7, m.vx / 100.0, m.vy / 100.0),
-    "SIMSTATE": lambda src, comp, m: TrueState(src, None, m.lat / 1e7, m.lng / 1e7),
+    "HIL_STATE_QUATERNION": lambda src, comp, m: TrueState(src, m.time_usec, m.lat / 1e7, m.lon / 1e7, m.vx / 100.0, m.vy / 100.0,
+                                                           m.alt / 1000.0),
+    "SIM_STATE": _sim_state,
+    "SIMSTATE": lambda src, comp, m: TrueState(src, None, m.lat / 1e7, m.lng / 1e7),  # it has no altitude
     "GPS_GLOBAL_ORIGIN": _gps_global_origin,
 }
 
