@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from companion.config import CompanionConfig
+from companion.control import separation
 from companion.control.controller import EncirclementController
 from companion.control.model import HorizontalState
 from companion.control.settings import Mission, Target, TargetMotion, TeammateReport
@@ -62,12 +63,21 @@ class Setpoint:
 
 @dataclass(frozen=True)
 class Share:
-    """One share for the team bus: this vehicle's angle, rate and radius about the target."""
+    """One share for the team bus: where this vehicle is about the target, in the formation or not."""
 
     time_boot_ms: int
     angle_rad: float
     rate_rad_s: float
     radius_m: float
+    radial_speed_m_s: float = 0.0
+    up_m: float | None = None  # height above this vehicle's local origin
+    climb_m_s: float = 0.0
+    in_formation: bool = True  # flies the circle with the team (else: only an obstacle to it)
+
+
+# A share's rate is in range for every teammate (companion.team): a vehicle out of the formation
+# next to the target would otherwise have an angular rate no circling vehicle has.
+_MAX_SHARED_RATE_RAD_S = 10.0
 
 
 class ControlLoop:
@@ -175,26 +185,29 @@ class ControlLoop:
         t = t_ms / 1000.0
         self.stats["control_ticks"] += 1
         own = HorizontalState(pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s)
-        p = None  # nothing true to share while a lat/lon target is not placed in our frame yet
+        # Nothing true to share while a lat/lon target is not placed in our frame yet; from then on,
+        # every tick shares where the vehicle is, in the formation or not (module docstring).
         now = self.now = self.live.at(t) if self.target_placed else None
-        if now is not None and self.encircling and self._hold_for_target(now, pos):
+        if now is None:
             return None
-        # Only a vehicle that encircles is a teammate: one climbing, waiting, or flown by its pilot
-        # would be spaced around as if it circled with the team.
-        if self.encircling and now is not None:
-            tgt, mo = now.mission.target, now.motion
-            try:  # about the target, relative to its motion
-                p = to_polar(own.north_m, own.east_m, own.vn_m_s - mo.vn_m_s, own.ve_m_s - mo.ve_m_s, tgt.north_m, tgt.east_m,
-                             min_radius_m=self.cfg.control.min_radius_m)
-            except SingularPolarState:
-                pass
-        share = None if p is None else (p.angle_rad, p.rate_rad_s, p.radius_m)
-        if self.encircling and self.controller is not None and now is not None:
+        if self.encircling and self._hold_for_target(now, pos):
+            return self._presence(t_ms, pos, now)
+        if not self.encircling:
+            return self._presence(t_ms, pos, now)  # climbing, waiting, flown by its pilot: only an obstacle
+        tgt, mo = now.mission.target, now.motion
+        try:  # about the target, relative to its motion
+            p = to_polar(own.north_m, own.east_m, own.vn_m_s - mo.vn_m_s, own.ve_m_s - mo.ve_m_s, tgt.north_m, tgt.east_m,
+                         min_radius_m=self.cfg.control.min_radius_m)
+        except SingularPolarState:
+            p = None
+        share = None if p is None else Share(t_ms, p.angle_rad, p.rate_rad_s, p.radius_m, p.radial_speed_m_s,
+                                             -pos.down_m, -pos.vd_m_s)
+        if self.controller is not None:
             self.controller.mission, self.controller.target_motion = now.mission, now.motion
             if self.cfg.control.disturbance_observer.measured_delay and isinstance(self.controller, EncirclementController):
                 self.controller.input_delay_s = self.link_delay_s or 0.0  # its observer's (the trajectory interface has none)
             try:
-                out = self.controller.step(own, self._teammates(t, now), t)
+                out = self.controller.step(own, self._teammates(t, now, -pos.down_m), t)
             except Exception:  # never leave the vehicle without a setpoint
                 log.exception("control step failed: holding position")
                 self.stats["control_errors"] += 1
@@ -206,12 +219,28 @@ class ControlLoop:
                 self.last_output = out
                 self.trajectory = out.trajectory  # sampled at every send until the next step
                 self.setpoint = (out.setpoint_north_m, out.setpoint_east_m, -self.cfg.vehicle.altitude_m)
-                if out.share is not None and p is not None:
-                    share = out.share  # the trajectory interface: where the vehicle is, without the EKF's noise
-        return None if share is None else Share(t_ms, *share)
+                if out.share is not None and share is not None:
+                    # the trajectory interface: where the vehicle is, without the EKF's noise
+                    share = dataclasses.replace(share, angle_rad=out.share[0], rate_rad_s=out.share[1], radius_m=out.share[2])
+        # on the escape from the target (inside min_radius_m): not on the circle, only an obstacle
+        return share if share is not None else self._presence(t_ms, pos, now)
 
-    def _teammates(self, t: float, now: Now) -> list:
-        """The fresh teammates, and the lost ones where their vehicles hold.
+    def _presence(self, t_ms: int, pos: LocalPosition, now: Now) -> Share:
+        """Where the vehicle is about the target, out of the formation: what its teammates keep clear of."""
+        tgt, mo = now.mission.target, now.motion
+        dn, de = pos.north_m - tgt.north_m, pos.east_m - tgt.east_m
+        vn, ve = pos.vn_m_s - mo.vn_m_s, pos.ve_m_s - mo.ve_m_s
+        r = math.hypot(dn, de)
+        if r > 1e-6:
+            angle, radial, rate = math.atan2(de, dn) % (2.0 * math.pi), (dn * vn + de * ve) / r, (dn * ve - de * vn) / (r * r)
+            rate = max(-_MAX_SHARED_RATE_RAD_S, min(_MAX_SHARED_RATE_RAD_S, rate))
+        else:  # on the target: no angle; still a position
+            angle = radial = rate = 0.0
+        return Share(t_ms, angle, rate, r, radial, -pos.down_m, -pos.vd_m_s, in_formation=False)
+
+    def _teammates(self, t: float, now: Now, own_up_m: float) -> list:
+        """The fresh teammates, and the lost ones where their vehicles hold; of those out of the
+        formation only the ones within this vehicle's layer (``separation.in_layer``).
 
         Shares are about the target; a lost teammate's vehicle holds still on the ground, not
         with the target.  So where each teammate last was is kept as a point in this vehicle's
@@ -234,7 +263,28 @@ class ControlLoop:
                 dn, de = pn - tgt.north_m, pe - tgt.east_m
                 r = dataclasses.replace(r, angle_rad=math.atan2(de, dn) % (2 * math.pi), radius_m=math.hypot(dn, de))
             lost.append(r)
-        return fresh + lost
+        sep, cap = self.cfg.control.separation, self.cfg.control.max_extrapolation_s
+        return [r for r in fresh + lost if separation.in_layer(own_up_m, r, t, sep, cap)]
+
+    def traffic_above(self, pos: LocalPosition) -> tuple[int, float] | None:
+        """A teammate (sysid, horizontal metres) too near above or beside a vehicle about to take off.
+
+        Within ``separation.spacing_needed_m`` horizontally and in the layer it will climb to
+        (``vehicle.altitude_m``; one in the formation or lost, at any height): its cells would
+        start inside the newcomer's once that climbs, too late for the teammate to get out of the
+        way.  None when clear, or when where the teammates are is not known (no target placed).
+        """
+        now = self.now
+        if now is None:
+            return None
+        t = pos.time_boot_ms / 1000.0
+        clear = separation.spacing_needed_m(now.mission, self.cfg.control.separation)
+        tgt = now.mission.target
+        dn, de = pos.north_m - tgt.north_m, pos.east_m - tgt.east_m
+        near = [(math.hypot(r.radius_m * math.cos(r.angle_rad) - dn, r.radius_m * math.sin(r.angle_rad) - de), r.sysid)
+                for r in self._teammates(t, now, self.cfg.vehicle.altitude_m)]
+        close = [(d, s) for d, s in near if not d >= clear]
+        return None if not close else (min(close)[1], min(close)[0])
 
     def _hold_for_target(self, now: Now, pos: LocalPosition) -> bool:
         """Hold where the vehicle is while the mission says so (a stale followed target, ``follow.on_stale: stop``)."""

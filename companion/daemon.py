@@ -147,8 +147,11 @@ class Daemon:
         if self.stats["control_ticks"] != ticks:
             self.tick_cpu_us_max = max(self.tick_cpu_us_max, (time.thread_time_ns() - cpu0) / 1000.0)
         if share is not None and self.bus is not None:
-            self.bus.send(self.bus_codec.team_share(self.cfg.team.name, share.time_boot_ms * 1000, share.angle_rad, share.rate_rad_s, share.radius_m))
-            self.stats["team_shares_sent"] += 1  # not every control tick shares (none while holding before engagement)
+            self.bus.send(self.bus_codec.team_share(
+                self.cfg.team.name, share.time_boot_ms * 1000, share.angle_rad, share.rate_rad_s, share.radius_m,
+                radial_speed_m_s=share.radial_speed_m_s, up_m=share.up_m, climb_m_s=share.climb_m_s,
+                in_formation=share.in_formation))
+            self.stats["team_shares_sent"] += 1  # every control tick once the target is placed, in the formation or not
         if self.bus is not None and self.desk.share_due(pos.time_boot_ms / 1000.0):
             self.bus.send(self.desk.team_mission_frame(self.bus_codec))
         if self.stats["control_ticks"] != ticks:

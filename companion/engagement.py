@@ -47,6 +47,8 @@ if TYPE_CHECKING:  # the control core is imported while the vehicle climbs (Enci
 
 log = logging.getLogger(__name__)
 
+TAKEOFF_HOLD_ARMED_S = 8.0  # armed on the ground, a take-off waits for a teammate above at most this long [s]
+
 HEARTBEAT_AFTER_GAP_S = 2.0  # after a telemetry gap, wait this long (wall) for a fresh HEARTBEAT before deciding
 
 
@@ -269,6 +271,10 @@ class Engagement:
                 loop.clear()
                 self.set_phase(Phase.REFUSED, f"vehicle would not enter {pr.control_mode_name}; hands off")
                 return Outcome.HANDS_OFF
+            if not s.armed() and not s.airborne():
+                await self._clear_to_take_off()
+                if not s.in_control_mode():
+                    return Outcome.OVERRIDDEN  # the pilot took it meanwhile
             if not s.armed():
                 self.set_phase(Phase.ARM)
                 armed = await s.confirmed("arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1,), lambda: s.armed() or not s.in_control_mode(),
@@ -284,12 +290,39 @@ class Engagement:
         self.mission.prepare(self)
         return await self._climb()
 
+    async def _clear_to_take_off(self, max_s: float | None = None) -> None:
+        """On the ground, before arming and again before climbing: wait while a teammate is near
+        above (``ControlLoop.traffic_above``), at most ``max_s`` (None: until clear).
+
+        A newcomer that climbs under a passing teammate becomes an obstacle already inside that
+        teammate's cell; waiting until it has passed costs seconds (the circle moves on).  Armed,
+        the wait is bounded (``TAKEOFF_HOLD_ARMED_S``: ArduCopter disarms after DISARM_DELAY,
+        10 s) and then the climb goes ahead, with a warning: the teammates' cells still keep
+        clear of it, from closer than they should.  The wait ends also when the vehicle leaves
+        the control mode (the pilot)."""
+        s, loop = self.session, self.loop
+        above = lambda: s.position is not None and loop.traffic_above(s.position) is not None  # noqa: E731
+        if not above():
+            return
+        assert s.position is not None
+        sysid, dist = loop.traffic_above(s.position) or (0, 0.0)
+        self.stats["takeoff_held"] += 1
+        t0 = s.vehicle_time_known_s()
+        log.info("take-off held: teammate %d is %.2f m away horizontally, in the layer this vehicle climbs to", sysid, dist)
+        if await s.until(lambda: not above() or not s.in_control_mode(), max_s):
+            log.info("take-off clear after %.1f s", s.vehicle_time_known_s() - t0)
+        else:
+            self.stats["takeoff_not_clear"] += 1
+            log.warning("take-off still not clear after %.1f s armed: climbing anyway (teammates keep clear of it)", max_s)
+
     async def _climb(self) -> Outcome:
         s, loop, v, pr = self.session, self.loop, self.cfg.vehicle, self.session.profile
         assert pr is not None and s.position is not None  # from _take_control
         at_alt = lambda: s.position is not None and abs(s.position.down_m + v.altitude_m) <= v.climb_tolerance_m  # noqa: E731
         t_climb = s.vehicle_time_known_s()
         self.set_phase(Phase.CLIMB, f"to {v.altitude_m:g} m")
+        if not s.airborne():
+            await self._clear_to_take_off(TAKEOFF_HOLD_ARMED_S)
         if pr.takeoff_command and not s.airborne():
             # ArduCopter: no targets until NAV_TAKEOFF has lifted it (targets would not move it)
             loop.clear()

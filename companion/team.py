@@ -25,6 +25,8 @@ log = logging.getLogger(__name__)
 
 MAX_RATE_RAD_S = 10.0  # no quadrotor circles a target faster: larger is garbage
 MAX_RADIUS_M = 10_000.0
+MAX_SPEED_M_S = 100.0  # radial or vertical: no multirotor is faster
+MAX_HEIGHT_M = 10_000.0
 # Shared angles are wrapped ([0, 2pi) here; [-pi, pi) would do as well); the slack covers
 # float32 rounding of 2pi.  A larger angle is garbage.
 MAX_ANGLE_RAD = 2.0 * math.pi + 1e-5
@@ -60,6 +62,14 @@ class TeamTable:
         if not (0.0 <= share.radius_m <= MAX_RADIUS_M and abs(share.rate_rad_s) <= MAX_RATE_RAD_S and abs(share.angle_rad) <= MAX_ANGLE_RAD):
             self.dropped["out_of_range"] += 1
             return False
+        up = share.up_m
+        if not (math.isfinite(share.radial_speed_m_s) and math.isfinite(share.climb_m_s) and (up is None or math.isfinite(up))):
+            self.dropped["non_finite"] += 1
+            return False
+        if not (abs(share.radial_speed_m_s) <= MAX_SPEED_M_S and abs(share.climb_m_s) <= MAX_SPEED_M_S
+                and (up is None or abs(up) <= MAX_HEIGHT_M)):
+            self.dropped["out_of_range"] += 1
+            return False
         prev = self._entries.get(share.sysid)
         if prev is not None and share.time_usec <= prev.sender_usec:
             restarted = prev.sender_usec - share.time_usec > self.stale_after_s * 1e6
@@ -67,7 +77,10 @@ class TeamTable:
                 self.dropped["out_of_order"] += 1
                 return False
         self._entries[share.sysid] = _Entry(
-            TeammateReport(share.sysid, share.angle_rad, share.rate_rad_s, share.radius_m, now_s), share.time_usec
+            TeammateReport(share.sysid, share.angle_rad, share.rate_rad_s, share.radius_m, now_s,
+                           in_formation=share.in_formation, radial_speed_m_s=share.radial_speed_m_s, up_m=up,
+                           climb_m_s=share.climb_m_s),
+            share.time_usec,
         )
         self.accepted += 1
         return True

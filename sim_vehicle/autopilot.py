@@ -38,8 +38,10 @@ ArduCopter rules (``ArduCopterAutopilot``, as ArduCopter 4.x behaves for a compa
 * GUIDED: MAV_CMD_NAV_TAKEOFF(param7 = altitude) while armed on the ground;
   position targets move the vehicle only once it is airborne and in GUIDED,
   and they never time out (GUID_TIMEOUT covers velocity/acceleration only).
-* RTL flies back over the origin and lands; LAND lands where it is; LOITER
-  holds where it entered.
+* RTL as ArduCopter's: climbs where it is to ``rtl_alt_m`` (RTL_ALT; not lower
+  than it already is), flies at that height to its home (where it took off;
+  the origin if it never did), and lands there; LAND lands where it is, at
+  about ``land_speed_m_s`` (LAND_SPEED); LOITER holds where it entered.
 
 The feed-forward a target carries (``Target3D``: velocity and acceleration, 0
 where the type_mask ignores it) is what the plant gets: the Qball plant
@@ -47,6 +49,8 @@ uses the velocity only (as damping), the cascaded plant both.
 """
 
 from __future__ import annotations
+
+import math
 
 from collections import Counter
 from dataclasses import dataclass
@@ -298,6 +302,8 @@ class ArduCopterRules:
     arm_ready_s: NonNeg = 8.0  # arming refused ("Need Position Estimate") before this, though positions flow
     disarm_delay_s: Positive = 10.0  # DISARM_DELAY: armed on the ground this long -> disarmed
     takeoff_tolerance_m: Positive = 0.1  # GUIDED takeoff complete within this of its altitude
+    rtl_alt_m: Positive = 12.0  # RTL_ALT: RTL climbs to this height before it flies home [m]
+    land_speed_m_s: Positive = 0.5  # LAND_SPEED: the last of a landing (LAND, RTL's), about this fast [m/s]
 
 
 class ArduCopterAutopilot(EmulatedAutopilot):
@@ -315,6 +321,8 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         self._armed_on_ground_s: float | None = None
         self._takeoff_down_m: float | None = None  # a GUIDED takeoff in progress, to this down
         self.airborne_guided = False  # takeoff done: position targets move the vehicle
+        self.home: tuple[float, float] = (0.0, 0.0)  # north_m, east_m: where it took off (RTL comes back here)
+        self._rtl_stage = "climb"  # RTL: climb, then home, then LAND
 
     def mode_name(self, mode: int) -> str:
         return COPTER_NAMES.get(mode, f"mode{mode}")
@@ -367,6 +375,9 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             self._takeoff_down_m = None
         if mode == COPTER_LAND:
             self.hold_target = Target3D(position.north_m, position.east_m, 0.0)
+        if mode == COPTER_RTL:  # climb where it is first
+            self._rtl_stage = "climb"
+            self.hold_target = Target3D(position.north_m, position.east_m, min(position.down_m, -self.rules.rtl_alt_m))
 
     def arm(self, t_s: float, arm: bool, force: bool, landed: bool) -> int:
         if arm and not self.armed and not force and (not self.has_position_estimate(t_s) or t_s < self.rules.arm_ready_s):
@@ -382,6 +393,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             self.events["takeoff_refused"] += 1
             return M.MAV_RESULT_FAILED
         self._takeoff_down_m = -altitude_m
+        self.home = (position.north_m, position.east_m)
         self.offboard_target = Target3D(position.north_m, position.east_m, -altitude_m)
         self.events["takeoffs"] += 1
         return M.MAV_RESULT_ACCEPTED
@@ -400,12 +412,18 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             self.airborne_guided = True
             self.events["takeoff_complete"] += 1
         if self.custom_mode == COPTER_RTL and self.hold_target is not None:
-            if self.hold_target.north_m or self.hold_target.east_m:
-                self.hold_target = Target3D(0.0, 0.0, position.down_m)  # back over the origin at this altitude
-            elif abs(position.north_m) < 0.2 and abs(position.east_m) < 0.2:
+            ht = self.hold_target
+            if self._rtl_stage == "climb" and abs(position.down_m - ht.down_m) < 0.3:
+                self._rtl_stage = "home"  # at its return height: home at this height
+                self.hold_target = Target3D(self.home[0], self.home[1], ht.down_m)
+            elif self._rtl_stage == "home" and math.hypot(position.north_m - self.home[0], position.east_m - self.home[1]) < 0.2:
                 self._enter(t_s, COPTER_LAND, position)
         if self.custom_mode == COPTER_LAND and landed and self.armed:
             self._disarm(t_s)
+        elif self.custom_mode == COPTER_LAND and self.hold_target is not None:
+            # a target land_speed x 1 s below: the altitude's first-order response (1 s) descends about that fast
+            ht = self.hold_target
+            self.hold_target = Target3D(ht.north_m, ht.east_m, min(0.0, position.down_m + self.rules.land_speed_m_s))
 
     def target(self) -> Target3D | None:
         if not self.armed:

@@ -187,8 +187,13 @@ class HostileFrames:
 
     # -- hostile content for the team bus ---------------------------------------------
 
-    def _share(self, sysid: int, name: bytes, t_us: int, x: float, y: float, z: float, v1: bool = False) -> bytes:
-        return self._pack(mavlink.MAVLink_debug_vect_message(name, t_us, x, y, z), sysid, MAV_COMP_ID_ONBOARD_COMPUTER, v1)
+    def _share(self, sysid: int, name: bytes, t_us: int, x: float, y: float, z: float, v1: bool = False,
+               rest: tuple[float, float, float, float] = (0.0, 2.0, 0.0, 1.0), array_id: int = 1) -> bytes:
+        """A share (DEBUG_FLOAT_ARRAY): angle x, rate y, radius z; rest = radial speed, height, climb, flags."""
+        if v1:  # MAVLink 1 cannot carry it (id 350): the old share, DEBUG_VECT, which nothing reads now
+            return self._pack(mavlink.MAVLink_debug_vect_message(name, t_us, x, y, z), sysid, MAV_COMP_ID_ONBOARD_COMPUTER, v1)
+        data = [x, y, z, *rest] + [0.0] * 51
+        return self._pack(mavlink.MAVLink_debug_float_array_message(t_us, name, array_id, data), sysid, MAV_COMP_ID_ONBOARD_COMPUTER, v1)
 
     def _stamp64(self) -> int:
         return self.rng.choice(U64_STAMPS + (self.rng.randrange(2**64),))
@@ -196,27 +201,31 @@ class HostileFrames:
     def absurd_share(self, sysid: int, v1: bool = False) -> bytes:
         """Team name right, values absurd: angle beyond 2pi, rate beyond 10 rad/s, radius < 0 or huge."""
         x, y, z = self.rng.uniform(0, 6.28), self.rng.uniform(-0.3, 0.3), self.rng.uniform(1, 3)
-        which = self.rng.randrange(3)
+        rest = [0.0, 2.0, 0.0]  # radial speed, height, climb
+        which = self.rng.randrange(4)
         if which == 0:
             x = self.rng.choice((7.0, -7.0, 1e5, 1e38, -3.4e38, 100.0))
         elif which == 1:
             y = self.rng.choice((11.0, -50.0, 1e38, -1e20))
-        else:
+        elif which == 2:
             z = self.rng.choice((-0.001, -2.0, 1e5, 1e38, -1e38))
-        return self._share(sysid, self.team.encode(), self._stamp64(), x, y, z, v1)
+        else:
+            rest[self.rng.randrange(3)] = self.rng.choice((-1e5, 1e38, -3.4e38, 2e4))  # beyond speed and height alike
+        return self._share(sysid, self.team.encode(), self._stamp64(), x, y, z, v1, rest=(*rest, 1.0))
 
     def non_finite_share(self, sysid: int, v1: bool = False) -> bytes:
-        if not v1 and self.rng.random() < 0.3:
-            payload = struct.pack("<Q", self._stamp64()) + b"".join(
-                struct.pack("<I", self.rng.choice(NON_FINITE_BITS)) if self.rng.random() < 0.6 else struct.pack("<f", self._f())
-                for _ in range(3)) + self.team.encode().ljust(10, b"\0")
-            if all(math.isfinite(v) for v in struct.unpack_from("<fff", payload, 8)):
-                payload = payload[:8] + struct.pack("<I", NON_FINITE_BITS[0]) + payload[12:]
-            return frame_v2(M.MAVLINK_MSG_ID_DEBUG_VECT, payload, sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
-        vals = [self.rng.uniform(0, 6), 0.15, 2.0]
-        for i in self.rng.sample(range(3), self.rng.randint(1, 3)):
-            vals[i] = self.rng.choice(NON_FINITE)
-        return self._share(sysid, self.team.encode(), self._stamp64(), *vals, v1=v1)
+        if not v1 and self.rng.random() < 0.3:  # raw bits: every NaN and infinity pattern, in the first six data slots
+            # (the seventh, the flags, is its own check: share_bad_flags)
+            head = struct.pack("<QH", self._stamp64(), 1) + self.team.encode().ljust(10, b"\0")
+            data = b"".join(struct.pack("<I", self.rng.choice(NON_FINITE_BITS)) if self.rng.random() < 0.5 else struct.pack("<f", self._f())
+                            for _ in range(6))
+            if all(math.isfinite(v) for k, v in enumerate(struct.unpack("<6f", data)) if k != 4):  # a NaN height alone: "not known"
+                data = struct.pack("<I", NON_FINITE_BITS[0]) + data[4:]
+            return frame_v2(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY, head + data + struct.pack("<f", 1.0), sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
+        vals = [self.rng.uniform(0, 6), 0.15, 2.0, 0.0, 2.0, 0.0]
+        for i in self.rng.sample(range(6), self.rng.randint(1, 3)):
+            vals[i] = self.rng.choice(NON_FINITE) if i != 4 else math.inf * self.rng.choice((1, -1))  # a NaN height: not known
+        return self._share(sysid, self.team.encode(), self._stamp64(), *vals[:3], v1=v1, rest=(vals[3], vals[4], vals[5], 1.0))
 
     def bus_content(self, v1: bool = False) -> Hostile:
         r = self.rng.random()

@@ -77,9 +77,9 @@ def test_altered_frame_with_fixed_crc_is_a_bad_signature():
 
     frame = bytearray(share(Codec(2, 191, KEY), angle=0.5))
     body_end = len(frame) - 2 - 13
-    frame[12] ^= 0x40  # a byte of the payload (x, the angle)
+    frame[32] ^= 0x40  # a byte of the payload (data[0], the angle: after time_usec, array_id and name)
     crc = mavlink.x25crc(frame[1:body_end])
-    crc.accumulate(bytes([mavlink.MAVLink_debug_vect_message.crc_extra]))
+    crc.accumulate(bytes([mavlink.MAVLink_debug_float_array_message.crc_extra]))
     frame[body_end:body_end + 2] = crc.crc.to_bytes(2, "little")
     rx = Codec(1, 191, KEY)
     assert rx.decode(bytes(frame)) == []

@@ -63,7 +63,7 @@ With a cell (``companion.control.separation``) the plan also keeps the
 predicted positions inside it: for each teammate p of the cell and every
 predicted step k,
 
-    a_p (r_k - r_0) + b_p r_0 (theta_k - theta_0 - w_p t_k) <= room_p + s_p,    s_p >= 0,
+    a_p (r_k - r_0) + b_p r_0 (theta_k - theta_0 - w_p t_k) <= room_p - closing_p t_k + s_p,    s_p >= 0,
 
 with one slack s_p per teammate costing ``violation_weight * s_p + s_p^2 / 2``
 (an exact penalty: s_p = 0 whenever the cell can be kept).  ``FastMpc`` solves
@@ -229,7 +229,7 @@ class MpcProblem:
             disp[rows, self.disp_w] = lam[:, idx]
         self._disp_map = disp
         self._disp_in = np.zeros(N_STATES + self.n_z + 1)
-        # Teammate p's row for step k is  a dr_k + c dth_k - c w_p t_k - room = cell @ [dr; dth; t; 1]:
+        # Teammate p's row for step k is  a dr_k + c dth_k - (c w_p - closing_p) t_k - room = cell @ [dr; dth; t; 1]:
         # the first two rows of this (4, Np) buffer are the matvec's output, the others fixed.
         self._cell_basis = np.empty((4, np_))
         self._cell_basis[2] = self.t_s
@@ -305,6 +305,8 @@ class MpcProblem:
         free_th = self._phi_theta @ x0 + self._lam_theta * w_rad_s - x0[THETA]
         coef = a[:, None, None] * self._gam_r[None] + c[:, None, None] * self._gam_theta[None]
         upper = room[:, None] - a[:, None] * free_r[None] - c[:, None] * (free_th[None] - rate[:, None] * self.t_s[None])
+        if cell.closing_m_s:  # half-planes of teammates that do not give way, coming at the vehicle
+            upper = upper - np.asarray(cell.closing_m_s, dtype=float)[:, None] * self.t_s[None]
         upper = upper.reshape(-1)
         if not math.isfinite(float(upper.sum() + c.sum() + a.sum())):
             return None
@@ -323,8 +325,9 @@ class MpcProblem:
         v[self.disp_w] = w_rad_s
         np.dot(self._disp_map, v, out=self._cell_disp)
         r0 = float(x0[R])
-        rows = np.array([(a, b * r0, -b * r0 * w, -room)
-                         for a, b, w, room in zip(cell.radial, cell.along, cell.rate_rad_s, cell.room_m)])
+        closing = cell.closing_m_s or (0.0,) * len(cell)
+        rows = np.array([(a, b * r0, c - b * r0 * w, -room)
+                         for a, b, w, room, c in zip(cell.radial, cell.along, cell.rate_rad_s, cell.room_m, closing)])
         over = (rows @ self._cell_basis).ravel().tolist()  # (K, Np): how far each predicted step enters each half-plane
         return math.isfinite(sum(over)) and max(over) <= 1e-9  # all finite first: max() skips a NaN
 

@@ -82,7 +82,7 @@ class ReferenceMpc:
         self.cells = cells
         if cells:
             # teammate p, step k: a_p (r_k - r_0) + c_p (theta_k - theta_0) <= bound[p, k] + slack_p, where
-            # c_p = b_p r_0 and bound = room_p + c_p w_p t_k (companion.control.separation)
+            # c_p = b_p r_0 and bound = room_p + (c_p w_p - closing_p) t_k (companion.control.separation)
             self.cell_a = cp.Parameter(cells)
             self.cell_c = cp.Parameter(cells)
             self.cell_bound = cp.Parameter((cells, np_))
@@ -104,7 +104,8 @@ class ReferenceMpc:
             raise ValueError(f"a cell of {len(cell)} teammates, built for at most {k_max}")
         for p in range(len(cell) if cell is not None else 0):
             a[p], c[p] = cell.radial[p], cell.along[p] * r0
-            bound[p] = cell.room_m[p] + c[p] * cell.rate_rad_s[p] * self.problem.t_s
+            closing = cell.closing_m_s[p] if cell.closing_m_s else 0.0
+            bound[p] = cell.room_m[p] + (c[p] * cell.rate_rad_s[p] - closing) * self.problem.t_s
         self.cell_a.value, self.cell_c.value, self.cell_bound.value = a, c, bound
 
     def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None, cell=None) -> MpcSolution:

@@ -97,6 +97,9 @@ class Cell:
     room_m: tuple[float, ...]  # how far the vehicle may move towards each teammate (< 0: too close already)
     sysids: tuple[int, ...]
     distance_m: tuple[float, ...]  # to each constrained teammate, as seen now
+    # How fast each half-plane comes at the vehicle [m/s] (a teammate out of the formation moving
+    # towards it: the room shrinks by this x t over the horizon); () : none does.
+    closing_m_s: tuple[float, ...] = ()
 
     def __len__(self) -> int:
         return len(self.sysids)
@@ -144,16 +147,37 @@ def circle_radius_m(mission: Mission, n: int, settings: SeparationSettings) -> f
     return max(mission.radius_m, radius_needed_m(n, spacing_needed_m(mission, settings)))
 
 
+def in_layer(own_up_m: float, t: TeammateReport, now_s: float, settings: SeparationSettings, max_extrapolation_s: float) -> bool:
+    """Is teammate ``t`` an obstacle for a vehicle at height ``own_up_m``: within its layer, or of any height?
+
+    Only a teammate out of the formation, of known height and heard, is ever above or below the
+    layer: ``vertical_clearance_m`` plus its climb rate x ``obstacle_lookahead_s``, from its height
+    moved forward by its climb to now.
+    """
+    if t.in_formation or t.lost or t.up_m is None:
+        return True
+    age = min(max(now_s - t.stamp_s, 0.0), max_extrapolation_s)
+    gap = abs(t.up_m + t.climb_m_s * age - own_up_m)
+    return not gap >= settings.vertical_clearance_m + abs(t.climb_m_s) * settings.obstacle_lookahead_s  # NaN: in it
+
+
 def cell(
     sysid: int, angle_rad: float, radius_m: float, rate_rad_s: float, teammates: Sequence[TeammateReport], now_s: float,
     mission: Mission, settings: SeparationSettings, max_extrapolation_s: float,
 ) -> Cell | None:
-    """The cell of vehicle ``sysid`` at (angle, radius) about the target; None when no teammate is within reach."""
+    """The cell of vehicle ``sysid`` at (angle, radius) about the target; None when no teammate is within reach.
+
+    Teammates in the formation share the room (each keeps to its half); a lost one is a fixed point
+    where it was last heard; one out of the formation (``in_formation`` False) moves as it shared
+    and does not give way: this vehicle keeps the whole distance from it, and the half-plane comes
+    at it as fast as that teammate closes in (``closing_m_s``).  Which teammates are passed in is
+    the caller's: ``in_layer`` drops those above or below.
+    """
     if mission.min_separation_m <= 0.0 or settings.max_neighbours < 1:
         return None
     d_c = cell_distance_m(mission, settings)
     reach = d_c + settings.reach_m
-    unc, lost_cap = settings.uncertainty_m_s, settings.lost_uncertainty_s
+    unc, lost_cap, ahead = settings.uncertainty_m_s, settings.lost_uncertainty_s, settings.obstacle_lookahead_s
     cos, sin, hypot = math.cos, math.sin, math.hypot
     ci, si = cos(angle_rad), sin(angle_rad)
     xi, yi = radius_m * ci, radius_m * si
@@ -164,27 +188,43 @@ def cell(
         age = now_s - t.stamp_s
         if age < 0.0:  # as max(age, 0.0), NaN kept
             age = 0.0
+        ext = max_extrapolation_s if max_extrapolation_s < age else age
+        alone = False  # out of the formation: moves with its velocity (vx, vy) about the target, gives no way
+        vx = vy = 0.0
         if t.lost:  # its vehicle holds where it was last heard: a fixed point, as uncertain as a share just stale
             th, rate_j, u_j = t.angle_rad, None, unc * (lost_cap if lost_cap < age else age)
-        else:
-            th, rate_j, u_j = t.angle_rad + t.rate_rad_s * (max_extrapolation_s if max_extrapolation_s < age else age), t.rate_rad_s, unc * age
-        dx, dy = t.radius_m * cos(th) - xi, t.radius_m * sin(th) - yi
+            px, py = t.radius_m * cos(th), t.radius_m * sin(th)
+        elif t.in_formation:
+            th, rate_j, u_j = t.angle_rad + t.rate_rad_s * ext, t.rate_rad_s, unc * age
+            px, py = t.radius_m * cos(th), t.radius_m * sin(th)
+        else:  # moved on along its velocity (not round the target: it is not circling)
+            cj, sj = cos(t.angle_rad), sin(t.angle_rad)
+            vx = t.radial_speed_m_s * cj - t.radius_m * t.rate_rad_s * sj
+            vy = t.radial_speed_m_s * sj + t.radius_m * t.rate_rad_s * cj
+            rate_j, u_j, alone = None, unc * age, True
+            px, py = t.radius_m * cj + vx * ext, t.radius_m * sj + vy * ext
+        dx, dy = px - xi, py - yi
         d = hypot(dx, dy)
-        if d < reach:
-            near.append((d, t.sysid, dx, dy, rate_j, u_j))
+        closing = 0.0
+        if alone and d > 1e-9:
+            closing = max(0.0, -(dx * vx + dy * vy) / d)  # moving away counts as still
+        if d - closing * ahead < reach:
+            near.append((d, t.sysid, dx, dy, rate_j, u_j, alone, closing))
     if not near:
         return None
     near.sort()
     del near[settings.max_neighbours:]
     rows = []
-    for d, j, dx, dy, rate_j, u_j in near:
+    for d, j, dx, dy, rate_j, u_j, alone, closing in near:
         if d > 1e-9:
             nx, ny = dx / d, dy / d
         else:  # the same point: the lower sysid goes in, the higher out (both agree)
             sgn = 1.0 if j > sysid else -1.0
             nx, ny = sgn * ci, sgn * si
-        # a, b, the rate it turns at (a fixed obstacle's half-plane does not), room, teammate, distance
+        # a, b, the rate it turns at (a fixed obstacle's half-plane does not), room (all of it from one
+        # that does not give way), teammate, distance, closing speed
+        share = 1.0 if alone else 0.5
         rows.append((nx * ci + ny * si, -nx * si + ny * ci, 0.0 if rate_j is None else 0.5 * (rate_rad_s + rate_j),
-                     0.5 * (d - d_c) - u_j, j, d))
-    radial, along, rate, room, ids, dist = zip(*rows)
-    return Cell(radius_m, radial, along, rate, room, ids, dist)
+                     share * (d - d_c) - u_j, j, d, closing))
+    radial, along, rate, room, ids, dist, closing_m_s = zip(*rows)
+    return Cell(radius_m, radial, along, rate, room, ids, dist, closing_m_s if any(closing_m_s) else ())

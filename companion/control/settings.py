@@ -250,6 +250,15 @@ class SeparationSettings:
     # A lost teammate (unheard for team.stale_after_s: its daemon stopped, its vehicle holds) stays
     # in the cells as a fixed point, this uncertain: uncertainty_m_s x this many seconds [s].
     lost_uncertainty_s: NonNeg = 1.0
+    # A teammate out of the formation (taking off, flown by its pilot, returning, landing) is an
+    # obstacle only within this height of this vehicle [m], widened by its climb rate x
+    # obstacle_lookahead_s (heights above each vehicle's own local origin: a team that takes off
+    # from one field).  A teammate of unknown height, a lost one or one in the formation is an
+    # obstacle at every height.
+    vertical_clearance_m: NonNeg = 1.5
+    # How far ahead an obstacle's motion is looked [s]: its climb (the layer above) and how fast it
+    # closes in (reach: one coming at 3 m/s is constrained this many seconds x 3 m/s sooner).
+    obstacle_lookahead_s: NonNeg = 2.0
     # Cost per metre that a cell is entered (an exact penalty: only what braking within the
     # limits cannot avoid, or starts closer than the separation, ever pays it).
     violation_weight: Positive = 1.0e4
@@ -291,5 +300,12 @@ class TeammateReport:
     # Unheard for longer than the team's stale time (its daemon stopped: its vehicle holds where
     # it was): out of the formation, but kept as a fixed obstacle by the separation cells.
     lost: bool = False
+    # Flies the circle with the team (spaced around by the formation law).  One that does not
+    # (taking off, flown by its pilot, returning, landing) is only an obstacle: the cells keep
+    # clear of it where it is and where it is going, without counting on it to give way.
+    in_formation: bool = True
+    radial_speed_m_s: float = 0.0  # about the target, relative to its motion
+    up_m: float | None = None  # height above the teammate's own local origin; None: not known (in every layer)
+    climb_m_s: float = 0.0  # up
 
 

@@ -148,7 +148,8 @@ def formation_reference(
     cap = settings.max_extrapolation_s
     ring = formation.Ring(sysid, angle_rad, rate_rad_s, [
         (t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s)
-        for t in teammates if t.sysid != sysid and not t.lost  # a lost teammate is only an obstacle (separation)
+        # a lost teammate, or one out of the formation, is only an obstacle (separation)
+        for t in teammates if t.sysid != sysid and t.in_formation and not t.lost
     ])
     nb = ring.neighbours()
     n = nb.n_vehicles

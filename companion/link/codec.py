@@ -88,7 +88,9 @@ from companion.link.messages.system import (  # noqa: F401 (re-exported)
     PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, Heartbeat, StatusText, Timesync, px4_custom_mode, px4_main_mode, px4_mode_name,
     px4_sub_mode,
 )
-from companion.link.messages.team import TEAM_MISSION_COMMAND, TEAM_MISSION_MAX_SEQ, TeamMission, TeamShare  # noqa: F401 (re-exported)
+from companion.link.messages.team import (  # noqa: F401 (re-exported)
+    SHARE_FORMAT, SHARE_IN_FORMATION, TEAM_MISSION_COMMAND, TEAM_MISSION_MAX_SEQ, TeamMission, TeamShare,
+)
 
 
 @dataclass(frozen=True)

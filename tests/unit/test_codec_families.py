@@ -81,9 +81,9 @@ PINNED = {
     "param_set": "648d5a58a308d10d",
     "param_value": "56d6d12bf03bb489",
     "param_error": "2063d11ec5c9b108",
-    "team_share": "fee3e05713c6f855",
     "team_mission": "1533d9906fe17187",
     # added after the split: as when they were added
+    "team_share": "4148450530776f06",  # the share became a DEBUG_FLOAT_ARRAY with height and flags (issue 19)
     "ftp": "cfeae48e026a2a98",
     "ftp_nak": "413e4bd43502a600",
 }
@@ -117,7 +117,8 @@ def frames() -> dict[str, bytes]:
         "param_set": fresh().param_set(1, 191, "ENC_FOLLOW", 3, codec.MAV_PARAM_TYPE_INT32),
         "param_value": fresh().param_value("ENC_RADIUS", 2.5, codec.MAV_PARAM_TYPE_REAL32, 4, 0),
         "param_error": fresh().param_error(255, 190, "ENC_MIS_SEQ", 3, 4),
-        "team_share": fresh().team_share("encircle", 10**12, 1.0, 0.15, 2.0),
+        "team_share": fresh().team_share("encircle", 10**12, 1.0, 0.15, 2.0, radial_speed_m_s=-0.25, up_m=2.0,
+                                         climb_m_s=0.5, in_formation=False),
         "team_mission": fresh().team_mission(seq=5, origin_sysid=2, radius_m=3.0, rate_rad_s=-0.2, follow_sysid=9,
                                              target=NorthEast(1.25, -3.5)),
         "ftp": fresh().ftp(7, 191, 41, codec.FTP_OP_OPEN_FILE_RO, b"@PARAM/param.pck", session=3),

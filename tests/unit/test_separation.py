@@ -80,6 +80,56 @@ def test_a_lost_teammate_is_a_fixed_obstacle_where_it_was_last_heard_and_out_of_
     assert fr.cell is not None and fr.cell.sysids == (2,)  # but kept clear of
 
 
+def out_of_formation(sysid, r, th, stamp=0.0, vr=0.0, rate=0.0, up=2.0, climb=0.0):
+    return TeammateReport(sysid, th, rate, r, stamp, in_formation=False, radial_speed_m_s=vr, up_m=up, climb_m_s=climb)
+
+
+def test_a_teammate_out_of_the_formation_gives_no_way_the_vehicle_keeps_the_whole_distance():
+    """It does not keep a cell: all of d - D_c is this vehicle's room, and its half-plane does not turn."""
+    pa, pb = (10.0, 0.3), (10.8, 0.45)
+    d = math.dist(xy(*pa), xy(*pb))
+    c = cell_of(1, *pa, 0.1, [out_of_formation(2, pb[0], pb[1])])
+    assert c.room_m == pytest.approx((d - D_C,)) and c.rate_rad_s == (0.0,) and c.closing_m_s == ()
+    # in the formation the same teammate would share the room and turn with the pair
+    mate = cell_of(1, *pa, 0.1, [TeammateReport(2, pb[1], 0.2, pb[0], 0.0)])
+    assert mate.room_m == pytest.approx(((d - D_C) / 2,)) and mate.rate_rad_s == pytest.approx((0.15,))
+
+
+def test_one_coming_at_the_vehicle_closes_its_half_plane_and_is_constrained_from_farther():
+    """Moving at 3 m/s straight at the vehicle: closing 3 m/s; moving away: 0; reach grows by closing x lookahead."""
+    here = (10.0, 0.0)
+    # 2 m inside of the vehicle along the radius, coming outwards at it (radial speed +3), then going in
+    coming = cell_of(1, *here, 0.15, [out_of_formation(2, 8.0, 0.0, vr=3.0)])
+    going = cell_of(1, *here, 0.15, [out_of_formation(2, 8.0, 0.0, vr=-3.0)])
+    assert coming.closing_m_s == pytest.approx((3.0,)) and going.closing_m_s == ()
+    assert coming.radial == pytest.approx((-1.0,))  # the half-plane faces the teammate, inwards
+    # its share is 0.5 s old: moved on 1.5 m along its velocity, 0.5 m away now
+    old = cell_of(1, *here, 0.15, [out_of_formation(2, 8.0, 0.0, stamp=-0.5, vr=3.0)])
+    assert old.distance_m == pytest.approx((0.5,))
+    assert old.room_m == pytest.approx((0.5 - D_C - SEP.uncertainty_m_s * 0.5,))
+    # 8 m away is beyond reach (D_c + reach_m = 4.2 m) when still, within it at 3 m/s (8 - 3 x 2 s lookahead)
+    assert cell_of(1, *here, 0.15, [out_of_formation(2, 2.0, 0.0)]) is None
+    assert cell_of(1, *here, 0.15, [out_of_formation(2, 2.0, 0.0, vr=3.0)]).sysids == (2,)
+
+
+def test_the_layer_keeps_only_teammates_out_of_the_formation_near_this_height():
+    """``in_layer``: vertical_clearance_m (1.5 m) plus its climb rate x obstacle_lookahead_s (2 s)."""
+    def layer(up, climb=0.0, **kw):
+        return separation.in_layer(2.0, out_of_formation(2, 10.0, 0.0, up=up, climb=climb, **kw), 0.0, SEP, 1.0)
+    assert layer(2.0) and layer(0.6) and layer(3.4)
+    assert not layer(0.0) and not layer(12.0)  # landed on the circle; gone up to its return altitude
+    assert layer(0.0, climb=0.5)  # taking off from under the circle: within 1.5 + 0.5 x 2 = 2.5 m
+    assert layer(8.0, climb=-3.0) and not layer(9.0, climb=-2.0)  # coming down: 6 < 1.5 + 6; 7 = 1.5 + 4 + 1.5 > 5.5
+    assert layer(None)  # a height not known: in every layer
+    for t in (TeammateReport(2, 0.0, 0.15, 10.0, 0.0, up_m=12.0),  # in the formation: at every height
+              TeammateReport(2, 0.0, 0.15, 10.0, 0.0, lost=True, in_formation=False, up_m=12.0)):  # lost: may do anything
+        assert separation.in_layer(2.0, t, 0.0, SEP, 1.0)
+    # its height moved on by its climb to now, for at most max_extrapolation_s: 1 m above, 0.9 m after 20 s at -0.1 m/s
+    flat = SeparationSettings(vertical_clearance_m=1.0, obstacle_lookahead_s=0.0)
+    assert not separation.in_layer(2.0, out_of_formation(2, 10.0, 0.0, up=3.0, stamp=-20.0), 0.0, flat, 1.0)
+    assert separation.in_layer(2.0, out_of_formation(2, 10.0, 0.0, up=3.0, climb=-0.1, stamp=-20.0), 0.0, flat, 1.0)
+
+
 def test_coincident_vehicles_split_along_the_radius_by_sysid():
     a = cell_of(1, 10.0, 0.5, 0.15, [TeammateReport(2, 0.5, 0.15, 10.0, 0.0)])
     b = cell_of(2, 10.0, 0.5, 0.15, [TeammateReport(1, 0.5, 0.15, 10.0, 0.0)])
@@ -147,9 +197,11 @@ def test_active_set_at_a_degenerate_vertex_more_rows_active_than_variables():
 
 
 def random_cell(rng, k, r0):
+    """Half of them with teammates out of the formation coming at the vehicle (``closing_m_s``)."""
     ang = rng.uniform(0, 2 * np.pi, k)
+    closing = tuple(rng.uniform(0.0, 1.5, k) * (rng.random(k) < 0.5)) if rng.random() < 0.5 else ()
     return separation.Cell(r0, tuple(np.cos(ang)), tuple(np.sin(ang)), tuple(rng.uniform(-0.2, 0.3, k)),
-                           tuple(rng.uniform(-0.3, 0.5, k)), tuple(range(2, 2 + k)), tuple(np.ones(k)))
+                           tuple(rng.uniform(-0.3, 0.5, k)), tuple(range(2, 2 + k)), tuple(np.ones(k)), closing)
 
 
 def test_the_quick_check_that_a_plan_keeps_its_cell_agrees_with_the_cell_rows():

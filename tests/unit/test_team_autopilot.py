@@ -30,6 +30,41 @@ def test_team_table_accepts_teammates_and_counts_every_rejection():
     assert t.fresh(10.1)[0].stamp_s == 10.1
 
 
+def test_a_share_out_of_the_formation_carries_its_height_and_speeds_over_the_wire():
+    """DEBUG_FLOAT_ARRAY, real bytes: what a vehicle on its way home shares, and what the table keeps of it."""
+    tx, rx = codec.Codec(2, 191), codec.Codec(1, 191)
+    frame = tx.team_share("encircle", 5_000_000, 1.25, -0.4, 2.5, radial_speed_m_s=1.5, up_m=7.25, climb_m_s=-1.5,
+                          in_formation=False)
+    (msg,) = rx.decode(frame)
+    assert (msg.in_formation, msg.up_m, msg.climb_m_s, msg.radial_speed_m_s) == (False, 7.25, -1.5, 1.5)
+    t = TeamTable(1, "encircle", stale_after_s=1.0)
+    assert t.on_share(msg, 10.0)
+    (r,) = t.fresh(10.0)
+    assert (r.in_formation, r.up_m, r.climb_m_s, r.radial_speed_m_s, r.radius_m) == (False, 7.25, -1.5, 1.5, 2.5)
+    # a height not known (NaN on the wire): None, an obstacle at every height
+    (msg,) = rx.decode(tx.team_share("encircle", 5_100_000, 1.25, -0.4, 2.5))
+    assert msg.up_m is None and msg.in_formation
+
+
+def test_a_share_with_bad_flags_or_format_or_speeds_is_dropped_and_counted():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    tx, rx = codec.Codec(2, 191), codec.Codec(1, 191)
+    mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=191)
+
+    def raw(array_id, flags):
+        return mavlink.MAVLink_debug_float_array_message(1, b"encircle", array_id, [1.0, 0.1, 2.0, 0, 2.0, 0, flags] + [0.0] * 51).pack(mav)
+    assert rx.decode(raw(1, 1.5)) == [] and rx.decode(raw(1, math.nan)) == [] and rx.decode(raw(1, 256.0)) == []
+    assert rx.decode(raw(7, 1.0)) == []
+    assert rx.rx_errors == {"share_bad_flags": 3, "share_bad_format": 1}
+    assert len(rx.decode(raw(1, 3.0))) == 1  # a flag bit this version does not know: read for the ones it does
+    t = TeamTable(1, "encircle", stale_after_s=1.0)
+    for k, kw in enumerate(({"up_m": math.inf}, {"climb_m_s": math.nan}, {"radial_speed_m_s": 101.0}, {"up_m": -2e4})):
+        (msg,) = rx.decode(tx.team_share("encircle", 1000 + k, 1.0, 0.1, 2.0, **kw))
+        assert not t.on_share(msg, 10.0)
+    assert dict(t.dropped) == {"non_finite": 2, "out_of_range": 2}
+
+
 def test_team_table_takes_either_angle_convention_as_sent_in_float32():
     import numpy as np
 
@@ -116,14 +151,20 @@ def test_arducopter_rules_guided_arm_takeoff_and_targets_that_never_time_out():
     assert ap.on_setpoint(5.1, sp(5100, mask=codec.TYPE_MASK_POSITION | codec.FORCE_SETPOINT))  # 0x0FF8
     ap.tick(500.0, Target3D(1.0, 2.0, -2.0), landed=False)  # no setpoints for minutes: no failover
     assert ap.in_control_mode and ap.target() == Target3D(1.0, 2.0, -2.0)
-    # PX4's OFFBOARD number is RTL here: it flies home and lands
+    # PX4's OFFBOARD number is RTL here: as ArduCopter's, it climbs to RTL_ALT where it is, flies home
+    # (where it took off) at that height, and lands there
     assert ap.request_mode(501.0, 1, 6, 0, Target3D(1.0, 2.0, -2.0)) == M.MAV_RESULT_ACCEPTED
     assert ap.custom_mode == COPTER_RTL and ap.mode_requests[-1] == (501.0, 1, 6, 0)
-    ap.tick(501.1, Target3D(1.0, 2.0, -2.0), landed=False)
-    assert ap.target() == Target3D(0.0, 0.0, -2.0)
-    ap.tick(510.0, Target3D(0.05, 0.0, -2.0), landed=False)
+    assert ap.target() == Target3D(1.0, 2.0, -12.0)
+    ap.tick(505.0, Target3D(1.0, 2.0, -6.0), landed=False)
+    assert ap.target() == Target3D(1.0, 2.0, -12.0)  # still climbing
+    ap.tick(511.0, Target3D(1.0, 2.0, -11.8), landed=False)
+    assert ap.target() == Target3D(1.0, 1.0, -12.0)  # up: home at that height
+    ap.tick(515.0, Target3D(1.05, 1.0, -12.0), landed=False)
     assert ap.custom_mode == COPTER_LAND
-    ap.tick(515.0, Target3D(0.05, 0.0, 0.0), landed=True)
+    ap.tick(515.1, Target3D(1.05, 1.0, -11.0), landed=False)
+    assert ap.target() == Target3D(1.05, 1.0, -10.5)  # landing at about LAND_SPEED (0.5 m/s)
+    ap.tick(540.0, Target3D(1.05, 1.0, 0.0), landed=True)
     assert not ap.armed
 
 

@@ -2,13 +2,29 @@
 
 Team bus message
 ----------------
-One DEBUG_VECT per control cycle, from (sysid, component 191):
+One DEBUG_FLOAT_ARRAY per control cycle, from (sysid, component 191), from
+the vehicle's first position sample to its last, in the formation or not
+(a vehicle taking off, handed to its pilot, returning or landed shares
+too, so its teammates keep their distance from where it really is):
 ``name`` = team name (<= 10 chars), ``time_usec`` = sender's control clock
-(its vehicle's boot time) in microseconds, ``x`` = angle around the target
-[rad], ``y`` = angular rate [rad/s], ``z`` = radius [m].  DEBUG_VECT is a
-standard common-dialect message every router and GCS passes through, carries
-all four values atomically and is addressed by name, so several teams can
-share one network.
+(its vehicle's boot time) in microseconds, ``array_id`` = the share's
+format (``SHARE_FORMAT`` = 1; any other is dropped), ``data`` =
+
+    [0] angle around the target [rad]      [1] angular rate [rad/s]
+    [2] radius [m]                          [3] radial speed [m/s]
+    [4] height above the vehicle's own local origin, up [m] (NaN: not known)
+    [5] climb rate, up [m/s]                [6] flags (an integer: SHARE_*)
+
+all about the target and relative to its motion.  ``SHARE_IN_FORMATION``:
+the vehicle flies the circle with the team (only such a share is spaced
+around by the formation law; every share is kept clear of by the
+separation cells).  DEBUG_FLOAT_ARRAY is a common-dialect message every
+router and GCS passes through, carries the whole share atomically (MAVLink 2
+trims its trailing zeros: 48 bytes of payload) and is addressed by name, so
+several teams can share one network.  A share whose flags are not an integer
+in 0..255 or whose format is not ``SHARE_FORMAT`` is dropped and counted
+(``share_bad_flags``, ``share_bad_format``); ranges are checked by the
+teammate table (``companion.team``).
 
 Team bus mission
 ----------------
@@ -30,18 +46,24 @@ counted (``mission_*``).  Its COMMAND_INT is told from a command by
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from companion.link.messages.base import Decoder, EncoderBase, M, field_text, finite
 from companion.link.messages.points import MAV_FRAME_GLOBAL, MAV_FRAME_LOCAL_NED, LatLon, NorthEast, xy_location, xy_of
 
 TEAM_MISSION_COMMAND = M.MAV_CMD_USER_1  # 31010
+SHARE_FORMAT = 1  # DEBUG_FLOAT_ARRAY.array_id of a share (module docstring)
+SHARE_IN_FORMATION = 1  # flags: the sender flies the circle with the team
+_FLAGS_MAX = 255
+# data[] slots of a share
+_ANGLE, _RATE, _RADIUS, _RADIAL_SPEED, _UP, _CLIMB, _FLAGS = range(7)
 TEAM_MISSION_MAX_SEQ = 2**24 - 1  # a float32 param holds every integer up to here exactly
 
 
 @dataclass(frozen=True)
 class TeamShare:
-    """One teammate's share on the team bus (DEBUG_VECT, see module docstring)."""
+    """One teammate's share on the team bus (DEBUG_FLOAT_ARRAY, see module docstring)."""
 
     sysid: int
     team: str
@@ -49,6 +71,10 @@ class TeamShare:
     angle_rad: float
     rate_rad_s: float
     radius_m: float
+    radial_speed_m_s: float = 0.0
+    up_m: float | None = None  # height above its local origin; None: not known (an obstacle at every height)
+    climb_m_s: float = 0.0
+    in_formation: bool = True
 
 
 @dataclass(frozen=True)
@@ -102,14 +128,36 @@ def decode_team_mission(src: int, comp: int, m) -> TeamMission | str:
     return TeamMission(src, int(seq), m.current, m.param1, m.param2, int(follow), target)
 
 
+def _decode_share(src: int, comp: int, m) -> TeamShare | str:
+    """A teammate's DEBUG_FLOAT_ARRAY share (module docstring), or why it is garbage."""
+    if m.array_id != SHARE_FORMAT:
+        return "share_bad_format"
+    d = m.data
+    flags = d[_FLAGS]
+    if not (math.isfinite(flags) and flags.is_integer() and 0 <= flags <= _FLAGS_MAX):
+        return "share_bad_flags"
+    up = d[_UP]
+    return TeamShare(src, field_text(m.name), m.time_usec, d[_ANGLE], d[_RATE], d[_RADIUS],
+                     d[_RADIAL_SPEED], None if math.isnan(up) else up, d[_CLIMB],
+                     bool(int(flags) & SHARE_IN_FORMATION))
+
+
 DECODERS: dict[str, Decoder] = {
-    "DEBUG_VECT": lambda src, comp, m: TeamShare(src, field_text(m.name), m.time_usec, m.x, m.y, m.z),
+    "DEBUG_FLOAT_ARRAY": _decode_share,
 }
 
 
 class TeamEncoders(EncoderBase):
-    def team_share(self, team: str, time_usec: int, angle_rad: float, rate_rad_s: float, radius_m: float) -> bytes:
-        return self._pack(self.mav.debug_vect_encode(team.encode("ascii")[:10], time_usec, angle_rad, rate_rad_s, radius_m))
+    def team_share(self, team: str, time_usec: int, angle_rad: float, rate_rad_s: float, radius_m: float, *,
+                   radial_speed_m_s: float = 0.0, up_m: float | None = None, climb_m_s: float = 0.0,
+                   in_formation: bool = True) -> bytes:
+        """A share (module docstring); ``up_m`` None goes out as NaN: the height is not known."""
+        data = [0.0] * 58
+        data[_ANGLE], data[_RATE], data[_RADIUS] = angle_rad, rate_rad_s, radius_m
+        data[_RADIAL_SPEED], data[_CLIMB] = radial_speed_m_s, climb_m_s
+        data[_UP] = math.nan if up_m is None else up_m
+        data[_FLAGS] = float(SHARE_IN_FORMATION if in_formation else 0)
+        return self._pack(self.mav.debug_float_array_encode(time_usec, team.encode("ascii")[:10], SHARE_FORMAT, data))
 
     def team_mission(self, *, seq: int, origin_sysid: int, radius_m: float, rate_rad_s: float, follow_sysid: int,
                      target: LatLon | NorthEast) -> bytes:
