@@ -332,7 +332,7 @@ class VehicleLinkSettings:
 
 @dataclass(frozen=True)
 class TeamBusSettings:
-    name: str = "encircle"  # DEBUG_VECT name; <= 10 ASCII characters
+    name: str = "encircle"  # the shares' DEBUG_FLOAT_ARRAY name; <= 10 ASCII characters
     broadcast_address: str = "127.255.255.255"  # one host; on a mesh: the subnet broadcast address
     port: Annotated[int, Range(ge=1, le=65535)] = 14660
     bind_address: str = "0.0.0.0"

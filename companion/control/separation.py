@@ -60,10 +60,17 @@ of a teammate holding on the circle after its daemon was killed.  After a
 bus failure it is a phantom the vehicle goes round (safe, but the team is
 slowed there until the teammate is heard again).
 
-What it does not cover: a vehicle that has never shared (climbing, waiting
-for the pilot, flown by its pilot before it encircled) is in no cell: a
-newcomer taking off on the circle came within 0.44 m of a teammate passing
-over it; a vehicle on its escape from the target (``min_radius_m``) or on
+A teammate out of the formation (taking off, flown by its pilot, returning,
+landing: every daemon shares from its first sample) does not give way: the
+vehicle keeps the whole d - D_c from it, the half-plane does not turn, and it
+comes at the vehicle by the teammate's closing speed over the horizon (a
+per-row ``closing_m_s``: room_k = room - closing t_k); it is constrained from
+``obstacle_lookahead_s`` x that speed farther out.  Only one within this
+vehicle's height layer is passed in (``in_layer``, the control loop's choice).
+
+What it does not cover: a pilot flying a vehicle at a teammate faster than
+the teammate can brake; heights measured from origins at different ground
+levels; a vehicle on its escape from the target (``min_radius_m``) or on
 the MPC's fallback input does not keep its cell for that step.
 
 When it cannot be kept at all: N vehicles evenly spaced on a circle of radius

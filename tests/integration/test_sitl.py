@@ -284,6 +284,41 @@ def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     assert closest >= 1.0 and off < 0.1, (closest, off)  # round vehicle 1 in the pilot's LOITER
 
 
+def test_arducopter_sitl_a_vehicle_sent_home_and_one_landing_are_never_flown_into_in_3d(tmp_path):
+    """On three ArduCopter SITL (speedup 4), all times run seconds, distances in truth (SIM_STATE,
+    heights included: ``sitl.closest_approach``):
+
+    * 60: the ground station switches vehicle 1 to RTL.  Daemon 1 hands off and goes on sharing
+      where its copter is, out of the formation: it climbs to RTL_ALT where it is, flies home (its
+      take-off point, on the circle) and comes down there through the team's layer.  The issue's
+      run, before the shares: a teammate passed 0.75 cm from it in the horizontal as it descended
+      through 1.76 m.
+    * 130: vehicle 2 is switched to LAND in the formation and comes down where it is.
+
+    Never two vehicles within 1 m in 3D; 2 and 3 fly the circle as two while 1 is down.
+    """
+    import numpy as np
+
+    result, tracks = fly(tmp_path, "arducopter", "--duration-s", "170", "--judge-s", "10", "--speedup", "4",
+                         "--first-instance", "0", "--event", "60:mode:1:RTL", "--event", "130:mode:2:LAND")
+    near = result["closest_approach"]["truth"]
+    print("closest approach (truth):", near)
+    assert near["min_3d_m"] >= 1.0, near
+    modes1 = [m for t, m, _ in result["mode_changes_run_s"]["1"] if t >= 60]
+    assert modes1[:1] == ["RTL"] and "LAND" in modes1, modes1  # RTL ends in its landing
+    truth = tracks["truth"]
+    t1 = truth[1]
+    assert float(np.nanmax(t1["up"][(t1["t_run"] > 60) & (t1["t_run"] < 90)])) > 5.0  # it climbed before it went home
+    last = (t1["t_run"] > 120) & (t1["t_run"] < 130)
+    assert float(np.nanmax(np.abs(t1["up"][last]))) < 0.5  # and is down by 120 s
+    logs = daemon_logs(tmp_path, "arducopter")
+    assert "hands off" in logs["companion-1.log"]
+    ekf = tracks["ekf"]
+    assert sitl.judge({s: ekf[s] for s in (2, 3)}, 2.0, 0.15, (115, 130), "ekf")["gap_err_max_rad"] < 0.15  # two, pi apart
+    t2 = truth[2]
+    assert float(np.nanmax(np.abs(t2["up"][t2["t_run"] > 160]))) < 0.5  # vehicle 2 landed
+
+
 def test_arducopter_sitl_steptest_flies_both_axes_in_one_flight_and_identify_fits_them(tmp_path):
     """`companion steptest --axis both` on a real ArduCopter SITL (speedup 4): one flight, north then
     east, no refusal (a second run used to find the copter in LOITER, the pilot's mode), and

@@ -32,8 +32,9 @@ def spoofed_run(procs, tmp_path, signed: bool, expect_rc: int):
                                extra=["--team-signing"] if signed else [], base=base, expect_rc=expect_rc)
     assert spoofer.stop() == 0, spoofer.log()
     sent = json.loads(out.read_text())
-    daemons = {st["sysid"]: st for st in json.loads((tmp_path / "logs" / "stats.json").read_text())
-               if st["process"].startswith("companion")}
+    stats = tmp_path / "logs" / "stats.json"  # written when the run engaged
+    daemons = {st["sysid"]: st for st in json.loads(stats.read_text())
+               if st["process"].startswith("companion")} if stats.exists() else {}
     logs = {s: (tmp_path / "logs" / f"companion-{s}.log").read_text() for s in (1, 2, 3)}
     return t, states, log, sent, daemons, logs
 
@@ -69,9 +70,16 @@ def test_spoofed_teammates_have_no_effect_on_a_signed_team(procs, tmp_path):
 def test_the_same_spoofer_breaks_an_unsigned_team(procs, tmp_path):
     """The control experiment: without signing the attack works, so the test above has teeth."""
     t, states, log, sent, daemons, logs = spoofed_run(procs, tmp_path, signed=False, expect_rc=1)
-    assert "requirements NOT MET" in log or "requirements not met" in log.lower()
     assert any("teammate 4 joined" in text for text in logs.values())
     assert any(max(team_sizes(text), default=0) >= 4 for text in logs.values())
+    if t is None:
+        # The phantoms sit on the circle, where the vehicles' take-off points are: a vehicle waits to
+        # take off while a teammate is above it, so the team never engages.
+        assert "not engaged after" in log, log[-2000:]
+        assert any(re.search(r"take-off held: teammate [245] is", text) for text in logs.values())
+        print("\nunsigned bus: the spoofed teammates held the team's take-off")
+        return
+    assert "requirements NOT MET" in log or "requirements not met" in log.lower()
     sc = load_scenario(SCENARIOS / "case2.yaml")
     series = report.team_series(t, states, sc.mission)
     late = t >= t[-1] / 2

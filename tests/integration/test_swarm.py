@@ -41,6 +41,8 @@ def run_swarm(procs, tmp_path, name, speedup, duration_s=None, extra=(), base=No
     # every vehicle and daemon names a file under the log dir (--world, --config)
     assert not processes_mentioning(str(tmp_path / "logs")), "swarm left vehicle/daemon processes behind"
     assert rc == expect_rc, sw.log()[-4000:]
+    if expect_rc and not csv_path.exists():
+        return None, None, sw.log()  # a run expected to fail that never engaged (the log says why)
     t, states = read_csv(csv_path)
     assert t[-1] == pytest.approx(duration, abs=0.2)
     return t, states, sw.log()

@@ -8,10 +8,10 @@ that build a message with ``self.mav`` and return ``self._pack(message)``, the f
 
 * ``system``    HEARTBEAT (and the autopilots' modes), STATUSTEXT, SYS_STATUS, AUTOPILOT_VERSION, TIMESYNC
 * ``position``  LOCAL_POSITION_NED, SET_POSITION_TARGET_LOCAL_NED, GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN,
-                HOME_POSITION, FOLLOW_TARGET, a simulator's ground truth (HIL_STATE_QUATERNION, SIMSTATE)
+                HOME_POSITION, FOLLOW_TARGET, a simulator's ground truth (HIL_STATE_QUATERNION, SIMSTATE, SIM_STATE)
 * ``commands``  COMMAND_LONG, COMMAND_INT, COMMAND_ACK (the live missions' DO_ORBIT, DO_FOLLOW)
 * ``params``    PARAM_REQUEST_LIST, PARAM_REQUEST_READ, PARAM_SET, PARAM_VALUE, PARAM_ERROR
-* ``team``      the team bus: DEBUG_VECT shares, the team mission (a COMMAND_INT)
+* ``team``      the team bus: DEBUG_FLOAT_ARRAY shares, the team mission (a COMMAND_INT)
 * ``ftp``       FILE_TRANSFER_PROTOCOL (MAVLink FTP): requests, and the NAK of a component without files
 * ``points``    (not a family) a point as COMMAND_INT's x/y carry it
 
