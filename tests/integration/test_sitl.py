@@ -240,9 +240,10 @@ def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     * 70: daemon 2 is started again: it re-attaches (no arming, no take-off), its first setpoint
       at the vehicle, and the three re-spread to 2pi/3.
     * 110: the pilot selects LOITER on vehicle 1: daemon 1 stops its setpoints and hands off; the
-      copter stays in LOITER; 2 and 3 re-spread to pi without it.
+      copter stays in LOITER (and, with SITL's throttle stick low, lands); 2 and 3 re-spread to pi
+      without it, and never come within 1 m of it in 3D.
 
-    A vehicle that stops sharing (2 from 40 s, 1 from 110 s) holds on the circle: the others go round
+    A vehicle whose daemon stops sharing (2 from 40 s) holds on the circle: the others go round
     it (it is a lost teammate, an obstacle where it was last heard), at least the minimum separation
     (1 m) away, swinging out by up to about 2.2 m on this 2 m circle, and fly the circle elsewhere.
     """
@@ -280,8 +281,12 @@ def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     assert not [t for t, _, _ in _setpoints(tlog1) if t > seen + 0.25]  # nothing after the daemon saw LOITER
     assert {m for t, m, _ in result["mode_changes_run_s"]["1"] if 110 <= t <= 150} == {"LOITER"}  # and it stays there
     assert r([2, 3], (140, 150))["gap_err_max_rad"] < 0.1  # 2 and 3 without it: pi apart
-    closest, off = _passing_a_held_teammate(truth, 1, (2, 3), (111, 150))
-    assert closest >= 1.0 and off < 0.1, (closest, off)  # round vehicle 1 in the pilot's LOITER
+    # SITL's throttle stick rests low: in LOITER vehicle 1 comes down and lands where it was.  Daemon 1
+    # goes on sharing it, out of the formation: once it is below the team's layer, 2 and 3 fly the
+    # circle over it (before the shares they went round where it was last heard, at any height)
+    _, off = _passing_a_held_teammate(truth, 1, (2, 3), (111, 150))
+    near = sitl.closest_approach({s: truth[s] for s in (1, 2, 3)}, window=(110, 150))
+    assert near["min_3d_m"] >= 1.0 and off < 0.1, (near, off)
 
 
 def test_arducopter_sitl_a_vehicle_sent_home_and_one_landing_are_never_flown_into_in_3d(tmp_path):
@@ -304,8 +309,8 @@ def test_arducopter_sitl_a_vehicle_sent_home_and_one_landing_are_never_flown_int
     near = result["closest_approach"]["truth"]
     print("closest approach (truth):", near)
     assert near["min_3d_m"] >= 1.0, near
-    modes1 = [m for t, m, _ in result["mode_changes_run_s"]["1"] if t >= 60]
-    assert modes1[:1] == ["RTL"] and "LAND" in modes1, modes1  # RTL ends in its landing
+    modes1 = [(m, armed) for t, m, armed in result["mode_changes_run_s"]["1"] if t >= 60]
+    assert modes1[0] == ("RTL", True) and modes1[-1] == ("RTL", False), modes1  # RTL ends in its landing: disarmed
     truth = tracks["truth"]
     t1 = truth[1]
     assert float(np.nanmax(t1["up"][(t1["t_run"] > 60) & (t1["t_run"] < 90)])) > 5.0  # it climbed before it went home
