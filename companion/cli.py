@@ -159,7 +159,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
         starts=args.starts, duration_s=args.duration_s, judge_s=args.judge_s, speedup=args.speedup,
         first_instance=args.first_instance, stock=args.stock, log_dir=args.log_dir or Path("out") / f"sitl-{args.kind}",
         autopilots_dir=args.autopilots, events=events, n_vehicles=args.vehicles, params=params, beacon=args.beacon,
-        boot_params=boot_params, launcher_tuning=args.launcher_tuning,
+        boot_params=boot_params, launcher_tuning=args.launcher_tuning, newcomer=args.newcomer,
     )
     try:
         return sitl.main(opts, json_path=args.json)
@@ -461,6 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--config", type=Path, default=None, dest="config_file", help="every daemon's config (default configs/sitl/KIND.yaml)")
     q.add_argument("--starts", type=Path, default=paths.REPO / "configs" / "scenarios" / "case2.yaml", help="scenario whose vehicles' starts are used")
     q.add_argument("--vehicles", type=int, default=None, help="fly only the first N vehicles of the starts")
+    q.add_argument("--newcomer", default=None, metavar="NORTH,EAST", type=lambda t: _pair(t, "NORTH,EAST in metres about the target"),
+                   help="one more vehicle, home at NORTH,EAST m about the target; its daemon starts only at a start event")
     q.add_argument("--duration-s", type=float, default=180.0, help="run time after engagement (vehicle seconds)")
     q.add_argument("--judge-s", type=float, default=80.0, help="judge the last this many seconds")
     q.add_argument("--speedup", type=float, default=4.0, help="ArduCopter SITL speed-up (PX4 SIH runs in real time)")

@@ -269,3 +269,14 @@ def test_true_state_altitude_from_sim_state_and_hil_state_quaternion():
     assert (hil.time_usec, hil.lat_deg, hil.alt_m, hil.vn_m_s, hil.ve_m_s) == (123456789, 47.3977421, 490.125, 0.5, -0.25)
     assert (simstate.lat_deg, simstate.lon_deg, simstate.alt_m, simstate.vn_m_s) == (47.3977422, 8.5455942, None, None)
     assert bare.lat_deg == pytest.approx(47.397742, abs=4e-6) and bare.alt_m is None  # float32: 32e-7 degrees
+
+
+def test_the_pilots_sticks_and_a_newcomer_are_parsed_or_refused_by_name():
+    ev = sitl.Event.parse("104:rc:1:1500,1420,1500,1500")
+    assert (ev.action, ev.sysid, ev.rc_pwm()) == ("rc", 1, (1500, 1420, 1500, 1500))
+    assert sitl.Event.parse("110:rc:1:0").rc_pwm() == (0,)  # back to the radio
+    for bad in ("1:rc:1:1500,1500", "1:rc:1:900,1500,1500,1500", "1:rc:1:a,b,c,d", "1:rc:1"):
+        with pytest.raises(ValueError, match="rc"):
+            sitl.Event.parse(bad)
+    with pytest.raises(SystemExit):  # argparse's usage error: not NORTH,EAST
+        cli.main(["sitl", "arducopter", "--newcomer", "2"])

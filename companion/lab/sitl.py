@@ -26,7 +26,9 @@ daemons do everything (stream requests, mode, arming, take-off, encircle).
   are taken at common instants of the judge's clock.
 * Timed events (``--event T:ACTION:SYSID[:ARG]``, T in run seconds): ``kill``
   (SIGKILL the daemon), ``start`` (start it again), ``mode`` (the ground
-  station asks the vehicle for a mode, e.g. ``mode:1:LOITER``: a pilot taking over);
+  station asks the vehicle for a mode, e.g. ``mode:1:LOITER``: a pilot taking over), ``rc``
+  (the ground station holds the sticks, ``rc:1:1500,1420,1500,1500``: roll, pitch, throttle, yaw
+  in us, RC_CHANNELS_OVERRIDE re-sent every 0.2 s; ``rc:1:0`` gives them back to the radio);
   live mission updates to that daemon's GCS link (``gcs.url``, ``companion mission``'s
   requests): ``radius:M``, ``rate:RAD_S``, ``target:NORTH,EAST`` (metres about the
   configured target, sent as lat/lon) and ``follow:SYSID`` (0 stops following).
@@ -108,21 +110,35 @@ class SitlUnavailable(RuntimeError):
 @dataclass(frozen=True)
 class Event:
     t_s: float  # run time (after engagement), vehicle seconds
-    action: str  # kill | start | mode
+    action: str  # kill | start | mode | rc | a mission action
     sysid: int
     arg: str = ""
 
     @staticmethod
     def parse(text: str) -> "Event":
         parts = text.split(":")
-        if len(parts) not in (3, 4) or parts[1] not in ("kill", "start", "mode", *MISSION_ACTIONS):
-            raise ValueError(f"expected T:kill|start|mode|{'|'.join(MISSION_ACTIONS)}:SYSID[:ARG], got {text!r}")
+        if len(parts) not in (3, 4) or parts[1] not in ("kill", "start", "mode", "rc", *MISSION_ACTIONS):
+            raise ValueError(f"expected T:kill|start|mode|rc|{'|'.join(MISSION_ACTIONS)}:SYSID[:ARG], got {text!r}")
         ev = Event(float(parts[0]), parts[1], int(parts[2]), parts[3] if len(parts) == 4 else "")
         if ev.action == "mode" and not ev.arg:
             raise ValueError(f"{text!r}: a mode event names the mode, e.g. 60:mode:1:LOITER")
         if ev.action in MISSION_ACTIONS:
             ev.update(GeoPoint())  # raises for a bad argument
+        if ev.action == "rc":
+            ev.rc_pwm()  # raises for a bad argument
         return ev
+
+    def rc_pwm(self) -> tuple[int, ...]:
+        """An rc event's sticks: ROLL,PITCH,THROTTLE,YAW in microseconds (1000-2000), or 0: released."""
+        try:
+            pwm = tuple(int(x) for x in self.arg.split(","))
+        except ValueError:
+            pwm = ()
+        if pwm == (0,):
+            return pwm
+        if len(pwm) != 4 or not all(1000 <= p <= 2000 for p in pwm):
+            raise ValueError(f"{self.t_s:g}:rc:{self.sysid}:{self.arg}: expected ROLL,PITCH,THROTTLE,YAW in 1000-2000 us, or 0")
+        return pwm
 
     def update(self, target: GeoPoint):
         """The live-mission update of a mission event (its target ``NORTH,EAST`` metres about ``target``)."""
@@ -167,6 +183,10 @@ class SitlOptions:
     launcher_tuning: bool = False
     n_vehicles: int | None = None  # default: every vehicle of the starts file
     beacon: str | None = None  # a moving target's path (companion.lab.beacon.TargetPath), from engagement on
+    # One more vehicle, its home at (north_m, east_m) about the target: its SITL boots with the others,
+    # its daemon only at a ``start`` event (a newcomer taking off while the team flies); the team is
+    # engaged at t = 0 without it.
+    newcomer: tuple[float, float] | None = None
 
     @property
     def px4_boot_params(self) -> tuple[tuple[str, float], ...]:
@@ -241,6 +261,11 @@ class SitlRun:
         for s, v in zip(self.sysids, vehicles):
             n, e = v.start.position(dataclasses.replace(sc.mission.target, north_m=0.0, east_m=0.0))
             self.homes[s] = self.target.offset(n, e)
+        self.newcomer: int | None = None  # its sysid (opts.newcomer): no daemon before its start event
+        if opts.newcomer is not None:
+            self.newcomer = self.sysids[-1] + 1
+            self.sysids.append(self.newcomer)
+            self.homes[self.newcomer] = self.target.offset(*opts.newcomer)
         self.tracks: dict[int, Track] = {s: Track() for s in self.sysids}
         self.sitl_procs: dict[int, subprocess.Popen] = {}
         self.daemon_procs: dict[int, subprocess.Popen] = {}
@@ -252,6 +277,8 @@ class SitlRun:
         self._udp: asyncio.DatagramTransport | None = None
         self._px4_gcs_addr: dict[int, tuple[str, int]] = {}
         self.event_log: list[dict] = []
+        self._rc: dict[int, tuple[int, ...]] = {}  # sysid -> sticks held by the ground station (rc events)
+        self._stop = asyncio.Event()  # the run is over (fly's)
         self._tasks: list[asyncio.Future] = []
         from companion.lab.beacon import TargetPath
 
@@ -483,7 +510,7 @@ class SitlRun:
         if o.log_dir.exists():
             shutil.rmtree(o.log_dir)
         o.log_dir.mkdir(parents=True)
-        stop = asyncio.Event()
+        stop = self._stop
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
@@ -493,18 +520,19 @@ class SitlRun:
             links.append(asyncio.ensure_future(self._beacon(self.path, stop)))
         try:
             self.start_sitls()
-            for s in self.sysids:
+            team = [s for s in self.sysids if s != self.newcomer]
+            for s in team:
                 self.start_daemon(s)
-            print(f"{len(self.sysids)} {o.kind} SITL + {len(self.sysids)} daemons started (config {o.config}); waiting for engagement", flush=True)
+            print(f"{len(self.sysids)} {o.kind} SITL + {len(team)} daemons started (config {o.config}); waiting for engagement", flush=True)
             deadline = time.monotonic() + o.engage_timeout_s / o.clock_rate
             params_sent = 0
-            while not all(self.engaged(s) for s in self.sysids):
+            while not all(self.engaged(s) for s in team):
                 if o.params and params_sent < 3 and all(self.tracks[s].heartbeat for s in self.sysids) and self.set_params():
                     params_sent += 1
                 if stop.is_set():
                     raise RuntimeError("interrupted")
                 if time.monotonic() > deadline:
-                    state = {s: (self.tracks[s].mode(), self.tracks[s].relative_alt_m) for s in self.sysids}
+                    state = {s: (self.tracks[s].mode(), self.tracks[s].relative_alt_m) for s in team}
                     raise RuntimeError(f"not every vehicle engaged after {o.engage_timeout_s:g} s: {state} (logs in {o.log_dir})")
                 if self.dead():
                     raise RuntimeError(f"exited early: {', '.join(self.dead())}")
@@ -540,8 +568,25 @@ class SitlRun:
             self.start_daemon(ev.sysid)
         elif ev.action == "mode":
             self.send_mode(ev.sysid, ev.arg)
+        elif ev.action == "rc":
+            pwm = ev.rc_pwm()
+            if pwm == (0,):
+                self._rc.pop(ev.sysid, None)
+                self._send_to_vehicle(ev.sysid, lambda c: c.rc_override(ev.sysid, (0, 0, 0, 0)))  # back to the radio
+            else:
+                self._rc[ev.sysid] = pwm
+                if not any(t.get_name() == "rc" for t in self._tasks if isinstance(t, asyncio.Task)):
+                    self._tasks.append(asyncio.create_task(self._rc_loop(), name="rc"))
         else:
             self._tasks.append(asyncio.ensure_future(self._send_mission(ev, t, entry)))
+
+    async def _rc_loop(self) -> None:
+        """The held sticks (rc events), re-sent every 0.2 s of vehicle time (ArduCopter drops an override
+        after RC_OVERRIDE_TIME, 3 s)."""
+        while not self._stop.is_set():
+            for s, pwm in list(self._rc.items()):
+                self._send_to_vehicle(s, lambda c, s=s, pwm=pwm: c.rc_override(s, pwm))
+            await asyncio.sleep(0.2 / self.opts.clock_rate)
 
     async def _send_mission(self, ev: Event, t: float, entry: dict) -> None:
         """A live mission update to daemon ``ev.sysid``'s GCS link; the mission judged from then on if accepted."""

@@ -324,6 +324,43 @@ def test_arducopter_sitl_a_vehicle_sent_home_and_one_landing_are_never_flown_int
     assert float(np.nanmax(np.abs(t2["up"][t2["t_run"] > 160]))) < 0.5  # vehicle 2 landed
 
 
+def test_arducopter_sitl_a_newcomer_under_the_circle_and_a_pilot_flying_across_it_are_kept_clear_of(tmp_path):
+    """Four ArduCopter SITL (speedup 4), one boot for two checks; all times run seconds, distances in
+    truth (SIM_STATE, heights included):
+
+    * The newcomer: vehicle 4 sits on the circle (home 2 m east of the target) and its daemon
+      starts at 40 s.  It shares from its first sample, waits to take off while a teammate is
+      above it, climbs through the team's layer (an obstacle there) and joins; the four spread.
+    * The pilot: at 100 s the ground station centres vehicle 1's sticks (RC_CHANNELS_OVERRIDE) and
+      selects LOITER: daemon 1 hands off and goes on sharing, out of the formation; from 104 s to
+      109 s the pilot pushes the pitch stick forward (1420 us) and flies it across the circle at
+      about 2 m/s, then lets go (it holds where it is).
+
+    Never two vehicles within 1 m in 3D.
+    """
+    import numpy as np
+
+    result, tracks = fly(tmp_path, "arducopter", "--duration-s", "150", "--judge-s", "20", "--speedup", "4",
+                         "--first-instance", "0", "--newcomer", "0,2", "--event", "40:start:4",
+                         "--event", "100:rc:1:1500,1500,1500,1500", "--event", "100.5:mode:1:LOITER",
+                         "--event", "104:rc:1:1500,1420,1500,1500", "--event", "109:rc:1:1500,1500,1500,1500")
+    near = result["closest_approach"]["truth"]
+    print("closest approach (truth):", {k: v for k, v in near.items() if k != "pairs"})
+    assert near["min_3d_m"] >= 1.0, near
+    logs = daemon_logs(tmp_path, "arducopter")
+    assert "-> encircle" in logs["companion-4.log"]  # the newcomer joined
+    ekf, truth = tracks["ekf"], tracks["truth"]
+    rep = sitl.judge({s: ekf[s] for s in (1, 2, 3, 4)}, 2.0, 0.15, (85, 100), "ekf")
+    assert rep["gap_err_max_rad"] < 0.15, rep  # four, pi/2 apart, before the pilot
+    assert "vehicle left GUIDED (LOITER): not fighting the pilot, hands off" in logs["companion-1.log"]
+    t1 = truth[1]
+    moved = lambda a, b: float(np.hypot(*(np.interp(b, t1["t_run"], t1[k]) - np.interp(a, t1["t_run"], t1[k])  # noqa: E731
+                                          for k in ("north", "east"))))
+    print(f"the pilot flew vehicle 1 {moved(104, 110):.2f} m; its height after: {np.nanmin(t1['up'][t1['t_run'] > 104]):.2f} m and up")
+    assert moved(104, 110) > 3.0  # the pilot really flew it across
+    assert float(np.nanmin(t1["up"][t1["t_run"] > 101])) > 1.0  # and held it in the air (sticks centred)
+
+
 def test_arducopter_sitl_steptest_flies_both_axes_in_one_flight_and_identify_fits_them(tmp_path):
     """`companion steptest --axis both` on a real ArduCopter SITL (speedup 4): one flight, north then
     east, no refusal (a second run used to find the copter in LOITER, the pilot's mode), and

@@ -83,6 +83,7 @@ PINNED = {
     "param_error": "2063d11ec5c9b108",
     "team_mission": "1533d9906fe17187",
     # added after the split: as when they were added
+    "rc_override": "7ff7ee7ed1f8cae0",  # the lab's pilot (companion sitl's rc event)
     "team_share": "4148450530776f06",  # the share became a DEBUG_FLOAT_ARRAY with height and flags (issue 19)
     "ftp": "cfeae48e026a2a98",
     "ftp_nak": "413e4bd43502a600",
@@ -112,6 +113,7 @@ def frames() -> dict[str, bytes]:
         "command_long": fresh().command_long(1, 191, codec.MAV_CMD_DO_ORBIT, 2.0, 0.5, 0, 0, math.nan, math.nan, confirmation=2),
         "command_int": fresh().command_int(1, 191, codec.MAV_CMD_DO_ORBIT, codec.MAV_FRAME_GLOBAL, 2.0, 0.3, 0, 0, 473977420, 85455940),
         "command_ack": fresh().command_ack(codec.MAV_CMD_DO_ORBIT, 0, 255, 190, 7),
+        "rc_override": fresh().rc_override(1, (1500, 1420, 1500, 1500)),
         "param_request_list": fresh().param_request_list(1, 191),
         "param_request_read": fresh().param_request_read(1, 191, "ENC_RADIUS"),
         "param_set": fresh().param_set(1, 191, "ENC_FOLLOW", 3, codec.MAV_PARAM_TYPE_INT32),

@@ -111,6 +111,11 @@ class CommandEncoders(EncoderBase):
         p = list(params) + [0.0] * (7 - len(params))
         return self._pack(self.mav.command_long_encode(target_system, target_component, command, confirmation, *p[:7]))
 
+    def rc_override(self, target_system: int, pwm_us: tuple[int, ...]) -> bytes:
+        """RC_CHANNELS_OVERRIDE, channels 1.. as given (0: released to the radio; a ground station's, never the daemon's)."""
+        ch = list(pwm_us)[:18] + [0] * (18 - min(len(pwm_us), 18))
+        return self._pack(self.mav.rc_channels_override_encode(target_system, 1, *ch))
+
     def command_ack(self, command: int, result: int, target_system: int = 0, target_component: int = 0, result_param2: int = 0) -> bytes:
         return self._pack(self.mav.command_ack_encode(command, result, 0, result_param2, target_system, target_component))
 
