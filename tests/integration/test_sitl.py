@@ -232,6 +232,39 @@ def _passing_a_held_teammate(track: dict, held: int, movers, window) -> tuple[fl
     return closest, off
 
 
+def test_px4_sih_killed_daemon_its_failsafe_returns_it_home_and_the_restart_flies_it_again(tmp_path):
+    """On three PX4 SIH (real time, the launcher's parameters), all times run seconds, distances in truth:
+
+    * 40: daemon 2 is SIGKILLed.  PX4's own offboard-loss failsafe (COM_OF_LOSS_T, then, with no RC,
+      RTL) takes the vehicle: AUTO.RTL about a second later, and it lands at its home (0.5 m inside
+      the circle) and disarms.  To 1 and 3 it is a lost teammate (no shares: it is kept clear of where
+      it was last heard, at every height); they re-spread to pi.
+    * 80: daemon 2 is started again.  Its copter is on the ground, disarmed (not airborne: nothing to
+      re-attach to), so it is a fresh start: it waits while a teammate is above, arms, climbs, and the
+      three re-spread.
+
+    Never two vehicles within 1 m in 3D.
+    """
+    import numpy as np
+
+    result, tracks = fly(tmp_path, "px4", "--duration-s", "130", "--judge-s", "10", "--first-instance", "0",
+                         "--event", "40:kill:2", "--event", "80:start:2")
+    near = result["closest_approach"]["truth"]
+    print("closest approach (truth):", {k: v for k, v in near.items() if k != "pairs"})
+    assert near["min_3d_m"] >= 1.0, near
+    after = [(t, m, armed) for t, m, armed in result["mode_changes_run_s"]["2"] if t >= 40]
+    assert after and after[0][1] == "AUTO.RTL" and after[0][0] < 44, after  # PX4's failsafe, not ours
+    px4_log = (tmp_path / "sitl-px4" / "px4-2.log").read_text(errors="replace")
+    assert "Failsafe activated" in px4_log
+    truth, ekf = tracks["truth"], tracks["ekf"]
+    t2 = truth[2]
+    assert float(np.nanmax(np.abs(t2["up"][(t2["t_run"] > 60) & (t2["t_run"] < 80)]))) < 0.3  # landed at home
+    assert sitl.judge({s: ekf[s] for s in (1, 3)}, 2.0, 0.15, (70, 80), "ekf")["gap_err_max_rad"] < 0.15  # 1 and 3: pi
+    second = daemon_logs(tmp_path, "px4")["companion-2.log"].split("vehicle link")[-1]
+    assert "arm (attempt" in second and "-> encircle" in second  # a fresh take-off: it was on the ground
+    assert sitl.judge({s: ekf[s] for s in (1, 2, 3)}, 2.0, 0.15, (115, 130), "ekf")["gap_err_max_rad"] < 0.15  # three
+
+
 def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     """On three ArduCopter SITL (speedup 4), all times run seconds:
 
