@@ -50,8 +50,11 @@ input is ``v_0 - d``.  The relaxed radial-speed bound decelerates at the net
 
 The states are eliminated (condensed form), so the QP has ``2*Nc``
 variables and ``2*Nc + Np`` constraint rows.  ``P`` and ``A`` are fixed;
-each step only ``q``, ``l`` and ``u`` change.  ``FastMpc`` builds the OSQP
-problem once, warm-starts, and checks the solver status on every solve; a
+each step only ``q``, ``l`` and ``u`` change.  ``FastMpc`` first takes the
+unconstrained optimum ``-P^-1 q``: when it keeps every bound it is the QP's
+optimum exactly, and OSQP is not called (in steady flight nearly always).
+Otherwise it solves the OSQP problem built once, warm-started, and checks the
+solver status on every solve; a
 failed solve returns a defined safe output (brake the radial motion, keep
 the angular rate: within the input limits) and is counted by status.
 ``companion.control.mpc_cvxpy.ReferenceMpc`` states the identical problem
@@ -423,6 +426,13 @@ class FastMpc:
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         self.failures: Counter[str] = Counter()
         self.solves = 0
+        # The QP's unconstrained optimum is -P^-1 q; when it keeps every bound (in steady flight
+        # nearly always) it is the QP's optimum, exactly: OSQP is not called (``free_solves``).
+        # Its last such plan warm-starts OSQP's next solve (duals 0: no bound was active).
+        self._free = -np.linalg.inv(pr.p)
+        self._free_plan: np.ndarray | None = None
+        self._zero_duals = np.zeros(pr.a.shape[0])
+        self.free_solves = 0
         self.last_plan: np.ndarray | None = None  # z of the last successful solve
         self._first_move = pr.move(0)  # the move applied now
 
@@ -435,21 +445,30 @@ class FastMpc:
         if vecs is None:
             return self._fail(x0, "non_finite_input", d)
         q, lower, upper = vecs
-        # Update the vectors (bounds clamped as OSQP.update does), warm-started solve, status checked every time.
-        np.maximum(lower, -self._infinity, out=lower)
-        np.minimum(upper, self._infinity, out=upper)
-        ext = self._ext
-        if ext is not None:
-            ext.update_data_vec(q, lower, upper)
-            ext.solve()
-            info = ext.info
-            x = ext.solution.x  # a fresh copy each time
+        x = self._free @ q
+        ax = self.problem.a @ x
+        if float(np.maximum(lower - ax, ax - upper).max()) <= 0.0:  # every bound kept (NaN: not kept)
+            self.free_solves += 1
+            self._free_plan = x
         else:
-            self._solver.update(q=q, l=lower, u=upper)
-            res = self._solver.solve(raise_error=False)
-            info, x = res.info, res.x
-        if info.status_val != self._solved:
-            return self._fail(x0, str(info.status).lower().replace(" ", "_"), d)
+            # Update the vectors (bounds clamped as OSQP.update does), warm-started solve, status checked every time.
+            np.maximum(lower, -self._infinity, out=lower)
+            np.minimum(upper, self._infinity, out=upper)
+            ext = self._ext
+            if self._free_plan is not None:  # the steps since OSQP last ran were the free optimum
+                (ext or self._solver).warm_start(x=self._free_plan, y=self._zero_duals)
+                self._free_plan = None
+            if ext is not None:
+                ext.update_data_vec(q, lower, upper)
+                ext.solve()
+                info = ext.info
+                x = ext.solution.x  # a fresh copy each time
+            else:
+                self._solver.update(q=q, l=lower, u=upper)
+                res = self._solver.solve(raise_error=False)
+                info, x = res.info, res.x
+            if info.status_val != self._solved:
+                return self._fail(x0, str(info.status).lower().replace(" ", "_"), d)
         xs = x.tolist()
         if not math.isfinite(sum(xs)):
             return self._fail(x0, "non_finite_solution", d)
@@ -479,4 +498,5 @@ class FastMpc:
         # Primal *and* dual: the duals of a failed solve on an absurd state (1e20 m) are
         # absurd too, and warm-started from them every later solve failed as well.
         self._solver.warm_start(x=np.zeros(self.problem.n_z), y=np.zeros(self.problem.a.shape[0]))
+        self._free_plan = None
         return self.problem.safe_output(x0, status, disturbance)

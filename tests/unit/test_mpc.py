@@ -66,6 +66,29 @@ def test_fast_path_matches_cvxpy_reference(settings):
     # The comparison must have exercised active constraints, not only the interior.
     assert active >= n // 10
     assert not fast.failures
+    # both ways to the optimum were taken: the free one (-P^-1 q, every bound kept) and OSQP
+    assert 0 < fast.free_solves < fast.solves
+
+
+def test_the_free_optimum_is_taken_only_when_it_keeps_every_bound_and_is_what_osqp_finds():
+    """In steady flight the unconstrained optimum keeps every bound: OSQP is not called, and the input
+    is the one OSQP converges to (within its tolerance).  A state that needs a saturated input goes to
+    OSQP, warm-started from the free steps before it."""
+    fast, osqp_only = FastMpc(MpcSettings()), FastMpc(MpcSettings())
+    osqp_only._free = np.full_like(osqp_only._free, np.nan)  # never feasible: OSQP every step
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for k in range(200):
+        x0 = np.array([2.0 + rng.normal(0, 0.02), 0.01 * k, rng.normal(0, 0.02), 0.15 + rng.normal(0, 0.005), 0.0])
+        if k % 50 == 49:
+            x0[0] = 6.0  # far off the circle: saturated
+        ref = MpcReference(2.0, 0.15, 0.15)
+        a, b = fast.solve(x0, ref), osqp_only.solve(x0, ref)
+        assert a.ok and b.ok
+        worst = max(worst, abs(a.u_radial_m_s2 - b.u_radial_m_s2), abs(a.u_angular_rad_s2 - b.u_angular_rad_s2))
+    assert worst <= 1e-5
+    assert fast.free_solves == 196 and osqp_only.free_solves == 0  # the four far-off states went to OSQP
+    assert not fast.failures and not osqp_only.failures
 
 
 def test_radial_speed_constraint_holds_over_the_horizon():
