@@ -190,10 +190,8 @@ class ControlLoop:
         now = self.now = self.live.at(t) if self.target_placed else None
         if now is None:
             return None
-        if self.encircling and self._hold_for_target(now, pos):
-            return self._presence(t_ms, pos, now)
-        if not self.encircling:
-            return self._presence(t_ms, pos, now)  # climbing, waiting, flown by its pilot: only an obstacle
+        if not self.encircling or self._hold_for_target(now, pos):
+            return self._presence(t_ms, pos, now)  # climbing, waiting, flown by its pilot, held: only an obstacle
         tgt, mo = now.mission.target, now.motion
         try:  # about the target, relative to its motion
             p = to_polar(own.north_m, own.east_m, own.vn_m_s - mo.vn_m_s, own.ve_m_s - mo.ve_m_s, tgt.north_m, tgt.east_m,
@@ -228,15 +226,13 @@ class ControlLoop:
     def _presence(self, t_ms: int, pos: LocalPosition, now: Now) -> Share:
         """Where the vehicle is about the target, out of the formation: what its teammates keep clear of."""
         tgt, mo = now.mission.target, now.motion
-        dn, de = pos.north_m - tgt.north_m, pos.east_m - tgt.east_m
-        vn, ve = pos.vn_m_s - mo.vn_m_s, pos.ve_m_s - mo.ve_m_s
-        r = math.hypot(dn, de)
-        if r > 1e-6:
-            angle, radial, rate = math.atan2(de, dn) % (2.0 * math.pi), (dn * vn + de * ve) / r, (dn * ve - de * vn) / (r * r)
-            rate = max(-_MAX_SHARED_RATE_RAD_S, min(_MAX_SHARED_RATE_RAD_S, rate))
-        else:  # on the target: no angle; still a position
-            angle = radial = rate = 0.0
-        return Share(t_ms, angle, rate, r, radial, -pos.down_m, -pos.vd_m_s, in_formation=False)
+        try:  # about the target, relative to its motion, however close to it
+            p = to_polar(pos.north_m, pos.east_m, pos.vn_m_s - mo.vn_m_s, pos.ve_m_s - mo.ve_m_s, tgt.north_m, tgt.east_m)
+        except SingularPolarState:  # on the target: no angle; still a position
+            return Share(t_ms, 0.0, 0.0, math.hypot(pos.north_m - tgt.north_m, pos.east_m - tgt.east_m), 0.0,
+                         -pos.down_m, -pos.vd_m_s, in_formation=False)
+        rate = max(-_MAX_SHARED_RATE_RAD_S, min(_MAX_SHARED_RATE_RAD_S, p.rate_rad_s))
+        return Share(t_ms, p.angle_rad, rate, p.radius_m, p.radial_speed_m_s, -pos.down_m, -pos.vd_m_s, in_formation=False)
 
     def _teammates(self, t: float, now: Now, own_up_m: float) -> list:
         """The fresh teammates, and the lost ones where their vehicles hold; of those out of the
@@ -284,7 +280,10 @@ class ControlLoop:
         near = [(math.hypot(r.radius_m * math.cos(r.angle_rad) - dn, r.radius_m * math.sin(r.angle_rad) - de), r.sysid)
                 for r in self._teammates(t, now, self.cfg.vehicle.altitude_m)]
         close = [(d, s) for d, s in near if not d >= clear]
-        return None if not close else (min(close)[1], min(close)[0])
+        if not close:
+            return None
+        d, s = min(close)
+        return s, d
 
     def _hold_for_target(self, now: Now, pos: LocalPosition) -> bool:
         """Hold where the vehicle is while the mission says so (a stale followed target, ``follow.on_stale: stop``)."""

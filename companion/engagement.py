@@ -302,10 +302,10 @@ class Engagement:
         the control mode (the pilot)."""
         s, loop = self.session, self.loop
         above = lambda: s.position is not None and loop.traffic_above(s.position) is not None  # noqa: E731
-        if not above():
+        first = loop.traffic_above(s.position) if s.position is not None else None
+        if first is None:
             return
-        assert s.position is not None
-        sysid, dist = loop.traffic_above(s.position) or (0, 0.0)
+        sysid, dist = first
         self.stats["takeoff_held"] += 1
         t0 = s.vehicle_time_known_s()
         log.info("take-off held: teammate %d is %.2f m away horizontally, in the layer this vehicle climbs to", sysid, dist)
