@@ -38,7 +38,7 @@ from companion.control.step import ControlOutput, PolarSegment
 from companion.link import codec
 from companion.link.codec import LocalPosition
 from companion.mission import MissionSpec, MissionTrack, Now, ToLocal
-from companion.team import TeamTable
+from companion.team import MAX_RATE_RAD_S, TeamTable
 
 if TYPE_CHECKING:  # loaded by the engagement, for the trajectory interface only
     from companion.control.trajectory import TrajectoryController
@@ -73,11 +73,6 @@ class Share:
     up_m: float | None = None  # height above this vehicle's local origin
     climb_m_s: float = 0.0
     in_formation: bool = True  # flies the circle with the team (else: only an obstacle to it)
-
-
-# A share's rate is in range for every teammate (companion.team): a vehicle out of the formation
-# next to the target would otherwise have an angular rate no circling vehicle has.
-_MAX_SHARED_RATE_RAD_S = 10.0
 
 
 class ControlLoop:
@@ -231,7 +226,9 @@ class ControlLoop:
         except SingularPolarState:  # on the target: no angle; still a position
             return Share(t_ms, 0.0, 0.0, math.hypot(pos.north_m - tgt.north_m, pos.east_m - tgt.east_m), 0.0,
                          -pos.down_m, -pos.vd_m_s, in_formation=False)
-        rate = max(-_MAX_SHARED_RATE_RAD_S, min(_MAX_SHARED_RATE_RAD_S, p.rate_rad_s))
+        # within the teammates' range (companion.team): next to the target a vehicle out of the formation
+        # would otherwise have an angular rate no circling vehicle has, and be dropped
+        rate = max(-MAX_RATE_RAD_S, min(MAX_RATE_RAD_S, p.rate_rad_s))
         return Share(t_ms, p.angle_rad, rate, p.radius_m, p.radial_speed_m_s, -pos.down_m, -pos.vd_m_s, in_formation=False)
 
     def _teammates(self, t: float, now: Now, own_up_m: float) -> list:
