@@ -64,6 +64,9 @@ class Profile:
     # position + velocity + acceleration with their own cascaded loops (feed-forward), which
     # no identified second-order model of a position step describes: "trajectory".
     default_interface: str = "trajectory"
+    # The message the autopilot reports its estimator's health in, asked for with SET_MESSAGE_INTERVAL
+    # (companion.control.estimate); None: none read (PX4: only its positions' jumps).
+    estimator_report_id: int | None = None
 
     def in_control_mode(self, custom_mode: int) -> bool:
         raise NotImplementedError
@@ -128,6 +131,7 @@ ARDUCOPTER = ArduCopterProfile(
     hold_mode_params=(_CUSTOM, COPTER_LOITER, 0),
     type_mask=codec.TYPE_MASK_POSITION | codec.FORCE_SETPOINT,  # 0x0FF8, as ArduCopter SITL accepts
     needs_prestream=False, takeoff_command=True, min_arm_attempts=60, failover_mode_name=None, projection="ardupilot",
+    estimator_report_id=codec.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
 )
 
 PROFILES = {p.autopilot_id: p for p in (PX4, ARDUCOPTER)}

@@ -470,8 +470,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--stock", action="store_true", help="PX4: the launcher's --stock (PX4's default parameters)")
     q.add_argument("--autopilots", type=Path, default=paths.DEFAULT_AUTOPILOTS, help="folder with the SITL launchers")
     q.add_argument("--event", action="append", default=[],
-                   help="T:ACTION:SYSID[:ARG]: kill, start, mode (e.g. 60:mode:1:LOITER), or a live mission update to that "
-                        "daemon: radius:M, rate:RAD_S, target:NORTH,EAST (m about the target), follow:SYSID (e.g. 60:radius:1:3)")
+                   help="T:ACTION:SYSID[:ARG]: kill, start, mode (e.g. 60:mode:1:LOITER), rc:R,P,T,Y|0 (the pilot's sticks), "
+                        "param:NAME=VALUE (set on the autopilot, e.g. 65:param:1:SIM_GPS1_GLTCH_X=2.7e-5, a 3 m GPS glitch), "
+                        "or a live mission update to that daemon: radius:M, rate:RAD_S, target:NORTH,EAST (m about the target), "
+                        "follow:SYSID (e.g. 60:radius:1:3)")
     q.add_argument("--beacon", default=None, metavar="PATH",
                    help="a moving target (sysid 200) from engagement on: line:VN,VE or circle:RADIUS_M,RATE_RAD_S; follow it with an event T:follow:SYSID:200")
     q.add_argument("--param", action="append", default=[], help="NAME=VALUE: set an autopilot parameter over the ground-station link after boot")

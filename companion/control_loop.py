@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 from companion.config import CompanionConfig
 from companion.control import separation
 from companion.control.controller import EncirclementController
+from companion.control.estimate import EstimateHealth, EstimatorReport
 from companion.control.model import HorizontalState
 from companion.control.settings import Mission, Target, TargetMotion, TeammateReport
 from companion.control.polar import SingularPolarState, to_polar
@@ -73,6 +74,7 @@ class Share:
     up_m: float | None = None  # height above this vehicle's local origin
     climb_m_s: float = 0.0
     in_formation: bool = True  # flies the circle with the team (else: only an obstacle to it)
+    in_doubt: bool = False  # its horizontal estimate is in doubt (companion.control.estimate)
 
 
 class ControlLoop:
@@ -91,20 +93,23 @@ class ControlLoop:
         # teammate sysid -> its last fresh share and the tick it was fresh at (t, target, motion): where it
         # was last, worked out only once it is lost (``_teammates``)
         self._last_seen: dict[int, tuple[TeammateReport, float, Target, TargetMotion]] = {}
+        self._last_good: dict[int, TeammateReport] = {}  # teammate sysid -> its last share in the formation not in doubt
         self.controller: EncirclementController | TrajectoryController | None = None  # the control core, loaded by the engagement once the vehicle is engaged
         self.interface = "position"  # what the controller's setpoints are: position | trajectory
         self.position_mask = codec.TYPE_MASK_POSITION  # the autopilot profile's position-only mask
         self._encircling = False  # the controller flies the vehicle (else: holds)
-        self._handing_over = False  # from a hold to the controller: blended until its setpoints are caught up
-        self._blend: tuple[float, float, int] | None = None  # the hand-over's offset (north_m, east_m) and when
+        self.guard = SetpointGuard(cfg.vehicle.max_setpoint_speed_m_s, cfg.vehicle.max_setpoint_offset_m, self.dt_ms, self.stats)
         self.setpoint: tuple[float, float, float] | None = None  # north_m, east_m, down_m; None: send nothing
         self.trajectory: PolarSegment | None = None  # the trajectory interface's reference, sampled at each send while encircling
         self.link_delay_s: float | None = None  # the vehicle link's measured delay (the daemon's), None: not known
         self.hold_tracking = False  # the hold setpoint follows the vehicle while it is not in the control mode
         self.last_output: ControlOutput | None = None
-        self._last_sent: tuple[int, float, float] | None = None  # (vehicle ms, north_m, east_m)
         self._next_control_ms: int | None = None
         self._next_stream_ms: int | None = None
+        # Is the vehicle's own horizontal estimate in doubt (companion.control.estimate)?  While it is,
+        # the vehicle flies its slot estimate.layer_up_m above the circle.
+        self.estimate = EstimateHealth(cfg.control.estimate)
+        self._t_s = 0.0  # the last sample's vehicle time
 
     # -- what is commanded -------------------------------------------------------
 
@@ -115,7 +120,7 @@ class ControlLoop:
     @encircling.setter
     def encircling(self, on: bool) -> None:
         if on and not self._encircling:
-            self._handing_over, self._blend = True, None
+            self.guard.hand_over()
         self._encircling = on
 
     def hold(self, pos: LocalPosition, down_m: float | None = None, track: bool = False) -> None:
@@ -132,6 +137,7 @@ class ControlLoop:
     def reset_deadlines(self) -> None:
         """The vehicle's clock went back (a reboot): start the deadlines again from its next sample."""
         self._next_control_ms = self._next_stream_ms = None
+        self.estimate.restart()
         self.team.clear()  # their arrival stamps are on the old clock
         self.live.clock_restarted()  # so are the mission's transition and the followed target's fixes
 
@@ -153,6 +159,33 @@ class ControlLoop:
         """Fly a new mission from ``t_s`` (vehicle time), moving to it smoothly."""
         self.live.set(spec, t_s)
 
+    # -- the vehicle's own estimate -----------------------------------------------
+
+    @property
+    def in_doubt(self) -> bool:
+        """The vehicle's horizontal estimate is in doubt now (at its last sample)."""
+        return self.estimate.in_doubt(self._t_s)
+
+    def on_estimator_report(self, report: EstimatorReport) -> None:
+        """The autopilot's report on its estimate (EKF_STATUS_REPORT), as of the last sample."""
+        if self.estimate.on_report(self._t_s, report) is not None:
+            self.stats["estimate_bad_reports"] += 1
+        self._doubt_changed()
+
+    def _doubt_changed(self) -> None:
+        change = self.estimate.changed(self._t_s)
+        if change is not None:
+            self.stats["estimate_doubts"] += change
+            self.guard.hand_over()  # the estimate jumps: what the controller says next is blended in
+            if self.controller is not None:
+                self.controller.estimate_in_doubt(change)  # not to learn its jumps
+            log.warning("horizontal estimate %s at t %.2f s%s", "in doubt" if change else "good again", self._t_s,
+                        f" ({self.estimate.reason}): sharing it, flying above the circle" if change else ": back to the circle")
+
+    def _flight_up_m(self) -> float:
+        """The height to fly at: the circle's, or above it while the estimate is in doubt."""
+        return self.cfg.vehicle.altitude_m + self.estimate.layer_up_m
+
     # -- per position sample -----------------------------------------------------
 
     def on_position(self, pos: LocalPosition, in_control_mode: bool) -> tuple[Share | None, Setpoint | None]:
@@ -162,6 +195,10 @@ class ControlLoop:
             # setpoint stays on it, so entering the control mode never pulls it back
             self.setpoint = (pos.north_m, pos.east_m, self.setpoint[2])
         t_ms = pos.time_boot_ms
+        self._t_s = t_ms / 1000.0
+        if self.estimate.on_position(self._t_s, pos.north_m, pos.east_m, pos.vn_m_s, pos.ve_m_s) is not None:
+            self.stats["estimate_jumps"] += 1
+        self._doubt_changed()
         share = sp = None
         if self._next_control_ms is None or t_ms >= self._next_control_ms:
             share = self._control_tick(t_ms, pos)
@@ -185,6 +222,7 @@ class ControlLoop:
         now = self.now = self.live.at(t) if self.target_placed else None
         if now is None:
             return None
+        self.estimate.step_layer(t, self.dt_ms / 1000.0, self.encircling)
         if not self.encircling or self._hold_for_target(now, pos):
             return self._presence(t_ms, pos, now)  # climbing, waiting, flown by its pilot, held: only an obstacle
         tgt, mo = now.mission.target, now.motion
@@ -194,11 +232,12 @@ class ControlLoop:
         except SingularPolarState:
             p = None
         share = None if p is None else Share(t_ms, p.angle_rad, p.rate_rad_s, p.radius_m, p.radial_speed_m_s,
-                                             -pos.down_m, -pos.vd_m_s)
+                                             -pos.down_m, -pos.vd_m_s, in_doubt=self.in_doubt)
         if self.controller is not None:
             self.controller.mission, self.controller.target_motion = now.mission, now.motion
             if self.cfg.control.disturbance_observer.measured_delay and isinstance(self.controller, EncirclementController):
                 self.controller.input_delay_s = self.link_delay_s or 0.0  # its observer's (the trajectory interface has none)
+            resets = self.controller.events.get("reference_reset", 0)
             try:
                 out = self.controller.step(own, self._teammates(t, now, -pos.down_m), t)
             except Exception:  # never leave the vehicle without a setpoint
@@ -206,12 +245,14 @@ class ControlLoop:
                 self.stats["control_errors"] += 1
                 self.controller.reset()  # what it learnt (the inputs applied, the estimates) is not what is flown now
                 self.trajectory = None
-                self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
+                self.setpoint = (pos.north_m, pos.east_m, -self._flight_up_m())
                 out = None
+            if self.controller.events.get("reference_reset", 0) != resets:
+                self.guard.hand_over()  # the reference restarts at the vehicle: blended in, not a step
             if out is not None:
                 self.last_output = out
                 self.trajectory = out.trajectory  # sampled at every send until the next step
-                self.setpoint = (out.setpoint_north_m, out.setpoint_east_m, -self.cfg.vehicle.altitude_m)
+                self.setpoint = (out.setpoint_north_m, out.setpoint_east_m, -self._flight_up_m())
                 if out.share is not None and share is not None:
                     # the trajectory interface: where the vehicle is, without the EKF's noise
                     share = dataclasses.replace(share, angle_rad=out.share[0], rate_rad_s=out.share[1], radius_m=out.share[2])
@@ -225,11 +266,12 @@ class ControlLoop:
             p = to_polar(pos.north_m, pos.east_m, pos.vn_m_s - mo.vn_m_s, pos.ve_m_s - mo.ve_m_s, tgt.north_m, tgt.east_m)
         except SingularPolarState:  # on the target: no angle; still a position
             return Share(t_ms, 0.0, 0.0, math.hypot(pos.north_m - tgt.north_m, pos.east_m - tgt.east_m), 0.0,
-                         -pos.down_m, -pos.vd_m_s, in_formation=False)
+                         -pos.down_m, -pos.vd_m_s, in_formation=False, in_doubt=self.in_doubt)
         # within the teammates' range (companion.team): next to the target a vehicle out of the formation
         # would otherwise have an angular rate no circling vehicle has, and be dropped
         rate = max(-MAX_RATE_RAD_S, min(MAX_RATE_RAD_S, p.rate_rad_s))
-        return Share(t_ms, p.angle_rad, rate, p.radius_m, p.radial_speed_m_s, -pos.down_m, -pos.vd_m_s, in_formation=False)
+        return Share(t_ms, p.angle_rad, rate, p.radius_m, p.radial_speed_m_s, -pos.down_m, -pos.vd_m_s, in_formation=False,
+                     in_doubt=self.in_doubt)
 
     def _teammates(self, t: float, now: Now, own_up_m: float) -> list:
         """The fresh teammates, and the lost ones where their vehicles hold; of those out of the
@@ -240,7 +282,7 @@ class ControlLoop:
         frame, and a lost one is given to the cells about where the target is now (for a fixed
         target: the same as its last share).
         """
-        fresh = self.team.fresh(t)
+        fresh = [vouched(r, t, self._last_good) for r in self.team.fresh(t)]
         tgt, mo = now.mission.target, now.motion
         seen = self._last_seen
         for r in fresh:
@@ -257,7 +299,9 @@ class ControlLoop:
                 r = dataclasses.replace(r, angle_rad=math.atan2(de, dn) % (2 * math.pi), radius_m=math.hypot(dn, de))
             lost.append(r)
         sep, cap = self.cfg.control.separation, self.cfg.control.max_extrapolation_s
-        return [r for r in fresh + lost if separation.in_layer(own_up_m, r, t, sep, cap)]
+        # one above or below that flies in the formation (in doubt, in its own layer) is still spaced around
+        return [r if separation.in_layer(own_up_m, r, t, sep, cap) else dataclasses.replace(r, obstacle=False)
+                for r in fresh + lost if r.in_formation or separation.in_layer(own_up_m, r, t, sep, cap)]
 
     def traffic_above(self, pos: LocalPosition) -> tuple[int, float] | None:
         """A teammate (sysid, horizontal metres) too near above or beside a vehicle about to take off.
@@ -275,7 +319,7 @@ class ControlLoop:
         tgt = now.mission.target
         dn, de = pos.north_m - tgt.north_m, pos.east_m - tgt.east_m
         near = [(math.hypot(r.radius_m * math.cos(r.angle_rad) - dn, r.radius_m * math.sin(r.angle_rad) - de), r.sysid)
-                for r in self._teammates(t, now, self.cfg.vehicle.altitude_m)]
+                for r in self._teammates(t, now, self.cfg.vehicle.altitude_m) if r.obstacle]
         close = [(d, s) for d, s in near if not d >= clear]
         if not close:
             return None
@@ -289,11 +333,11 @@ class ControlLoop:
                 self._target_hold = True
                 self.stats["target_hold"] += 1
                 self.trajectory = None
-                self.setpoint = (pos.north_m, pos.east_m, -self.cfg.vehicle.altitude_m)
+                self.setpoint = (pos.north_m, pos.east_m, -self._flight_up_m())
             return True
         if self._target_hold:  # the target is back: fly again, from the hold (the hand-over guard blends)
             self._target_hold = False
-            self._handing_over, self._blend = True, None
+            self.guard.hand_over()
             if self.controller is not None:
                 self.controller.reset()
         return False
@@ -310,15 +354,53 @@ class ControlLoop:
             n, e, vn, ve, an, ae = ref.north_m, ref.east_m, ref.vn_m_s, ref.ve_m_s, ref.an_m_s2, ref.ae_m_s2
         gn, ge = n, e
         if self.encircling:
-            gn, ge = self._slewed(t_ms, gn, ge)
-        gn, ge = self._bounded(pos, gn, ge)
+            gn, ge = self.guard.slewed(t_ms, gn, ge)
+        gn, ge = self.guard.bounded(pos, gn, ge)
         if (gn, ge) != (n, e):
             n, e, vn, ve, an, ae = gn, ge, 0.0, 0.0, 0.0, 0.0
-        self._last_sent = (t_ms, n, e)
+        self.guard.sent(t_ms, n, e, d, self.encircling)
         mask = codec.TYPE_MASK_POSITION_VELOCITY_ACCEL if self.interface == "trajectory" else self.position_mask
         return Setpoint(t_ms, n, e, d, vn, ve, an, ae, mask)
 
-    def _slewed(self, t_ms: int, n: float, e: float) -> tuple[float, float]:
+
+def vouched(r: TeammateReport, t: float, last_good: dict[int, TeammateReport]) -> TeammateReport:
+    """A teammate in the formation whose estimate is in doubt is spaced around where its last good
+    share (kept in ``last_good``), flown on at its rate, puts it (its slot): its estimate wanders
+    with the glitch, and the team would chase it.  Its height is its own (barometric)."""
+    if not r.in_doubt:
+        if r.in_formation:
+            last_good[r.sysid] = r
+        return r
+    g = last_good.get(r.sysid)
+    if g is None or not r.in_formation:
+        return r
+    return dataclasses.replace(r, angle_rad=(g.angle_rad + g.rate_rad_s * (t - g.stamp_s)) % (2 * math.pi),
+                               rate_rad_s=g.rate_rad_s, radius_m=g.radius_m, radial_speed_m_s=0.0, stamp_s=t)
+
+
+class SetpointGuard:
+    """The guards on what is sent (module docstring): the hand-over blend and the offset bound, both counted."""
+
+    def __init__(self, max_speed_m_s: float, max_offset_m: float, dt_ms: int, stats: Counter[str]) -> None:
+        self.max_speed_m_s, self.max_offset_m, self.dt_ms, self.stats = max_speed_m_s, max_offset_m, dt_ms, stats
+        self._handing_over = False  # from a hold to the controller: blended until its setpoints are caught up
+        self._blend: tuple[float, float, int] | None = None  # the hand-over's offset (north_m, east_m) and when
+        self.last_sent: tuple[int, float, float] | None = None  # (vehicle ms, north_m, east_m)
+        self._last_down_m = 0.0
+        self.max_step_m = 0.0  # the largest step (3D) between two setpoints sent in a row while encircling
+
+    def sent(self, t_ms: int, n: float, e: float, d: float, encircling: bool) -> None:
+        """What was sent (the blend's reference; the largest step)."""
+        last = self.last_sent
+        if encircling and last is not None and t_ms - last[0] <= 2 * self.dt_ms:
+            self.max_step_m = max(self.max_step_m, math.dist((n, e, d), (last[1], last[2], self._last_down_m)))
+        self.last_sent, self._last_down_m = (t_ms, n, e), d
+
+    def hand_over(self) -> None:
+        """From a hold to the controller: blend the next setpoints in from the one sent before."""
+        self._handing_over, self._blend = True, None
+
+    def slewed(self, t_ms: int, n: float, e: float) -> tuple[float, float]:
         """In a hand-over from a hold, blend from the setpoint sent before into the controller's (counted).
 
         Engaging, re-attaching after a restart or re-engaging after a pilot, the first controller
@@ -334,13 +416,13 @@ class ControlLoop:
         if not self._handing_over:
             return n, e
         if self._blend is None:  # the hand-over's first controller setpoint
-            last = self._last_sent
+            last = self.last_sent
             if last is None or not 0 <= t_ms - last[0] <= self.dt_ms:
                 self._handing_over = False
                 return n, e
             self._blend = (last[1] - n, last[2] - e, last[0])
         off_n, off_e, from_ms = self._blend
-        step = self.cfg.vehicle.max_setpoint_speed_m_s * max(t_ms - from_ms, 0) / 1000.0
+        step = self.max_speed_m_s * max(t_ms - from_ms, 0) / 1000.0
         d = math.hypot(off_n, off_e)
         if d <= step:
             self._handing_over, self._blend = False, None
@@ -350,9 +432,9 @@ class ControlLoop:
         self.stats["setpoint_slew_limited"] += 1
         return n + off_n * keep, e + off_e * keep
 
-    def _bounded(self, pos: LocalPosition, n: float, e: float) -> tuple[float, float]:
+    def bounded(self, pos: LocalPosition, n: float, e: float) -> tuple[float, float]:
         """Clip a setpoint to ``max_setpoint_offset_m`` from the vehicle (a guard, counted)."""
-        lim = self.cfg.vehicle.max_setpoint_offset_m
+        lim = self.max_offset_m
         dn, de = n - pos.north_m, e - pos.east_m
         d = math.hypot(dn, de)
         if not math.isfinite(d):

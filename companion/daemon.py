@@ -150,7 +150,7 @@ class Daemon:
             self.bus.send(self.bus_codec.team_share(
                 self.cfg.team.name, share.time_boot_ms * 1000, share.angle_rad, share.rate_rad_s, share.radius_m,
                 radial_speed_m_s=share.radial_speed_m_s, up_m=share.up_m, climb_m_s=share.climb_m_s,
-                in_formation=share.in_formation))
+                in_formation=share.in_formation, in_doubt=share.in_doubt))
             self.stats["team_shares_sent"] += 1  # every control tick once the target is placed, in the formation or not
         if self.bus is not None and self.desk.share_due(pos.time_boot_ms / 1000.0):
             self.bus.send(self.desk.team_mission_frame(self.bus_codec))
@@ -197,6 +197,8 @@ class Daemon:
             await self._every(self.cfg.status_interval_s)
             if self.should_exit.is_set():
                 return
+            if self.session.position is not None:
+                self.session.want_estimator_reports()  # asked after the position stream; again if they stopped
             try:
                 log.info("%s", self.status_line())
             except Exception:  # a reporting bug must never take the control loop down with it

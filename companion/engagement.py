@@ -36,6 +36,7 @@ import math
 from typing import TYPE_CHECKING, Callable, Protocol
 
 from companion.config import CompanionConfig
+from companion.control.estimate import EstimatorReport
 from companion.control_loop import ControlLoop, Setpoint
 from companion.link.codec import M
 from companion.startup import place_target, request_position_stream, resolve_origin
@@ -162,6 +163,7 @@ class Engagement:
         self.on_phase: Callable[[Phase, Phase, str], None] | None = None  # (old, new, why) on each change
         session.on_origin = lambda o: place_target(session, loop, cfg.mission.target)
         session.on_autopilot_changed = loop.clear
+        session.on_estimator = lambda m: loop.on_estimator_report(EstimatorReport(m.flags, m.pos_horiz_innovation))
 
     def set_phase(self, phase: Phase, why: str = "") -> None:
         if phase is not self.phase:
@@ -207,6 +209,7 @@ class Engagement:
                  loop.interface, " (position + velocity + acceleration)" if loop.interface == "trajectory" else "")
         self.set_phase(Phase.WAIT_POSITION)
         await request_position_stream(s, self.cfg.vehicle)
+        s.want_estimator_reports()  # and again from the status loop while none come
         m = self.cfg.mission
         if m.target.geodetic or m.follow.sysid is not None:
             self.set_phase(Phase.WAIT_ORIGIN, "the target is given as latitude/longitude" if m.target.geodetic
@@ -292,7 +295,8 @@ class Engagement:
 
     async def _clear_to_take_off(self, max_s: float | None = None) -> None:
         """On the ground, before arming and again before climbing: wait while a teammate is near
-        above (``ControlLoop.traffic_above``), at most ``max_s`` (None: until clear).
+        above (``ControlLoop.traffic_above``) or the vehicle's horizontal estimate is in doubt
+        (``ControlLoop.in_doubt``), at most ``max_s`` (None: until clear).
 
         A newcomer that climbs under a passing teammate becomes an obstacle already inside that
         teammate's cell; waiting until it has passed costs seconds (the circle moves on).  Armed,
@@ -300,20 +304,30 @@ class Engagement:
         10 s) and then the climb goes ahead, with a warning: the teammates' cells still keep
         clear of it, from closer than they should.  The wait ends also when the vehicle leaves
         the control mode (the pilot)."""
-        s, loop = self.session, self.loop
-        above = lambda: s.position is not None and loop.traffic_above(s.position) is not None  # noqa: E731
-        first = loop.traffic_above(s.position) if s.position is not None else None
+        s = self.session
+        first = self._take_off_blocked()
         if first is None:
             return
-        sysid, dist = first
         self.stats["takeoff_held"] += 1
         t0 = s.vehicle_time_known_s()
-        log.info("take-off held: teammate %d is %.2f m away horizontally, in the layer this vehicle climbs to", sysid, dist)
-        if await s.until(lambda: not above() or not s.in_control_mode(), max_s):
+        log.info("take-off held: %s", first)
+        if await s.until(lambda: self._take_off_blocked() is None or not s.in_control_mode(), max_s):
             log.info("take-off clear after %.1f s", s.vehicle_time_known_s() - t0)
         else:
             self.stats["takeoff_not_clear"] += 1
-            log.warning("take-off still not clear after %.1f s armed: climbing anyway (teammates keep clear of it)", max_s)
+            log.warning("take-off still not clear after %.1f s armed (%s): climbing anyway (teammates keep clear of it)",
+                        max_s, self._take_off_blocked())
+
+    def _take_off_blocked(self) -> str | None:
+        """Why the vehicle must not take off now, or None: its estimate is in doubt, or a teammate is near above."""
+        s, loop = self.session, self.loop
+        if loop.in_doubt:
+            return f"its horizontal estimate is in doubt ({loop.estimate.reason})"
+        near = loop.traffic_above(s.position) if s.position is not None else None
+        if near is None:
+            return None
+        sysid, dist = near
+        return f"teammate {sysid} is {dist:.2f} m away horizontally, in the layer this vehicle climbs to"
 
     async def _climb(self) -> Outcome:
         s, loop, v, pr = self.session, self.loop, self.cfg.vehicle, self.session.profile

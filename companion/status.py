@@ -107,6 +107,7 @@ def final_stats(d: Daemon) -> dict:
         "bus_faults": d.bus.fault_counts() if d.bus is not None else {},
         "controller_events": dict(ctrl.events) if ctrl is not None else {},
         "tick_cpu_us_max": round(d.tick_cpu_us_max, 1),
+        "max_setpoint_step_m": round(d.loop.guard.max_step_m, 3),
         "first_setpoint_s": None if d.first_setpoint_wall_s is None else round(d.first_setpoint_wall_s, 3),
         "link_delay_ms": None if (ld := d.session.link_delay.delay_s) is None else round(ld * 1000.0, 1),
         "link_delay_replies": d.session.link_delay.replies,

@@ -76,10 +76,16 @@ class TeamTable:
             if not restarted:
                 self.dropped["out_of_order"] += 1
                 return False
+        if share.in_doubt != (prev is not None and prev.report.in_doubt):
+            if share.in_doubt:
+                log.warning("teammate %d: its horizontal estimate is in doubt (kept clear of in its layer, spaced around "
+                            "its slot)", share.sysid)
+            elif prev is not None:
+                log.info("teammate %d: its horizontal estimate is good again", share.sysid)
         self._entries[share.sysid] = _Entry(
             TeammateReport(share.sysid, share.angle_rad, share.rate_rad_s, share.radius_m, now_s,
                            in_formation=share.in_formation, radial_speed_m_s=share.radial_speed_m_s, up_m=up,
-                           climb_m_s=share.climb_m_s),
+                           climb_m_s=share.climb_m_s, in_doubt=share.in_doubt),
             share.time_usec,
         )
         self.accepted += 1

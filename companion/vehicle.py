@@ -29,10 +29,12 @@ from companion import autopilots
 from companion.clock import Clock
 from companion.config import VehicleLinkSettings
 from companion.link import codec
-from companion.link.codec import M, Codec, CommandAck, GpsOrigin, Heartbeat, LocalPosition, StatusText, Timesync
+from companion.link.codec import M, Codec, CommandAck, EkfStatus, GpsOrigin, Heartbeat, LocalPosition, StatusText, Timesync
 from companion.link.latency import LinkDelay
 
 log = logging.getLogger(__name__)
+
+ESTIMATOR_REPORT_HZ = 5.0  # EKF_STATUS_REPORT asked for at this rate (ArduPilot: a 3 m GPS glitch shows on the first one)
 
 AIRBORNE_M = 0.3  # armed and this high above the local origin: flying (no arming or takeoff needed)
 TICK_S = 0.1  # wall-clock conditions (telemetry staleness) are checked at least this often
@@ -75,6 +77,7 @@ class VehicleSession:
         self.vehicle_time_ms: int | None = None  # exact, for deadlines and stamps
         self.origin: GpsOrigin | None = None
         self.acks: dict[int, int] = {}  # last COMMAND_ACK result per command (logged, never trusted)
+        self.estimator_wall = -math.inf  # when the autopilot's last estimator report came (the clock)
         # From a position sample to the vehicle acting on what was computed from it (TIMESYNC).
         self.link_delay = LinkDelay()
         self._heartbeat_requested_wall = -math.inf
@@ -82,6 +85,7 @@ class VehicleSession:
         self.pin_peer: Callable[[], None] | None = None  # the link's: this datagram came from the flight controller
         self.on_position: Callable[[LocalPosition], None] | None = None
         self.on_origin: Callable[[GpsOrigin], None] | None = None
+        self.on_estimator: Callable[[EkfStatus], None] | None = None  # the autopilot's EKF_STATUS_REPORT
         # Every other message on the vehicle link (a ground station's, routed by the autopilot); what it returns is not used.
         self.on_other: Callable[[object], object] | None = None
         self.on_reboot: Callable[[], None] | None = None  # the vehicle's clock went back
@@ -115,6 +119,16 @@ class VehicleSession:
             self.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT)
             return True
         return False
+
+    def want_estimator_reports(self) -> bool:
+        """Ask for the autopilot's estimator reports (its profile's ``estimator_report_id``) at
+        ``ESTIMATOR_REPORT_HZ``, unless one came within the last second; True when asked."""
+        pr = self.profile
+        if pr is None or pr.estimator_report_id is None or self.clock.now() - self.estimator_wall < 1.0:
+            return False
+        self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, pr.estimator_report_id, round(1e6 / ESTIMATOR_REPORT_HZ))
+        self.stats["estimator_reports_requested"] += 1
+        return True
 
     def request_timesync(self, sample_ms: int) -> None:
         """After the setpoint computed from the sample ``sample_ms``: measure the link's delay (at most 1/s).
@@ -153,6 +167,14 @@ class VehicleSession:
                     if self.on_origin is not None:
                         self.on_origin(msg)
                     self.changed.set()
+            elif isinstance(msg, EkfStatus):
+                if msg.sysid == self.sysid and self.heartbeat is not None and msg.compid == self.heartbeat.compid:
+                    self.estimator_wall = self.clock.now()
+                    self.stats["ekf_status_reports"] += 1
+                    if self.on_estimator is not None:
+                        self.on_estimator(msg)
+                else:
+                    self.stats["ekf_status_not_autopilot"] += 1
             elif isinstance(msg, StatusText):
                 if msg.sysid == self.sysid:
                     # printable only: a newline or escape in the text must not forge log lines

@@ -24,6 +24,7 @@ control:
     lost_uncertainty_s: 1.0  # a lost teammate (its vehicle holding) stays a fixed obstacle, uncertain by uncertainty_m_s x this [s]
     vertical_clearance_m: 1.5  # a teammate out of the formation is an obstacle only within this height of us [m] (+ its climb x lookahead)
     obstacle_lookahead_s: 2.0  # how far ahead an obstacle's climb and closing speed are looked [s]
+    doubt_margin_m: 2.0        # a teammate whose horizontal estimate is in doubt is kept this much farther off, in our layer [m]
     violation_weight: 10000.0  # cost per metre a cell is entered (exact penalty: 0 when it can be kept)
   # Closer than this to the target the polar angle is ill-defined: steer radially out.
   min_radius_m: 0.1
@@ -56,6 +57,15 @@ control:
     reset_error_m: 1.0                 # the vehicle this far from its reference: restart it from the vehicle [m]
     lead_s: 0.0                        # sample the reference this far ahead of the position's time [s]
     max_gap_s: 0.5                     # longer between two steps: restart the reference [s]
+  # When this vehicle's own horizontal estimate is in doubt (companion/control/estimate.py: a GPS
+  # glitch, an estimator reset): it says so in its share and flies its slot doubt_layer_m above the
+  # circle until the estimate has been good for clear_after_s; its teammates fly on under it.
+  estimate:
+    max_pos_horiz_innovation: 0.3  # EKF_STATUS_REPORT pos_horiz_variance above this: in doubt (ArduPilot)
+    max_position_jump_m: 0.5       # a position this far from where the last one and the velocities put it: in doubt [m]
+    clear_after_s: 8.0             # in doubt until nothing was wrong for this long [s]
+    doubt_layer_m: 3.0             # how far above the circle a vehicle in doubt flies [m]
+    layer_rate_m_s: 1.0            # how fast it climbs there and comes back [m/s]
   mpc:
     dt_s: 0.1            # control period = prediction step [s]
     horizon: 8           # prediction horizon Np (paper: 8)

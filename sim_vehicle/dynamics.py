@@ -16,7 +16,13 @@ Two horizontal plants, picked by ``EmulatedVehicle(plant=...)``:
   and acceleration feed-forward.
 
 Both feel the same disturbance (``sim_vehicle.disturbance``: steady wind,
-Gauss-Markov gusts, white noise). All randomness comes from numpy Generators
+Gauss-Markov gusts, white noise).
+
+A GPS glitch (``EmulatedVehicle.glitch_m``, a test's fault: the GPS reads that far off) is
+taken into the estimate at ``GLITCH_TAKE_TAU_S``, as ArduCopter SITL's EKF takes a 3 m
+``SIM_GPS1_GLTCH_X`` within about a second, and the autopilot, flying its estimate, moves the
+vehicle the other way in truth.  ``innovation`` is what the EKF would report of the GPS against
+its estimate (EKF_STATUS_REPORT's ``pos_horiz_variance``, about 0.72 on a 3 m step on the SITL). All randomness comes from numpy Generators
 seeded at construction, so a run is reproducible from its seed.
 """
 
@@ -35,6 +41,9 @@ from sim_vehicle.disturbance import Disturbance, DisturbanceProcess
 __all__ = ["AltitudeModel", "Disturbance", "EmulatedVehicle", "Plant", "PLANTS"]
 
 PLANTS = ("qball", "cascaded")
+GLITCH_TAKE_TAU_S = 0.4  # how fast the emulated EKF takes a GPS offset into its estimate
+INNOVATION_PER_M = 0.24  # the innovation a GPS this far [m] from the estimate shows (SITL: 0.72 at 3 m)
+INNOVATION_QUIET = 0.01  # and in steady flight
 
 
 class Plant:
@@ -127,6 +136,8 @@ class EmulatedVehicle:
         self.altitude = altitude
         self.down_m = 0.0
         self.vd_m_s = 0.0
+        self.glitch_m = (0.0, 0.0)  # where the GPS says the vehicle is, less where it is (north_m, east_m): a fault
+        self._taken = (0.0, 0.0)  # how much of it the estimate has taken (north_m, east_m)
 
     @property
     def landed(self) -> bool:
@@ -139,10 +150,33 @@ class EmulatedVehicle:
 
     @property
     def estimate(self) -> HorizontalState:
-        """The autopilot's horizontal estimate (``qball``: the truth)."""
-        return self.plant.estimate
+        """The autopilot's horizontal estimate (``qball``: the truth), glitch taken included."""
+        e = self.plant.estimate
+        tn, te = self._taken
+        if tn == te == 0.0:
+            return e
+        # the velocity estimate is not moved: the GPS's velocity is not glitched (on the SITL, the
+        # EKF's velocity did not jump when its position took the glitch)
+        return HorizontalState(e.north_m + tn, e.east_m + te, e.vn_m_s, e.ve_m_s)
+
+    @property
+    def innovation(self) -> float:
+        """The GPS against the estimate, as the EKF's horizontal position innovation (module docstring)."""
+        gap = math.hypot(self.glitch_m[0] - self._taken[0], self.glitch_m[1] - self._taken[1])
+        return INNOVATION_QUIET + INNOVATION_PER_M * gap
+
+    def _take_glitch(self, dt_s: float) -> None:
+        (tn, te), (gn, ge) = self._taken, self.glitch_m
+        if tn == gn and te == ge:
+            return
+        k = 1.0 - math.exp(-dt_s / GLITCH_TAKE_TAU_S)
+        n2, e2 = tn + (gn - tn) * k, te + (ge - te) * k
+        self._taken = (gn, ge) if math.hypot(gn - n2, ge - e2) < 1e-4 else (n2, e2)
 
     def step(self, dt_s: float, target: tuple[float, ...] | None) -> HorizontalState:
+        self._take_glitch(dt_s)
+        if target is not None:  # the autopilot flies its estimate to the target: the truth to the target less the glitch taken
+            target = (target[0] - self._taken[0], target[1] - self._taken[1], *target[2:])
         if target is None or (self.landed and target[2] >= -0.05):
             # motors off or sitting on the ground: no motion
             if isinstance(self.plant, CascadedPlant):

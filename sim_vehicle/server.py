@@ -270,6 +270,9 @@ class SimVehicleServer:
         self.position_interval_s = 1.0 / settings.position_rate_hz if self.autopilot.streams_by_default else math.inf
         self._next_pos_s = 0.0
         self._next_hb_s = 0.0
+        # ArduPilot's EKF_STATUS_REPORT on the offboard link, once asked (SET_MESSAGE_INTERVAL 193)
+        self.ekf_interval_s = math.inf
+        self._next_ekf_s = math.inf
         self.stats: Counter[str] = Counter()
         self.max_setpoint_gap_s = 0.0
         self.max_setpoint_offset_m = 0.0  # horizontal, of every setpoint taken, from where the vehicle was
@@ -422,6 +425,10 @@ class SimVehicleServer:
         return M.MAV_RESULT_ACCEPTED
 
     def _set_interval(self, msg_id: int, interval_us: float) -> int:
+        if msg_id == codec.MAVLINK_MSG_ID_EKF_STATUS_REPORT and self.autopilot.autopilot_id == codec.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            self.ekf_interval_s = math.inf if interval_us <= 0 else max(interval_us * 1e-6, 1.0 / self.settings.physics_rate_hz)
+            self._next_ekf_s = self.t_s if math.isfinite(self.ekf_interval_s) else math.inf
+            return M.MAV_RESULT_ACCEPTED
         if msg_id != M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return M.MAV_RESULT_UNSUPPORTED
         if interval_us == 0:
@@ -471,6 +478,10 @@ class SimVehicleServer:
                 if self.autopilot.has_position_estimate(self.t_s):  # LOCAL_POSITION_NED needs an EKF origin
                     for name in self._transports:
                         self._send(name, self._position_bytes(self.codecs[name], name))
+            if self.t_s + 1e-9 >= self._next_ekf_s:
+                self._next_ekf_s = max(self._next_ekf_s + self.ekf_interval_s, self.t_s)
+                if "offboard" in self._transports:  # the flags of a healthy EKF using GPS (SITL: 831)
+                    self._send("offboard", self.codecs["offboard"].ekf_status(831, self.vehicle.innovation))
 
     async def run(self, stop: asyncio.Event) -> None:
         loop = asyncio.get_running_loop()

@@ -283,7 +283,9 @@ def test_waiting_for_the_ekf_origin_is_a_normal_state_not_an_error(log):
         b.add_stand_in(9, M.MAV_AUTOPILOT_ARDUPILOTMEGA, ack=True, positions_after_s=6.0)
         b.add_daemon(9, daemon_config(stream_timeout_s=1.0, command_retries=3, stream_wait_report_s=2.0))
         await b.run_until(lambda: b.sent[9].commands(M.MAV_CMD_DO_SET_MODE), 40, "the daemon to ask for GUIDED")
-        assert len(b.sent[9].commands(M.MAV_CMD_SET_MESSAGE_INTERVAL)) == 1  # accepted: nothing to ask again
+        asked = [c.params[0] for _, c in b.sent[9].commands(M.MAV_CMD_SET_MESSAGE_INTERVAL)]
+        # accepted: nothing to ask again; then the EKF's health (ArduPilot's EKF_STATUS_REPORT, which the stand-in never sends)
+        assert asked == [M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, codec.MAVLINK_MSG_ID_EKF_STATUS_REPORT]
         text = log()
         assert "the autopilot accepted the LOCAL_POSITION_NED stream (50 Hz); waiting for its EKF to have an origin" in text
         assert text.count("waiting for the EKF origin: no local position yet") >= 2 and "LOCAL_POSITION_NED arriving" in text

@@ -280,3 +280,11 @@ def test_the_pilots_sticks_and_a_newcomer_are_parsed_or_refused_by_name():
             sitl.Event.parse(bad)
     with pytest.raises(SystemExit):  # argparse's usage error: not NORTH,EAST
         cli.main(["sitl", "arducopter", "--newcomer", "2"])
+
+
+def test_a_parameter_event_is_parsed_or_refused_by_name():
+    ev = sitl.Event.parse("65:param:1:SIM_GPS1_GLTCH_X=2.7e-5")
+    assert (ev.action, ev.sysid, ev.param()) == ("param", 1, ("SIM_GPS1_GLTCH_X", 2.7e-5))
+    for bad in ("1:param:1:SIM_GPS1_GLTCH_X", "1:param:1:=3", "1:param:1:X=nan", "1:param:1:X=abc", "1:param:1:A_NAME_OF_17_CHARS=1"):
+        with pytest.raises(ValueError, match="param"):
+            sitl.Event.parse(bad)

@@ -70,6 +70,11 @@ class EncirclementController:
         if self.observer is not None:
             self.observer.reset()
 
+    def estimate_in_doubt(self, on: bool) -> None:
+        """The vehicle's horizontal estimate is (on) or is no longer in doubt: the disturbance
+        estimate, learnt from its jumps, starts again."""
+        self.reset()
+
     @property
     def dt_s(self) -> float:
         return self.settings.mpc.dt_s

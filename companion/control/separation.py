@@ -68,6 +68,14 @@ per-row ``closing_m_s``: room_k = room - closing t_k); it is constrained from
 ``obstacle_lookahead_s`` x that speed farther out.  Only one within this
 vehicle's height layer is passed in (``in_layer``, the control loop's choice).
 
+A teammate whose horizontal estimate is in doubt (``in_doubt``: its estimator
+reported trouble or its position jumped, ``companion.control.estimate``) may be
+metres from where it says.  It is treated as one out of the formation (moving as
+it shared, giving no way) and kept ``doubt_margin_m`` farther off, but only while
+it is in this vehicle's layer: its height is barometric and still holds, and a
+vehicle in doubt climbs ``control.estimate.doubt_layer_m`` above the circle, so
+its teammates fly on under it instead of being pushed away for the whole doubt.
+
 What it does not cover: a pilot flying a vehicle at a teammate faster than
 the teammate can brake; heights measured from origins at different ground
 levels; a vehicle on its escape from the target (``min_radius_m``) or on
@@ -157,11 +165,11 @@ def circle_radius_m(mission: Mission, n: int, settings: SeparationSettings) -> f
 def in_layer(own_up_m: float, t: TeammateReport, now_s: float, settings: SeparationSettings, max_extrapolation_s: float) -> bool:
     """Is teammate ``t`` an obstacle for a vehicle at height ``own_up_m``: within its layer, or of any height?
 
-    Only a teammate out of the formation, of known height and heard, is ever above or below the
-    layer: ``vertical_clearance_m`` plus its climb rate x ``obstacle_lookahead_s``, from its height
-    moved forward by its climb to now.
+    Only a teammate out of the formation or in doubt (its horizontal estimate: ``in_doubt``), of
+    known height and heard, is ever above or below the layer: ``vertical_clearance_m`` plus its
+    climb rate x ``obstacle_lookahead_s``, from its height moved forward by its climb to now.
     """
-    if t.in_formation or t.lost or t.up_m is None:
+    if t.lost or t.up_m is None or (t.in_formation and not t.in_doubt):
         return True
     age = min(max(now_s - t.stamp_s, 0.0), max_extrapolation_s)
     gap = abs(t.up_m + t.climb_m_s * age - own_up_m)
@@ -185,12 +193,13 @@ def cell(
     d_c = cell_distance_m(mission, settings)
     reach = d_c + settings.reach_m
     unc, lost_cap, ahead = settings.uncertainty_m_s, settings.lost_uncertainty_s, settings.obstacle_lookahead_s
+    doubt = settings.doubt_margin_m
     cos, sin, hypot = math.cos, math.sin, math.hypot
     ci, si = cos(angle_rad), sin(angle_rad)
     xi, yi = radius_m * ci, radius_m * si
     near = []
     for t in teammates:
-        if t.sysid == sysid:
+        if t.sysid == sysid or not t.obstacle:
             continue
         age = now_s - t.stamp_s
         if age < 0.0:  # as max(age, 0.0), NaN kept
@@ -201,7 +210,7 @@ def cell(
         if t.lost:  # its vehicle holds where it was last heard: a fixed point, as uncertain as a share just stale
             th, rate_j, u_j = t.angle_rad, None, unc * (lost_cap if lost_cap < age else age)
             px, py = t.radius_m * cos(th), t.radius_m * sin(th)
-        elif t.in_formation:
+        elif t.in_formation and not t.in_doubt:
             th, rate_j, u_j = t.angle_rad + t.rate_rad_s * ext, t.rate_rad_s, unc * age
             px, py = t.radius_m * cos(th), t.radius_m * sin(th)
         else:  # moved on along its velocity (not round the target: it is not circling)
@@ -210,6 +219,8 @@ def cell(
             vy = t.radial_speed_m_s * sj + t.radius_m * t.rate_rad_s * cj
             rate_j, u_j, alone = None, unc * age, True
             px, py = t.radius_m * cj + vx * ext, t.radius_m * sj + vy * ext
+            if t.in_doubt:  # it may be this much farther from where it says
+                u_j += doubt
         dx, dy = px - xi, py - yi
         d = hypot(dx, dy)
         closing = 0.0

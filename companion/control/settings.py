@@ -259,9 +259,38 @@ class SeparationSettings:
     # How far ahead an obstacle's motion is looked [s]: its climb (the layer above) and how fast it
     # closes in (reach: one coming at 3 m/s is constrained this many seconds x 3 m/s sooner).
     obstacle_lookahead_s: NonNeg = 2.0
+    # A teammate whose horizontal estimate is in doubt (companion.control.estimate) may be this much
+    # farther from where it says it is [m]: kept clear of by that much more, as an obstacle that
+    # does not give way, while it is in this vehicle's layer (its height, barometric, still holds).
+    doubt_margin_m: NonNeg = 2.0
     # Cost per metre that a cell is entered (an exact penalty: only what braking within the
     # limits cannot avoid, or starts closer than the separation, ever pays it).
     violation_weight: Positive = 1.0e4
+
+
+@dataclass(frozen=True)
+class EstimateSettings:
+    """When this vehicle's own horizontal estimate is in doubt, and what it then does (``companion.control.estimate``).
+
+    In doubt, the vehicle keeps its slot but climbs ``doubt_layer_m`` above the circle, where its
+    teammates do not need to know where it is horizontally, and says so in its share; it comes
+    back down once the estimate has been good for ``clear_after_s``.
+    """
+
+    # The autopilot's horizontal position innovation, as EKF_STATUS_REPORT's pos_horiz_variance
+    # (ArduPilot: the square root of the test ratio; about 0.01 in steady flight, 0.7-0.8 the
+    # moment a 3 m GPS glitch starts or ends): above this, the estimate is in doubt.
+    max_pos_horiz_innovation: Positive = 0.3
+    # A LOCAL_POSITION_NED this far [m] from where the last one and the velocities put it: an
+    # estimator reset (PX4, ArduPilot) or a jump: in doubt.
+    max_position_jump_m: Positive = 0.5
+    # In doubt until the estimate has been good this long [s] (vehicle time).
+    clear_after_s: Annotated[float, Range(ge=0.0, le=600.0)] = 8.0
+    # How far above the circle a vehicle in doubt flies [m]: more than
+    # separation.vertical_clearance_m, so that its teammates fly under it.
+    doubt_layer_m: Annotated[float, Range(ge=0.0, le=50.0)] = 3.0
+    # How fast it goes to that layer and back [m/s] (the height setpoint is ramped, not stepped).
+    layer_rate_m_s: Positive = 1.0
 
 
 @dataclass(frozen=True)
@@ -286,6 +315,8 @@ class ControllerSettings:
     max_extrapolation_s: NonNeg = 1.0
     # The trajectory interface's reference and its offset estimate.
     trajectory: TrajectorySettings = field(default_factory=TrajectorySettings)
+    # When this vehicle's horizontal estimate is in doubt (GPS glitch, estimator reset), and what it does then.
+    estimate: EstimateSettings = field(default_factory=EstimateSettings)
 
 
 @dataclass(frozen=True)
@@ -307,5 +338,11 @@ class TeammateReport:
     radial_speed_m_s: float = 0.0  # about the target, relative to its motion
     up_m: float | None = None  # height above the teammate's own local origin; None: not known (in every layer)
     climb_m_s: float = 0.0  # up
+    # Its horizontal estimate is in doubt (its estimator reported trouble, or its position jumped):
+    # it may be separation.doubt_margin_m from where it says; its height still holds.
+    in_doubt: bool = False
+    # In this vehicle's height layer: kept clear of by the cells (the control loop's choice).  False
+    # only for one in the formation that flies above or below it (in doubt): only spaced around.
+    obstacle: bool = True
 
 

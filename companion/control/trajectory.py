@@ -173,11 +173,18 @@ class TrajectoryController:
         ts = settings.trajectory
         self.offsets = OffsetEstimator(ts.offset_time_constant_s, ts.fixed_offset_time_constant_s, ts.max_offset_m, settings.mpc.dt_s)
         self._x0 = np.zeros(N_STATES)
+        self._learning = True  # the offsets are learnt (not while the vehicle's estimate is in doubt)
 
     def reset(self) -> None:
         """Start the reference from the vehicle at the next step (after a gap, a hand-over)."""
         self.reference = None
         self.offsets.reset()
+
+    def estimate_in_doubt(self, on: bool) -> None:
+        """The vehicle's horizontal estimate is (on) or is no longer in doubt.  While it is, its jumps
+        (a glitch taken, an estimator reset) are not the autopilot's offsets: the offsets are kept
+        as they were, not learnt from it, and a reference restart starts from the vehicle less them."""
+        self._learning = not on
 
     @property
     def dt_s(self) -> float:
@@ -205,12 +212,17 @@ class TrajectoryController:
             if math.hypot(err_n, err_e) > ts.reset_error_m:
                 restart = "reset"
             else:
-                est.update(err_n, err_e, ref.polar_at(now_s)[1], now_s - ref.t0_s)
+                if self._learning:
+                    est.update(err_n, err_e, ref.polar_at(now_s)[1], now_s - ref.t0_s)
                 pn, pe, vn, ve = here.north_m, here.east_m, here.vn_m_s, here.ve_m_s
         if restart is not None:
             self.events[f"reference_{restart}"] += 1
-            est.reset()
             pn, pe, vn, ve = own.north_m, own.east_m, own.vn_m_s, own.ve_m_s
+            if self._learning:
+                est.reset()
+            else:  # the offsets kept: the reference is where the vehicle is less them
+                on, oe = est.offset_at(polar.angle_rad)
+                pn, pe = pn - on, pe - oe
         # The reference circles the target moved by minus the fixed offset (its own centre);
         # (pn, pe, vn, ve) is absolute, its polar state relative to that centre (v - v_T).
         cn, ce = est.fixed_m

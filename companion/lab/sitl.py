@@ -110,15 +110,15 @@ class SitlUnavailable(RuntimeError):
 @dataclass(frozen=True)
 class Event:
     t_s: float  # run time (after engagement), vehicle seconds
-    action: str  # kill | start | mode | rc | a mission action
+    action: str  # kill | start | mode | rc | param | a mission action
     sysid: int
     arg: str = ""
 
     @staticmethod
     def parse(text: str) -> "Event":
         parts = text.split(":")
-        if len(parts) not in (3, 4) or parts[1] not in ("kill", "start", "mode", "rc", *MISSION_ACTIONS):
-            raise ValueError(f"expected T:kill|start|mode|rc|{'|'.join(MISSION_ACTIONS)}:SYSID[:ARG], got {text!r}")
+        if len(parts) not in (3, 4) or parts[1] not in ("kill", "start", "mode", "rc", "param", *MISSION_ACTIONS):
+            raise ValueError(f"expected T:kill|start|mode|rc|param|{'|'.join(MISSION_ACTIONS)}:SYSID[:ARG], got {text!r}")
         ev = Event(float(parts[0]), parts[1], int(parts[2]), parts[3] if len(parts) == 4 else "")
         if ev.action == "mode" and not ev.arg:
             raise ValueError(f"{text!r}: a mode event names the mode, e.g. 60:mode:1:LOITER")
@@ -126,7 +126,20 @@ class Event:
             ev.update(GeoPoint())  # raises for a bad argument
         if ev.action == "rc":
             ev.rc_pwm()  # raises for a bad argument
+        if ev.action == "param":
+            ev.param()  # raises for a bad argument
         return ev
+
+    def param(self) -> tuple[str, float]:
+        """A param event's NAME=VALUE (e.g. 65:param:1:SIM_GPS1_GLTCH_X=2.7e-5: a 3 m GPS glitch north)."""
+        name, sep, value = self.arg.partition("=")
+        try:
+            v = float(value)
+        except ValueError:
+            v = math.nan
+        if not sep or not name or len(name) > 16 or not math.isfinite(v):
+            raise ValueError(f"{self.t_s:g}:param:{self.sysid}:{self.arg}: expected NAME=VALUE (a name of at most 16 characters)")
+        return name, v
 
     def rc_pwm(self) -> tuple[int, ...]:
         """An rc event's sticks: ROLL,PITCH,THROTTLE,YAW in microseconds (1000-2000), or 0: released."""
@@ -568,6 +581,10 @@ class SitlRun:
             self.start_daemon(ev.sysid)
         elif ev.action == "mode":
             self.send_mode(ev.sysid, ev.arg)
+        elif ev.action == "param":
+            name, value = ev.param()
+            if not self._send_to_vehicle(ev.sysid, lambda c: c.param_set(ev.sysid, 1, name, value, M.MAV_PARAM_TYPE_REAL32)):
+                print(f"t {t:6.1f} s: vehicle {ev.sysid}: no ground-station link for {name}", flush=True)
         elif ev.action == "rc":
             pwm = ev.rc_pwm()
             if pwm == (0,):

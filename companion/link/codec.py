@@ -60,6 +60,7 @@ from companion.link.messages.base import M, mavlink  # noqa: F401 (re-exported)
 from companion.link.messages.commands import (  # noqa: F401 (re-exported)
     GCS_SYSID, MAV_CMD_DO_FOLLOW, MAV_CMD_DO_ORBIT, MAV_COMP_ID_MISSIONPLANNER, Command, CommandAck,
 )
+from companion.link.messages.estimator import MAVLINK_MSG_ID_EKF_STATUS_REPORT, EkfStatus  # noqa: F401 (re-exported)
 from companion.link.messages.ftp import (  # noqa: F401 (re-exported)
     FTP_ACK, FTP_DATA_LEN, FTP_ERR_EOF, FTP_ERR_FAIL, FTP_ERR_FAIL_ERRNO, FTP_ERR_FILE_EXISTS, FTP_ERR_FILE_NOT_FOUND,
     FTP_ERR_FILE_PROTECTED, FTP_ERR_INVALID_DATA_SIZE, FTP_ERR_INVALID_SESSION, FTP_ERR_NO_SESSIONS_AVAILABLE, FTP_ERR_NONE,
@@ -89,7 +90,7 @@ from companion.link.messages.system import (  # noqa: F401 (re-exported)
     px4_sub_mode,
 )
 from companion.link.messages.team import (  # noqa: F401 (re-exported)
-    SHARE_FORMAT, SHARE_IN_FORMATION, TEAM_MISSION_COMMAND, TEAM_MISSION_MAX_SEQ, TeamMission, TeamShare,
+    SHARE_FORMAT, SHARE_IN_DOUBT, SHARE_IN_FORMATION, TEAM_MISSION_COMMAND, TEAM_MISSION_MAX_SEQ, TeamMission, TeamShare,
 )
 
 

@@ -394,6 +394,62 @@ def test_arducopter_sitl_a_newcomer_under_the_circle_and_a_pilot_flying_across_i
     assert float(np.nanmin(t1["up"][t1["t_run"] > 101])) > 1.0  # and held it in the air (sticks centred)
 
 
+GLITCH_ON_S, GLITCH_OFF_S = 100.0, 105.0  # vehicle 1's GPS reads 3 m north (run seconds)
+GLITCH_DEG = 3.0 / 111_320.0  # SIM_GPS1_GLTCH_X is in degrees of latitude
+
+
+def first_held(series: dict, radius_m: float, rate_rad_s: float, after_s: float, end_s: float, held_s: float = 5.0) -> float | None:
+    """The first run time after ``after_s`` from which the team holds ``report.REFORM`` for ``held_s``
+    (``sitl.judge`` over [t, t + held_s], every 0.5 s), or None."""
+    from companion.lab.report import REFORM
+
+    t = after_s
+    while t + held_s <= end_s:
+        j = sitl.judge(series, radius_m, rate_rad_s, (t, t + held_s), "")
+        if (j["radius_err_max_m"] <= REFORM.radius_tol_m and j["rate_err_max_rad_s"] <= REFORM.rate_tol_rad_s
+                and j["gap_err_max_rad"] <= REFORM.gap_tol_rad):
+            return t
+        t += 0.5
+    return None
+
+
+def test_arducopter_sitl_a_gps_glitch_is_shared_flown_above_the_circle_and_the_team_re_forms(tmp_path):
+    """On three ArduCopter SITL (speedup 4), run seconds: from 100 to 105 s vehicle 1's GPS reads
+    3 m north (``SIM_GPS1_GLTCH_X``, set over its ground-station link), then right again.  Its EKF
+    reports the innovation (EKF_STATUS_REPORT), daemon 1 puts its estimate in doubt, says so in its
+    shares and flies its slot 3 m above the circle until the estimate has been good for 8 s.  The
+    issue's run, before: 2.4 m off the circle in truth, 0.13 m from a teammate after the glitch.
+
+    Never two vehicles within 1 m in 3D (truth); the teammates heard the doubt; no setpoint step
+    over 0.5 m on any daemon; the team re-formed (``report.REFORM``, held 5 s) within 20 s after
+    the glitch ended, on the autopilots' estimate."""
+    import numpy as np
+
+    result, tracks = fly(tmp_path, "arducopter", "--duration-s", "165", "--judge-s", "10", "--speedup", "4",
+                         "--first-instance", "0", "--event", f"{GLITCH_ON_S:g}:param:1:SIM_GPS1_GLTCH_X={GLITCH_DEG:.6e}",
+                         "--event", f"{GLITCH_OFF_S:g}:param:1:SIM_GPS1_GLTCH_X=0")
+    near = result["closest_approach"]["truth"]
+    print("closest approach (truth):", near)
+    assert near["min_3d_m"] >= 1.0, near
+    logs = daemon_logs(tmp_path, "arducopter")
+    no_errors_logged(logs)
+    assert "horizontal estimate in doubt" in logs["companion-1.log"] and "horizontal estimate good again" in logs["companion-1.log"]
+    for s in (2, 3):
+        assert "teammate 1: its horizontal estimate is in doubt" in logs[f"companion-{s}.log"]
+    for name, text in logs.items():
+        stats = json.loads(text[text.rindex("companion stats ") + len("companion stats "):].splitlines()[0])
+        print(name, "largest setpoint step", stats["max_setpoint_step_m"], "m")
+        assert stats["max_setpoint_step_m"] < 0.5, name
+    t1 = tracks["truth"][1]
+    up = t1["up"][(t1["t_run"] > GLITCH_ON_S) & (t1["t_run"] < GLITCH_OFF_S + 15)]
+    assert float(np.nanmax(up)) > 4.0  # it flew above its teammates' layer (2 m + vertical_clearance_m 1.5)
+    for source in ("ekf", "truth"):
+        t = first_held(tracks[source], 2.0, 0.15, GLITCH_OFF_S, 165.0)
+        print(f"{source}: re-formed {None if t is None else round(t - GLITCH_OFF_S, 1)} s after the glitch ended")
+        if source == "ekf":
+            assert t is not None and t - GLITCH_OFF_S <= 20.0
+
+
 def test_arducopter_sitl_steptest_flies_both_axes_in_one_flight_and_identify_fits_them(tmp_path):
     """`companion steptest --axis both` on a real ArduCopter SITL (speedup 4): one flight, north then
     east, no refusal (a second run used to find the copter in LOITER, the pilot's mode), and

@@ -87,6 +87,7 @@ PINNED = {
     "team_share": "4148450530776f06",  # the share became a DEBUG_FLOAT_ARRAY with height and flags (issue 19)
     "ftp": "cfeae48e026a2a98",
     "ftp_nak": "413e4bd43502a600",
+    "ekf_status": "9b82479123e19381",  # ArduPilot's EKF_STATUS_REPORT, defined on the common dialect (issue 19, item 2)
 }
 
 
@@ -124,6 +125,7 @@ def frames() -> dict[str, bytes]:
         "team_mission": fresh().team_mission(seq=5, origin_sysid=2, radius_m=3.0, rate_rad_s=-0.2, follow_sysid=9,
                                              target=NorthEast(1.25, -3.5)),
         "ftp": fresh().ftp(7, 191, 41, codec.FTP_OP_OPEN_FILE_RO, b"@PARAM/param.pck", session=3),
+        "ekf_status": fresh().ekf_status(831, 0.72, 0.1, 0.01),
         "ftp_nak": fresh().ftp_nak(codec.FtpMessage(255, 190, 0, 7, 191, 41, 3, codec.FTP_OP_OPEN_FILE_RO, 0, 0, 0, b"@PARAM/param.pck"),
                                    codec.FTP_ERR_UNKNOWN_COMMAND),
     }
@@ -142,3 +144,17 @@ def test_every_encoder_has_its_frame_pinned():
 def test_every_encoder_sends_the_bytes_it_did_before_the_split():
     got = {name: hashlib.sha256(frame).hexdigest()[:16] for name, frame in frames().items()}
     assert {n: d for n, d in got.items() if d != PINNED.get(n)} == {}
+
+
+def test_ekf_status_report_on_the_common_dialect_is_ardupilotmegas_message_byte_for_byte():
+    """The one ardupilotmega message the companion defines itself (``messages.estimator``): the
+    frame is what pymavlink's own ardupilotmega dialect packs, and each side decodes the other's."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    ours = fresh().ekf_status(831, 0.72, 0.1, 0.01)
+    theirs = fresh()._pack(apm.MAVLink_ekf_status_report_message(831, 0.1, 0.72, 0.01, 0.0, 0.0))
+    assert ours == theirs
+    for dialect in ("common", "ardupilotmega"):
+        (got,) = Codec(1, 191, KEY, clock=lambda: 1.7e9, dialect=dialect).decode(ours)
+        assert isinstance(got, codec.EkfStatus)
+        assert (got.flags, round(got.pos_horiz_innovation, 5), round(got.velocity_innovation, 5)) == (831, 0.72, 0.1)

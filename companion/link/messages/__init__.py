@@ -13,6 +13,7 @@ that build a message with ``self.mav`` and return ``self._pack(message)``, the f
 * ``params``    PARAM_REQUEST_LIST, PARAM_REQUEST_READ, PARAM_SET, PARAM_VALUE, PARAM_ERROR
 * ``team``      the team bus: DEBUG_FLOAT_ARRAY shares, the team mission (a COMMAND_INT)
 * ``ftp``       FILE_TRANSFER_PROTOCOL (MAVLink FTP): requests, and the NAK of a component without files
+* ``estimator`` EKF_STATUS_REPORT (ArduPilot's, defined here on the common dialect)
 * ``points``    (not a family) a point as COMMAND_INT's x/y carry it
 
 Adding a family (say MAVLink FTP, FILE_TRANSFER_PROTOCOL):
@@ -29,10 +30,10 @@ That test fails until all four are done.  A message no family decodes reaches ca
 
 from __future__ import annotations
 
-from companion.link.messages import commands, ftp, params, position, system, team
+from companion.link.messages import commands, estimator, ftp, params, position, system, team
 from companion.link.messages.base import Decoder
 
-FAMILIES = (system, position, commands, params, team, ftp)
+FAMILIES = (system, position, commands, params, team, ftp, estimator)
 
 
 def _decoders() -> dict[str, Decoder]:
@@ -50,5 +51,5 @@ DECODERS = _decoders()
 
 
 class Encoders(system.SystemEncoders, position.PositionEncoders, commands.CommandEncoders, params.ParamEncoders,
-               team.TeamEncoders, ftp.FtpEncoders):
+               team.TeamEncoders, ftp.FtpEncoders, estimator.EstimatorEncoders):
     """Every family's encoders: the methods ``Codec`` sends with."""

@@ -18,7 +18,10 @@ format (``SHARE_FORMAT`` = 1; any other is dropped), ``data`` =
 all about the target and relative to its motion.  ``SHARE_IN_FORMATION``:
 the vehicle flies the circle with the team (only such a share is spaced
 around by the formation law; every share is kept clear of by the
-separation cells).  DEBUG_FLOAT_ARRAY is a common-dialect message every
+separation cells).  ``SHARE_IN_DOUBT``: the vehicle's own horizontal
+estimate is in doubt (its estimator reported trouble, or its position
+jumped: ``companion.control.estimate``), so where it says it is may be
+metres off; its height (barometric) still holds.  DEBUG_FLOAT_ARRAY is a common-dialect message every
 router and GCS passes through, carries the whole share atomically (MAVLink 2
 trims its trailing zeros: 48 bytes of payload) and is addressed by name, so
 several teams can share one network.  A share whose flags are not an integer
@@ -55,6 +58,7 @@ from companion.link.messages.points import MAV_FRAME_GLOBAL, MAV_FRAME_LOCAL_NED
 TEAM_MISSION_COMMAND = M.MAV_CMD_USER_1  # 31010
 SHARE_FORMAT = 1  # DEBUG_FLOAT_ARRAY.array_id of a share (module docstring)
 SHARE_IN_FORMATION = 1  # flags: the sender flies the circle with the team
+SHARE_IN_DOUBT = 2  # flags: the sender's horizontal position estimate is in doubt
 _FLAGS_MAX = 255
 # data[] slots of a share
 _ANGLE, _RATE, _RADIUS, _RADIAL_SPEED, _UP, _CLIMB, _FLAGS = range(7)
@@ -75,6 +79,7 @@ class TeamShare:
     up_m: float | None = None  # height above its local origin; None: not known (an obstacle at every height)
     climb_m_s: float = 0.0
     in_formation: bool = True
+    in_doubt: bool = False  # its horizontal estimate is in doubt (SHARE_IN_DOUBT)
 
 
 @dataclass(frozen=True)
@@ -139,7 +144,7 @@ def _decode_share(src: int, comp: int, m) -> TeamShare | str:
     up = d[_UP]
     return TeamShare(src, field_text(m.name), m.time_usec, d[_ANGLE], d[_RATE], d[_RADIUS],
                      d[_RADIAL_SPEED], None if math.isnan(up) else up, d[_CLIMB],
-                     bool(int(flags) & SHARE_IN_FORMATION))
+                     bool(int(flags) & SHARE_IN_FORMATION), bool(int(flags) & SHARE_IN_DOUBT))
 
 
 DECODERS: dict[str, Decoder] = {
@@ -150,13 +155,13 @@ DECODERS: dict[str, Decoder] = {
 class TeamEncoders(EncoderBase):
     def team_share(self, team: str, time_usec: int, angle_rad: float, rate_rad_s: float, radius_m: float, *,
                    radial_speed_m_s: float = 0.0, up_m: float | None = None, climb_m_s: float = 0.0,
-                   in_formation: bool = True) -> bytes:
+                   in_formation: bool = True, in_doubt: bool = False) -> bytes:
         """A share (module docstring); ``up_m`` None goes out as NaN: the height is not known."""
         data = [0.0] * 58
         data[_ANGLE], data[_RATE], data[_RADIUS] = angle_rad, rate_rad_s, radius_m
         data[_RADIAL_SPEED], data[_CLIMB] = radial_speed_m_s, climb_m_s
         data[_UP] = math.nan if up_m is None else up_m
-        data[_FLAGS] = float(SHARE_IN_FORMATION if in_formation else 0)
+        data[_FLAGS] = float((SHARE_IN_FORMATION if in_formation else 0) | (SHARE_IN_DOUBT if in_doubt else 0))
         return self._pack(self.mav.debug_float_array_encode(time_usec, team.encode("ascii")[:10], SHARE_FORMAT, data))
 
     def team_mission(self, *, seq: int, origin_sysid: int, radius_m: float, rate_rad_s: float, follow_sysid: int,
