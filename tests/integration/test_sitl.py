@@ -148,19 +148,17 @@ def test_three_arducopter_sitl_fly_live_mission_updates_and_re_form_after_each(t
         assert_within(rep, 0.05, 0.01, 0.05)
 
 
-# PX4 SIH does not track a perfect circle closer than this by itself.  SIH simulates a deliberately
-# noisy IMU; PX4's EKF tilts 0.6 deg (1 s averages, rms) off the truth, its velocity is 0.09 m/s off
-# (three times the GPS's own error) and its position loop acts on that.  With the launcher's tuning
-# alone one vehicle fed the exact circle strays up to 0.46 m and 0.22 rad/s in truth, and five
-# three-vehicle runs reached 0.34-0.46 m, 0.16-0.22 rad/s, 0.23-0.33 rad (worst).  With the
-# companion's SIH estimator settings at boot (sitl.PX4_SIH_TUNING, the default) two runs reached
-# 0.18-0.23 m, 0.11-0.14 rad/s, 0.16-0.19 rad (worst), and 0.04-0.06 m mean radius error,
-# 0.032-0.034 rad/s rms rate error, 0.04-0.05 rad mean gap error.  The issue's rate and gap bounds
-# (0.03 rad/s, 0.10 rad) are below that floor (docs/autopilots.md); its radius
-# bound (0.25 m) was met in those runs, but a worst instant of three vehicles over 80 s is too close
-# to it to assert.
-PX4_WORST = (0.35, 0.2, 0.3)  # radius m, rate rad/s, gap rad: the worst instant of the worst vehicle
-PX4_TYPICAL = (0.08, 0.05, 0.07)  # mean radius error m, rms rate error rad/s, mean gap error rad
+# PX4 SIH as built (--noisy-sih) simulated a deliberately noisy IMU; PX4's EKF tilted 0.6 deg off the
+# truth and the team reached 0.18-0.23 m, 0.11-0.14 rad/s, 0.16-0.19 rad (worst) with the companion's
+# SIH estimator settings (sitl.PX4_SIH_TUNING, the default), so these bounds were 0.35 m / 0.2 rad/s /
+# 0.3 rad.  The issue's radius and gap bounds (0.25 m, 0.10 rad) now hold; its rate bound (0.03
+# rad/s) does not (docs/autopilots.md).
+# On the binary with SIH's sensor fixes backported (../shared/autopilots README, "SIH sensors"; the
+# default since 2026-12-23), four runs on a loaded host (load 5-12): worst 0.068-0.093 m, 0.045-0.071
+# rad/s, 0.045-0.071 rad; mean radius error <= 0.021 m, rms rate error <= 0.019 rad/s, mean gap error
+# <= 0.016 rad, estimate and truth.  Asserted with about 1.6x margin on the worst, 2x on the typical.
+PX4_WORST = (0.15, 0.12, 0.12)  # radius m, rate rad/s, gap rad: the worst instant of the worst vehicle
+PX4_TYPICAL = (0.04, 0.035, 0.035)  # mean radius error m, rms rate error rad/s, mean gap error rad
 
 
 def test_three_px4_sih_from_the_ground_hold_the_circle(tmp_path):
