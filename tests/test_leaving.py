@@ -54,8 +54,8 @@ async def team_of_three(b: Bench) -> dict:
 def test_a_vehicle_sent_home_by_rtl_is_kept_clear_of_on_its_way_up_across_and_down_onto_the_circle(log):
     """The issue's field case: RTL climbs to 12 m, flies home (its take-off point, on the circle) and
     lands there.  Its daemon hands off and goes on sharing, out of the formation; its teammates
-    re-spread as two, stop short of it while it climbs and descends through their layer, and fly
-    over it once it is down: never within 1 m in 3D."""
+    re-spread as two, hold a gap open for it while it climbs and descends through their layer, and
+    fly over it once it is down: never within 1 m in 3D."""
     async def scenario(b: Bench):
         ds = await team_of_three(b)
         await b.run_for(20)
@@ -64,7 +64,18 @@ def test_a_vehicle_sent_home_by_rtl_is_kept_clear_of_on_its_way_up_across_and_do
         b.gcs_command(1, M.MAV_CMD_DO_SET_MODE, 1, autopilots.COPTER_RTL)  # the pilot's switch
         await b.run_until(lambda: ds[1].phase.value == "pilot", 10, "daemon 1 to hand off")
         await b.run_until(lambda: v1.vehicle.down_m < -11.5, 30, "vehicle 1 up at its RTL height")
-        await b.run_until(lambda: not v1.autopilot.armed, 90, "vehicle 1 to land at its home and disarm")
+        # on its way down through the team's layer onto its home, the team holds a gap open there
+        # (the slot law gives it a slot while it crosses: formation.Ring's pinned); before, 2 and 3
+        # flew on until their cells stopped them, 1.36 m from it at the closest
+        gap_m, t0 = math.inf, b.clock.now()
+        while v1.autopilot.armed:
+            assert b.clock.now() - t0 < 90, "vehicle 1 to land at its home and disarm"
+            await b.step()
+            if 0.3 < -v1.vehicle.down_m < 3.5:
+                p1 = v1.vehicle.state
+                gap_m = min(gap_m, *(math.hypot(b.vehicles[s].vehicle.state.north_m - p1.north_m,
+                                                b.vehicles[s].vehicle.state.east_m - p1.east_m) for s in (2, 3)))
+        assert gap_m > 2.5, gap_m
         home = v1.vehicle.state
         assert math.hypot(home.north_m - on_circle(0)[0], home.east_m - on_circle(0)[1]) < 0.3  # it landed on the circle
         # daemon 1 shared all the way, out of the formation: 2 and 3 heard it, with its height

@@ -135,11 +135,13 @@ class Ring:
     (angle mod 2*pi, sysid, rate) tuples, so a control step builds no ``Member`` at all.
     """
 
-    __slots__ = ("entries", "own_index", "rate_sum")
+    __slots__ = ("entries", "own_index", "rate_sum", "pinned")
 
     def __init__(self, own_sysid: int, own_angle_rad: float, own_rate_rad_s: float,
-                 teammates: Iterable[tuple[int, float, float]]) -> None:
-        """``teammates``: (sysid, angle, rate) of each teammate heard."""
+                 teammates: Iterable[tuple[int, float, float]], pinned: Iterable[tuple[int, float, float]] = ()) -> None:
+        """``teammates``: (sysid, angle, rate) of each teammate heard; ``pinned``: of each vehicle out of the
+        formation crossing the circle, which the slot law opens a gap for (``slots``)."""
+        self.pinned = [(a % TWO_PI, s, w) for s, a, w in pinned if s != own_sysid]
         own = (own_angle_rad % TWO_PI, own_sysid, own_rate_rad_s)
         team: list[tuple[float, int, float]] = [own]
         team += [(a % TWO_PI, s, w) for s, a, w in teammates if s != own_sysid]
@@ -165,15 +167,31 @@ class Ring:
         return Neighbours(n, gap_ahead, gap_behind, ahead[SYSID], behind[SYSID], ahead[RATE], behind[RATE])
 
     def slots(self, gain_per_s: float, max_correction_rad_s: float) -> Slots:
-        """The slot law for own (as ``slots``)."""
-        ring = self.entries
-        n = len(ring)
-        deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(ring)]
-        phi = sum(deltas) / n
-        largest = gain_per_s * max([abs(phi - d) for d in deltas])
+        """The slot law for own (as ``slots``).
+
+        With ``pinned`` vehicles (out of the formation, crossing the circle: they do not fly the
+        slots) the slots are N + P evenly spaced, placed so that the pinned ones sit in theirs
+        (the phase is their deltas' mean) and moving at their mean rate: the team opens a gap
+        where each crosses and holds it there until it has gone."""
+        if not self.pinned:
+            ring = self.entries
+            n = len(ring)
+            deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(ring)]
+            phi = sum(deltas) / n
+            largest = gain_per_s * max([abs(phi - d) for d in deltas])
+            scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
+            e_own = phi - deltas[self.own_index]
+            return Slots(n, scale * e_own, scale * gain_per_s * e_own, self.rate_sum / n, scale)
+        own = self.entries[self.own_index]
+        merged = sorted([(*e, False) for e in self.entries] + [(*p, True) for p in self.pinned], key=_ANGLE_SYSID)
+        n = len(merged)
+        deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(merged)]
+        pins = [d for d, e in zip(deltas, merged) if e[3]]
+        phi = sum(pins) / len(pins)
+        largest = gain_per_s * max([abs(phi - d) for d, e in zip(deltas, merged) if not e[3]])
         scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
-        e_own = phi - deltas[self.own_index]
-        return Slots(n, scale * e_own, scale * gain_per_s * e_own, self.rate_sum / n, scale)
+        e_own = phi - deltas[merged.index((*own, False))]
+        return Slots(n, scale * e_own, scale * gain_per_s * e_own, sum(p[RATE] for p in self.pinned) / len(self.pinned), scale)
 
 
 def neighbours(own: Member, teammates: Sequence[Member]) -> Neighbours:

@@ -146,22 +146,29 @@ def formation_reference(
     rate.  Without ``radius_m`` no cell is built.
     """
     cap = settings.max_extrapolation_s
-    ring = formation.Ring(sysid, angle_rad, rate_rad_s, [
-        (t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s)
-        # a lost teammate, or one out of the formation, is only an obstacle (separation)
-        for t in teammates if t.sysid != sysid and t.in_formation and not t.lost
-    ])
+    sep_s = settings.separation
+
+    def ahead(t: TeammateReport) -> tuple[int, float, float]:
+        return t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s
+
+    # a lost teammate, or one out of the formation, is only an obstacle (separation) ...
+    flying = [ahead(t) for t in teammates if t.sysid != sysid and t.in_formation and not t.lost]
+    circle = separation.circle_radius_m(mission, len(flying) + 1, sep_s)
+    # ... but one crossing the circle in this vehicle's layer (returning home onto it, taking off, a
+    # pilot flying across) is given a slot of its own: the slot law opens a gap for it
+    band = separation.spacing_needed_m(mission, sep_s)
+    crossing = [ahead(t) for t in teammates if t.sysid != sysid and not t.in_formation and not t.lost and t.obstacle
+                and abs(t.radius_m - circle) < band] if settings.formation_law == "slots" else []
+    ring = formation.Ring(sysid, angle_rad, rate_rad_s, flying, crossing)
     nb = ring.neighbours()
     n = nb.n_vehicles
-    sep_s = settings.separation
-    circle = separation.circle_radius_m(mission, n, sep_s)
     cell = None if radius_m is None else separation.cell(
         sysid, angle_rad, radius_m, rate_rad_s, teammates, now_s, mission, sep_s, cap)
     wide = circle > mission.radius_m
     if settings.formation_law == "slots":
         sl = ring.slots(settings.slots.gain_per_s, settings.slots.max_speed_m_s / circle)
-        rate_ref = mission.rate_rad_s + sl.correction_rad_s
-        if n > 1:
+        rate_ref = (sl.slot_rate_rad_s if crossing else mission.rate_rad_s) + sl.correction_rad_s  # a gap held where one crosses
+        if n > 1 or crossing:
             return FormationReference(nb, rate_ref, sl.error_rad, sl.slot_rate_rad_s, circle, cell, wide)
         return FormationReference(nb, rate_ref, 0.0, rate_ref, circle, cell, wide)
     rate_ref = formation.desired_rate(mission.rate_rad_s, settings.formation_gain, nb)

@@ -202,3 +202,21 @@ def test_with_ideal_tracking_each_gap_moves_monotonically_to_its_share():
             lo, hi = sorted((start[m.sysid], TWO_PI / n))
             assert lo - 1e-9 <= g <= hi + 1e-9
         angles = {m.sysid: m.angle_rad + (0.15 + slots(m, team, 0.5, 0.15).correction_rad_s) * dt for m in team}
+
+
+def test_a_vehicle_crossing_the_circle_is_given_a_slot_and_the_team_holds_the_gap_there():
+    """Pinned (out of the formation, crossing the circle): N + P slots, placed so that the pinned one
+    sits in its slot, moving at its rate; the flying ones' errors are to those slots."""
+    import math as _m
+
+    from companion.control.formation import Ring
+
+    # 2 and 3 at 100 and 200 degrees, a vehicle coming down onto the circle at 0 degrees, still
+    r2 = Ring(2, _m.radians(100.0), 0.15, [(3, _m.radians(200.0), 0.15)], pinned=[(1, 0.0, 0.0)]).slots(0.5, 10.0)
+    r3 = Ring(3, _m.radians(200.0), 0.15, [(2, _m.radians(100.0), 0.15)], pinned=[(1, 0.0, 0.0)]).slots(0.5, 10.0)
+    assert r2.n_vehicles == r3.n_vehicles == 3
+    assert _m.degrees(r2.error_rad) == pytest.approx(20.0) and _m.degrees(r3.error_rad) == pytest.approx(40.0)  # to 120, 240
+    assert r2.slot_rate_rad_s == 0.0  # the slots hold still with it
+    # without it the two would space by their own mean: 150 and 330
+    free = Ring(2, _m.radians(100.0), 0.15, [(3, _m.radians(200.0), 0.15)]).slots(0.5, 10.0)
+    assert free.n_vehicles == 2 and _m.degrees(free.error_rad) == pytest.approx(-40.0)
