@@ -22,7 +22,7 @@ control:
     max_neighbours: 6        # the nearest this many within reach are
     uncertainty_m_s: 0.5     # a share's position grows this uncertain per second of its age [m/s]
     lost_uncertainty_s: 1.0  # a lost teammate (its vehicle holding) stays a fixed obstacle, uncertain by uncertainty_m_s x this [s]
-    vertical_clearance_m: 1.5  # a teammate out of the formation is an obstacle only within this height of us [m] (+ its climb x lookahead)
+    vertical_clearance_m: 1.5  # a teammate out of the formation this much higher is flown under [m] (+ its climb x lookahead); one below is gone round
     obstacle_lookahead_s: 2.0  # how far ahead an obstacle's climb and closing speed are looked [s]
     doubt_margin_m: 2.0        # a teammate whose horizontal estimate is in doubt is kept this much farther off, in our layer [m]
     violation_weight: 10000.0  # cost per metre a cell is entered (exact penalty: 0 when it can be kept)

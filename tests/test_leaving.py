@@ -55,7 +55,7 @@ def test_a_vehicle_sent_home_by_rtl_is_kept_clear_of_on_its_way_up_across_and_do
     """The issue's field case: RTL climbs to 12 m, flies home (its take-off point, on the circle) and
     lands there.  Its daemon hands off and goes on sharing, out of the formation; its teammates
     re-spread as two, hold a gap open for it while it climbs and descends through their layer, and
-    fly over it once it is down: never within 1 m in 3D."""
+    go round it once it is down: never within 1 m in 3D, never over it."""
     async def scenario(b: Bench):
         ds = await team_of_three(b)
         await b.run_for(20)
@@ -83,9 +83,15 @@ def test_a_vehicle_sent_home_by_rtl_is_kept_clear_of_on_its_way_up_across_and_do
         (r1,) = [r for r in heard if r.sysid == 1]
         assert not r1.in_formation and abs(r1.up_m) < 0.3
         assert ds[1].stats["team_shares_sent"] > 0
-        # 2 and 3 fly the circle as two, over vehicle 1 where it sits
+        # 2 and 3 fly the circle as two, round vehicle 1 where it sits, never over it (a LAND or a
+        # failsafe would bring them down on it: the SITL test's LAND of vehicle 2 at 130 s did)
         await b.run_until(lambda: abs(gap_deg(b, 2, 3) - 180.0) < 5.0, 60, "2 and 3 re-spread to half a circle")
-        await b.run_for(2 * math.pi / 0.15)  # a lap: both pass over vehicle 1 on the ground
+        over_m, t0 = math.inf, b.clock.now()
+        while b.clock.now() - t0 < 2 * math.pi / 0.15:  # a lap: both pass vehicle 1 on the ground
+            await b.step()
+            over_m = min(over_m, *(math.hypot(b.vehicles[s].vehicle.state.north_m - home.north_m,
+                                              b.vehicles[s].vehicle.state.east_m - home.east_m) for s in (2, 3)))
+        assert over_m > 1.0, over_m
         for s in (2, 3):
             assert ds[s].phase.value == "encircle"
             st = b.vehicles[s].vehicle.state

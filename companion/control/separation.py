@@ -162,18 +162,26 @@ def circle_radius_m(mission: Mission, n: int, settings: SeparationSettings) -> f
     return max(mission.radius_m, radius_needed_m(n, spacing_needed_m(mission, settings)))
 
 
+LANDED_M = 0.3  # a teammate lower than this [m] is on the ground: an obstacle gone round, not one crossing the circle
+
+
 def in_layer(own_up_m: float, t: TeammateReport, now_s: float, settings: SeparationSettings, max_extrapolation_s: float) -> bool:
     """Is teammate ``t`` an obstacle for a vehicle at height ``own_up_m``: within its layer, or of any height?
 
     Only a teammate out of the formation or in doubt (its horizontal estimate: ``in_doubt``), of
-    known height and heard, is ever above or below the layer: ``vertical_clearance_m`` plus its
-    climb rate x ``obstacle_lookahead_s``, from its height moved forward by its climb to now.
+    known height and heard, is ever out of the layer, and one out of the formation only above it:
+    more than ``vertical_clearance_m`` plus its climb rate x ``obstacle_lookahead_s`` higher, from
+    its height moved forward by its climb to now.  One below (landed under the circle, landing) is
+    always gone round, never flown over: a LAND or failsafe of this vehicle would come straight
+    down on it.
     """
     if t.lost or t.up_m is None or (t.in_formation and not t.in_doubt):
         return True
     age = min(max(now_s - t.stamp_s, 0.0), max_extrapolation_s)
-    gap = abs(t.up_m + t.climb_m_s * age - own_up_m)
-    return not gap >= settings.vertical_clearance_m + abs(t.climb_m_s) * settings.obstacle_lookahead_s  # NaN: in it
+    up = t.up_m + t.climb_m_s * age
+    if not t.in_formation and not up > own_up_m:  # at or below this vehicle (NaN too)
+        return True
+    return not abs(up - own_up_m) >= settings.vertical_clearance_m + abs(t.climb_m_s) * settings.obstacle_lookahead_s
 
 
 def cell(

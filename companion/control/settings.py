@@ -250,11 +250,11 @@ class SeparationSettings:
     # A lost teammate (unheard for team.stale_after_s: its daemon stopped, its vehicle holds) stays
     # in the cells as a fixed point, this uncertain: uncertainty_m_s x this many seconds [s].
     lost_uncertainty_s: NonNeg = 1.0
-    # A teammate out of the formation (taking off, flown by its pilot, returning, landing) is an
-    # obstacle only within this height of this vehicle [m], widened by its climb rate x
-    # obstacle_lookahead_s (heights above each vehicle's own local origin: a team that takes off
-    # from one field).  A teammate of unknown height, a lost one or one in the formation is an
-    # obstacle at every height.
+    # A teammate out of the formation (taking off, flown by its pilot, returning, landing) is not
+    # an obstacle when it is higher than this vehicle by this much [m] or more, widened by its climb
+    # rate x obstacle_lookahead_s (heights above each vehicle's own local origin: a team that takes
+    # off from one field); one below is always gone round (a LAND would come down on it).  A
+    # teammate of unknown height, a lost one or one in the formation is an obstacle at every height.
     vertical_clearance_m: NonNeg = 1.5
     # How far ahead an obstacle's motion is looked [s]: its climb (the layer above) and how fast it
     # closes in (reach: one coming at 3 m/s is constrained this many seconds x 3 m/s sooner).

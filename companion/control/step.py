@@ -158,7 +158,8 @@ def formation_reference(
     # pilot flying across) is given a slot of its own: the slot law opens a gap for it
     band = separation.spacing_needed_m(mission, sep_s)
     crossing = [ahead(t) for t in teammates if t.sysid != sysid and not t.in_formation and not t.lost and t.obstacle
-                and abs(t.radius_m - circle) < band] if settings.formation_law == "slots" else []
+                and abs(t.radius_m - circle) < band and not (t.up_m is not None and t.up_m < separation.LANDED_M)
+                ] if settings.formation_law == "slots" else []  # (a landed one is gone round, not waited for)
     ring = formation.Ring(sysid, angle_rad, rate_rad_s, flying, crossing)
     nb = ring.neighbours()
     n = nb.n_vehicles
