@@ -169,8 +169,9 @@ class Bench:
         self.daemons: dict[int, Daemon] = {}
         self.tasks: dict[int, asyncio.Task] = {}
         self.sent: dict[int, Sent] = {}
-        self.telemetry: dict[int, list[LocalPosition]] = {}  # the truth each vehicle reported (its GCS stream)
-        self.heartbeats: dict[int, Heartbeat] = {}
+        self._telemetry: dict[int, list[LocalPosition]] = {}
+        self._heartbeats: dict[int, Heartbeat] = {}
+        self._gcs_frames: dict[int, list[bytes]] = {}  # GCS datagrams not decoded yet (see telemetry)
         self._gcs_codec = Codec(255, 190)
         self._downlink_up: dict[int, bool] = {}
         self._timers: list = []  # (due bench time, seq, _Timer): the impaired links' deliveries
@@ -197,7 +198,8 @@ class Bench:
         v.t_s = 0.0
         self.vehicles[sysid] = v
         self._downlink_up[sysid] = True
-        self.telemetry[sysid] = []
+        self._telemetry[sysid] = []
+        self._gcs_frames[sysid] = []
         return v
 
     def add_stand_in(self, sysid: int, autopilot, positions: bool = True, position: tuple[float, float] = (0.0, 0.0),
@@ -213,11 +215,28 @@ class Bench:
             d._on_vehicle_data(data, False)
 
     def _to_gcs(self, sysid: int, data: bytes) -> None:
-        for m in self._gcs_codec.decode(data):
-            if isinstance(m, LocalPosition):
-                self.telemetry[sysid].append(m)
-            elif isinstance(m, Heartbeat):
-                self.heartbeats[sysid] = m
+        self._gcs_frames[sysid].append(data)
+
+    @property
+    def telemetry(self) -> dict[int, list[LocalPosition]]:
+        """The truth each vehicle reported (its GCS stream), decoded when asked for: few tests read it,
+        and decoding every vehicle's 50 Hz stream as it came was a tenth of a bench run's CPU.  A
+        datagram decodes alike at any time (the codec's parser is reset after each; no signing)."""
+        for sysid, frames in self._gcs_frames.items():
+            for data in frames:
+                for m in self._gcs_codec.decode(data):
+                    if isinstance(m, LocalPosition):
+                        self._telemetry[sysid].append(m)
+                    elif isinstance(m, Heartbeat):
+                        self._heartbeats[sysid] = m
+            frames.clear()
+        return self._telemetry
+
+    @property
+    def heartbeats(self) -> dict[int, Heartbeat]:
+        """The last HEARTBEAT each vehicle sent on its GCS stream."""
+        self.telemetry  # noqa: B018 (decodes what came)
+        return self._heartbeats
 
     def position_at(self, sysid: int, time_boot_ms: int) -> LocalPosition:
         """What the vehicle reported (its GCS stream: the truth) at ``time_boot_ms`` of its clock."""
@@ -303,10 +322,10 @@ class Bench:
 
     def _track_closest(self) -> None:
         flown = [(s, v.vehicle) for s, v in self.vehicles.items() if not isinstance(v, StandIn)]  # a stand-in does not fly
-        up = [(s, a) for s, a in flown if a.down_m < -0.3]
+        up = [(s, (st.north_m, st.east_m, a.down_m)) for s, a in flown if a.down_m < -0.3 for st in (a.state,)]
         for i, (s1, a) in enumerate(up):
             for s2, b in up[i + 1:]:
-                d = math.dist((a.state.north_m, a.state.east_m, a.down_m), (b.state.north_m, b.state.east_m, b.down_m))
+                d = math.dist(a, b)
                 if d < self.closest[0]:
                     self.closest = (d, self.clock.now(), (s1, s2))
 
