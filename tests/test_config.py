@@ -12,7 +12,7 @@ from companion import processes
 from companion.config import ConfigError, load_control, load_model
 from companion.lab.scenario import load_scenario
 from companion.control.controller import ControllerSettings
-from tests.conftest import CONFIGS, REPO, SCENARIOS
+from tests.conftest import CONFIGS, REPO, SCENARIOS, run_companion
 
 
 def test_shipped_configs_load():
@@ -104,10 +104,7 @@ def test_config_errors_name_file_and_key(tmp_path, label, mutate, key, expect):
 
 
 def run_simulate(path):
-    return subprocess.run(
-        [sys.executable, "-m", "companion", "simulate", str(path), "--duration-s", "1"],
-        capture_output=True, text=True, timeout=120,
-    )
+    return run_companion("simulate", str(path), "--duration-s", "1")  # in process: these runs end at the config
 
 
 @pytest.mark.parametrize("label,mutate,key,expect", CASES[:4], ids=[c[0] for c in CASES[:4]])

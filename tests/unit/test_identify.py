@@ -1,6 +1,3 @@
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -9,7 +6,7 @@ from companion.control.identify import DELAY_MATTERS_FIT_POINTS, IdentificationE
 from companion.control.model import AxisModel, HorizontalState, VehicleModel
 from companion.stepdata import AxisRecord, read_csv, read_tlog, write_csv
 from sim_vehicle.dynamics import Disturbance, Plant
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, run_companion
 
 TRUE = VehicleModel(AxisModel(1.23, 1.23, 1.23), AxisModel(1.30, 1.20, 1.20))
 
@@ -85,7 +82,7 @@ def test_no_excitation_is_a_clear_error():
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "companion", *args], capture_output=True, text=True, timeout=120)
+    return run_companion(*args)  # in process (tests/conftest.py)
 
 
 def test_identify_cli_writes_a_model_the_configs_accept(tmp_path):
