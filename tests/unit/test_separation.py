@@ -112,13 +112,16 @@ def test_one_coming_at_the_vehicle_closes_its_half_plane_and_is_constrained_from
     assert cell_of(1, *here, 0.15, [out_of_formation(2, 2.0, 0.0, vr=3.0)]).sysids == (2,)
 
 
-def test_the_layer_keeps_only_teammates_out_of_the_formation_near_this_height():
-    """``in_layer``: vertical_clearance_m (1.5 m) plus its climb rate x obstacle_lookahead_s (2 s)."""
+def test_the_layer_keeps_teammates_out_of_the_formation_near_this_height_and_every_one_below():
+    """``in_layer``: one higher by vertical_clearance_m (1.5 m) plus its climb rate x
+    obstacle_lookahead_s (2 s) is flown under; one at or below this vehicle is always gone round
+    (a LAND of this vehicle would come down on it)."""
     def layer(up, climb=0.0, **kw):
         return separation.in_layer(2.0, out_of_formation(2, 10.0, 0.0, up=up, climb=climb, **kw), 0.0, SEP, 1.0)
     assert layer(2.0) and layer(0.6) and layer(3.4)
-    assert not layer(0.0) and not layer(12.0)  # landed on the circle; gone up to its return altitude
-    assert layer(0.0, climb=0.5)  # taking off from under the circle: within 1.5 + 0.5 x 2 = 2.5 m
+    assert not layer(12.0)  # gone up to its return altitude: flown under
+    assert layer(0.0) and layer(-5.0)  # landed on the circle (or below this vehicle's ground): gone round, never flown over
+    assert layer(0.0, climb=0.5)  # taking off from under the circle
     assert layer(8.0, climb=-3.0) and not layer(9.0, climb=-2.0)  # coming down: 6 < 1.5 + 6; 7 = 1.5 + 4 + 1.5 > 5.5
     assert layer(None)  # a height not known: in every layer
     for t in (TeammateReport(2, 0.0, 0.15, 10.0, 0.0, up_m=12.0),  # in the formation: at every height
