@@ -13,6 +13,10 @@ control:
   slots:
     gain_per_s: 0.5        # rate correction per radian of slot error [1/s]
     max_speed_m_s: 1.5     # the team's largest correction as a speed along the circle at R_D [m/s]
+    # one out of the formation on the circle (landing on it, taking off, a pilot holding it there)
+    # whose angle turns slowly enough, its gap moving no faster than this along the circle, gets a
+    # slot: a gap opens for it; faster (flown across), it is only gone round [m/s]
+    gap_max_speed_m_s: 0.5
   # How mission.min_separation_m is kept (companion/control/separation.py): each vehicle's MPC keeps
   # its plan in its own cell, (min separation + margin)/2 off the bisector with each teammate near it,
   # turning about the target with the pair.

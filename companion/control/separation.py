@@ -65,7 +65,12 @@ landing: every daemon shares from its first sample) does not give way: the
 vehicle keeps the whole d - D_c from it, the half-plane does not turn, and it
 comes at the vehicle by the teammate's closing speed over the horizon (a
 per-row ``closing_m_s``: room_k = room - closing t_k); it is constrained from
-``obstacle_lookahead_s`` x that speed farther out.  Only one within this
+``obstacle_lookahead_s`` x that speed farther out.  The room is less, from the
+start, the distance the vehicle loses while it speeds up to the closing speed
+at its input limit, closing^2 / (2 a): over the horizon (0.8 s) alone the cell
+closed too late to get away.  A teammate flown straight at a vehicle from any
+side (``tests/unit/test_separation.py``, ``flown_at``) came within 1.27 m of it
+at 1 m/s and 0.42 m at 1.5 m/s; with it, 1.47 m and 0.79 m.  Only one within this
 vehicle's height layer is passed in (``in_layer``, the control loop's choice).
 
 A teammate whose horizontal estimate is in doubt (``in_doubt``: its estimator
@@ -77,7 +82,8 @@ vehicle in doubt climbs ``control.estimate.doubt_layer_m`` above the circle, so
 its teammates fly on under it instead of being pushed away for the whole doubt.
 
 What it does not cover: a pilot flying a vehicle at a teammate faster than
-the teammate can brake; heights measured from origins at different ground
+the teammate can get away (head-on, from 1.5 m/s: the vehicle runs ahead of it
+within its radial speed limit, it is not steered aside); heights measured from origins at different ground
 levels; a vehicle on its escape from the target (``min_radius_m``) or on
 the MPC's fallback input does not keep its cell for that step.
 
@@ -186,15 +192,17 @@ def in_layer(own_up_m: float, t: TeammateReport, now_s: float, settings: Separat
 
 def cell(
     sysid: int, angle_rad: float, radius_m: float, rate_rad_s: float, teammates: Sequence[TeammateReport], now_s: float,
-    mission: Mission, settings: SeparationSettings, max_extrapolation_s: float,
+    mission: Mission, settings: SeparationSettings, max_extrapolation_s: float, escape_m_s2: float = math.inf,
 ) -> Cell | None:
     """The cell of vehicle ``sysid`` at (angle, radius) about the target; None when no teammate is within reach.
 
     Teammates in the formation share the room (each keeps to its half); a lost one is a fixed point
     where it was last heard; one out of the formation (``in_formation`` False) moves as it shared
     and does not give way: this vehicle keeps the whole distance from it, and the half-plane comes
-    at it as fast as that teammate closes in (``closing_m_s``).  Which teammates are passed in is
-    the caller's: ``in_layer`` drops those above or below.
+    at it as fast as that teammate closes in (``closing_m_s``), less from the start the distance the
+    vehicle loses while it speeds up to that closing speed at ``escape_m_s2`` (closing^2 / 2a: the
+    horizon alone is too short to start in time).  Which teammates are passed in is the caller's:
+    ``in_layer`` drops those above or below.
     """
     if mission.min_separation_m <= 0.0 or settings.max_neighbours < 1:
         return None
@@ -249,8 +257,8 @@ def cell(
             nx, ny = sgn * ci, sgn * si
         # a, b, the rate it turns at (a fixed obstacle's half-plane does not), room (all of it from one
         # that does not give way), teammate, distance, closing speed
-        share = 1.0 if alone else 0.5
+        room = (d - d_c) - u_j - closing * closing / (2.0 * escape_m_s2) if alone else 0.5 * (d - d_c) - u_j
         rows.append((nx * ci + ny * si, -nx * si + ny * ci, 0.0 if rate_j is None else 0.5 * (rate_rad_s + rate_j),
-                     share * (d - d_c) - u_j, j, d, closing))
+                     room, j, d, closing))
     radial, along, rate, room, ids, dist, closing_m_s = zip(*rows)
     return Cell(radius_m, radial, along, rate, room, ids, dist, closing_m_s if any(closing_m_s) else ())

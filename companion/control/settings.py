@@ -223,10 +223,15 @@ class SlotSettings:
     the mission's plus ``gain_per_s`` x its slot error.  The team's largest correction
     is kept to ``max_speed_m_s`` along the circle by scaling every vehicle's by the same
     factor, so the corrections still sum to zero (the mean rate stays the mission's).
+    A vehicle crossing the circle slowly (``gap_max_speed_m_s``) is given a slot of its own.
     """
 
     gain_per_s: Positive = 0.5  # rate correction per radian of slot error [1/s]
     max_speed_m_s: Positive = 1.5  # the team's largest correction, as a speed along the circle at R_D [m/s]
+    # A vehicle out of the formation on the circle (descending onto it, taking off, a pilot holding
+    # it there) whose angle turns slowly enough, its gap moving along the circle no faster than
+    # this, is given a slot: the team opens a gap for it.  Faster (flown across) it is only gone round [m/s]
+    gap_max_speed_m_s: NonNeg = 0.5
 
 
 @dataclass(frozen=True)

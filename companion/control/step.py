@@ -155,16 +155,23 @@ def formation_reference(
     flying = [ahead(t) for t in teammates if t.sysid != sysid and t.in_formation and not t.lost]
     circle = separation.circle_radius_m(mission, len(flying) + 1, sep_s)
     # ... but one crossing the circle in this vehicle's layer (returning home onto it, taking off, a
-    # pilot flying across) is given a slot of its own: the slot law opens a gap for it
+    # pilot holding it there) is given a slot of its own: the slot law opens a gap for it.  Only while
+    # its angle turns slowly, the gap moving at most ``slots.gap_max_speed_m_s`` along the circle: one
+    # flying across, or passing near the target with its angle swinging round, would whirl the team
+    # round after it (2.6 m/s along the circle on ArduCopter SITL, 0.93 m from it); it is gone round.
     band = separation.spacing_needed_m(mission, sep_s)
+    gap_speed = settings.slots.gap_max_speed_m_s
     crossing = [ahead(t) for t in teammates if t.sysid != sysid and not t.in_formation and not t.lost and t.obstacle
                 and abs(t.radius_m - circle) < band and not (t.up_m is not None and t.up_m < separation.LANDED_M)
+                and abs(t.rate_rad_s) * circle <= gap_speed
                 ] if settings.formation_law == "slots" else []  # (a landed one is gone round, not waited for)
     ring = formation.Ring(sysid, angle_rad, rate_rad_s, flying, crossing)
     nb = ring.neighbours()
     n = nb.n_vehicles
+    lim = settings.mpc.limits
     cell = None if radius_m is None else separation.cell(
-        sysid, angle_rad, radius_m, rate_rad_s, teammates, now_s, mission, sep_s, cap)
+        sysid, angle_rad, radius_m, rate_rad_s, teammates, now_s, mission, sep_s, cap,
+        escape_m_s2=min(lim.u_radial_m_s2, lim.u_angular_rad_s2 * radius_m))  # how fast it can speed away
     wide = circle > mission.radius_m
     if settings.formation_law == "slots":
         sl = ring.slots(settings.slots.gain_per_s, settings.slots.max_speed_m_s / circle)

@@ -99,6 +99,29 @@ def test_both_interfaces_fly_the_law_the_settings_name(law):
     assert slots.cell is not None and slots.cell.sysids == (2, 3, 4)  # nearest first, all within reach
 
 
+def test_a_vehicle_crossing_the_circle_gets_a_slot_only_while_the_team_can_follow_its_angle():
+    """Out of the formation near the circle (a pilot flying it): its angle turning slowly it is given
+    a slot (the team holds a gap at its rate); faster than a gap moving ``slots.gap_max_speed_m_s``
+    along the circle (flown across, its angle swinging round) it is only gone round: the team goes on at the mission's rate, not
+    whirled after it (the failing ArduCopter SITL run: 2.6 m/s along the circle, 0.93 m from it)."""
+    m = Mission(radius_m=2.0, rate_rad_s=0.15)
+    s = ControllerSettings()
+    mates = [TeammateReport(2, 2 * math.pi / 3, 0.15, 2.0, 0.0), TeammateReport(3, 4 * math.pi / 3, 0.15, 2.0, 0.0)]
+
+    def pilot(rate_rad_s: float) -> TeammateReport:
+        return TeammateReport(4, math.pi / 3, rate_rad_s, 1.5, 0.0, in_formation=False, up_m=2.0)
+
+    free = formation_reference(1, 0.0, 0.15, mates, 0.0, m, s, 2.0)
+    assert free.neighbours.n_vehicles == 3 and free.rate_rad_s == pytest.approx(0.15)  # evenly spread already
+    slow = formation_reference(1, 0.0, 0.15, [*mates, pilot(0.05)], 0.0, m, s, 2.0)
+    assert slow.neighbour_rate_rad_s == pytest.approx(0.05)  # its slot: the gap moves with it
+    assert slow.rate_rad_s != pytest.approx(0.15)
+    limit = s.slots.gap_max_speed_m_s / 2.0  # the rate of a gap moving at that speed along the 2 m circle
+    fast = formation_reference(1, 0.0, 0.15, [*mates, pilot(limit * 1.01)], 0.0, m, s, 2.0)
+    assert fast.rate_rad_s == pytest.approx(0.15) and fast.neighbour_rate_rad_s == pytest.approx(0.15)
+    assert fast.cell is not None and 4 in fast.cell.sysids  # still gone round
+
+
 def test_a_team_too_large_for_the_circle_flies_the_smallest_circle_that_holds_it_and_counts_it():
     """A daemon learns N in flight: 40 heard on a 5 m circle (0.78 m apart) would break the separation."""
     m = Mission(radius_m=5.0, rate_rad_s=0.15, min_separation_m=1.0)

@@ -253,6 +253,59 @@ def predicted(fast, x0):
     return pr.phi @ x0 + np.einsum("kij,j->ki", pr.gam, fast.last_plan)  # (Np, 5); lam w is 0 for r, theta
 
 
+def test_the_room_from_one_coming_at_the_vehicle_is_less_the_distance_lost_speeding_up_to_it():
+    """closing^2 / (2 a) less room from the start, a = escape_m_s2 (the MPC's input limit); none without it."""
+    mate = [out_of_formation(2, 7.0, 0.0, vr=1.5)]  # 3 m inside, coming out at 1.5 m/s
+    plain = cell_of(1, 10.0, 0.0, 0.15, mate)
+    early = separation.cell(1, 0.0, 10.0, 0.15, mate, 0.0, MISSION, SEP, 1.0, escape_m_s2=1.0)
+    assert plain.room_m == pytest.approx((3.0 - D_C,))
+    assert early.room_m == pytest.approx((3.0 - D_C - 1.5 ** 2 / 2.0,)) and early.closing_m_s == plain.closing_m_s
+    still = separation.cell(1, 0.0, 10.0, 0.15, [out_of_formation(2, 7.0, 0.0)], 0.0, MISSION, SEP, 1.0, escape_m_s2=1.0)
+    assert still.room_m == plain.room_m  # nothing coming: nothing to speed up to
+
+
+def flown_at(speed_m_s: float, heading_deg: float, share_age_s: float = 0.1) -> float:
+    """Closest approach [m] of a trajectory vehicle circling at 2 m (flying its reference exactly) and a
+    teammate out of the formation (a pilot) flown straight at ``speed_m_s`` and ``heading_deg`` (from
+    north) through the point where the vehicle would be 5 m later; its shares ``share_age_s`` old."""
+    from companion.control.model import HorizontalState
+    from companion.control.settings import ControllerSettings
+    from companion.control.trajectory import TrajectoryController
+
+    m = Mission(radius_m=2.0, rate_rad_s=0.15, min_separation_m=1.0)
+    c = TrajectoryController(1, m, ControllerSettings())
+    own = HorizontalState(2.0, 0.0, 0.0, 0.3)
+    t_hit, dt = 5.0 / speed_m_s, c.dt_s
+    h = math.radians(heading_deg)
+    v = speed_m_s * np.array([math.cos(h), math.sin(h)])
+    start = 2.0 * np.array([math.cos(0.15 * t_hit), math.sin(0.15 * t_hit)]) - v * t_hit
+    closest = math.inf
+    for k in range(int((t_hit + 4.0) / dt)):
+        t = k * dt
+        p = start + v * max(t - share_age_s, 0.0)
+        r = float(np.hypot(*p))
+        er = p / r
+        mate = TeammateReport(2, math.atan2(p[1], p[0]), float(v @ (-er[1], er[0])) / r, r, t - share_age_s,
+                              in_formation=False, radial_speed_m_s=float(v @ er), up_m=2.0)
+        out = c.step(own, [mate], t)
+        assert out.trajectory is not None, (speed_m_s, heading_deg, t)  # never driven onto the target
+        ref = out.trajectory.at(t + dt)
+        own = HorizontalState(ref.north_m, ref.east_m, ref.vn_m_s, ref.ve_m_s)
+        closest = min(closest, math.dist((own.north_m, own.east_m), start + v * (t + dt)))
+    return closest
+
+
+@pytest.mark.parametrize("speed_m_s", [0.5, 1.0])
+def test_a_vehicle_gets_out_of_the_way_of_a_teammate_flown_straight_at_it_from_any_side(speed_m_s):
+    """From 12 headings: never within D_c (1.2 m) plus 0.1 m.  Without the room's closing^2 / 2a the
+    plan saw the cell close only over its 0.8 s horizon, too late: 1.27 m at 0.5 and at 1 m/s (1.35
+    and 1.47 m with it), and at 1.5 m/s 0.42 m (0.79 m with it: faster than that, head-on, is what
+    the cells do not cover, ``companion.control.separation``)."""
+    closest = min(flown_at(speed_m_s, h) for h in range(0, 360, 30))
+    print(f"{speed_m_s} m/s: closest {closest:.2f} m")
+    assert closest >= 1.3
+
+
 def test_the_plan_keeps_its_cell_over_the_horizon_and_brakes_for_it_in_time():
     """A vehicle on the circle at 1.5 m/s closing on a teammate 1.5 m ahead that circles at the mission rate
     minus 0.2 rad/s: the plan slows so that no predicted step leaves the cell (the plain plan would)."""
