@@ -299,9 +299,13 @@ class ControlLoop:
                 r = dataclasses.replace(r, angle_rad=math.atan2(de, dn) % (2 * math.pi), radius_m=math.hypot(dn, de))
             lost.append(r)
         sep, cap = self.cfg.control.separation, self.cfg.control.max_extrapolation_s
-        # one above or below that flies in the formation (in doubt, in its own layer) is still spaced around
-        return [r if separation.in_layer(own_up_m, r, t, sep, cap) else dataclasses.replace(r, obstacle=False)
-                for r in fresh + lost if r.in_formation or separation.in_layer(own_up_m, r, t, sep, cap)]
+        out = []
+        for r in fresh + lost:
+            if separation.in_layer(own_up_m, r, t, sep, cap):
+                out.append(r)
+            elif r.in_formation:  # one above or below that flies in the formation (in doubt, in its own layer) is still spaced around
+                out.append(dataclasses.replace(r, obstacle=False))
+        return out
 
     def traffic_above(self, pos: LocalPosition) -> tuple[int, float] | None:
         """A teammate (sysid, horizontal metres) too near above or beside a vehicle about to take off.

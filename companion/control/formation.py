@@ -176,22 +176,21 @@ class Ring:
         if not self.pinned:
             ring = self.entries
             n = len(ring)
-            deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(ring)]
-            phi = sum(deltas) / n
-            largest = gain_per_s * max([abs(phi - d) for d in deltas])
-            scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
-            e_own = phi - deltas[self.own_index]
-            return Slots(n, scale * e_own, scale * gain_per_s * e_own, self.rate_sum / n, scale)
-        own = self.entries[self.own_index]
-        merged = sorted([(*e, False) for e in self.entries] + [(*p, True) for p in self.pinned], key=_ANGLE_SYSID)
-        n = len(merged)
-        deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(merged)]
-        pins = [d for d, e in zip(deltas, merged) if e[3]]
-        phi = sum(pins) / len(pins)
-        largest = gain_per_s * max([abs(phi - d) for d, e in zip(deltas, merged) if not e[3]])
+            flying = deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(ring)]
+            phi, own_delta, slot_rate = sum(deltas) / n, deltas[self.own_index], self.rate_sum / n
+        else:
+            own = self.entries[self.own_index]
+            merged = sorted([(*e, False) for e in self.entries] + [(*p, True) for p in self.pinned], key=_ANGLE_SYSID)
+            n = len(merged)
+            deltas = [e[ANGLE] - TWO_PI * k / n for k, e in enumerate(merged)]
+            pins = [d for d, e in zip(deltas, merged) if e[3]]
+            flying = [d for d, e in zip(deltas, merged) if not e[3]]
+            phi, own_delta = sum(pins) / len(pins), deltas[merged.index((*own, False))]
+            slot_rate = sum(p[RATE] for p in self.pinned) / len(self.pinned)
+        largest = gain_per_s * max([abs(phi - d) for d in flying])
         scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
-        e_own = phi - deltas[merged.index((*own, False))]
-        return Slots(n, scale * e_own, scale * gain_per_s * e_own, sum(p[RATE] for p in self.pinned) / len(self.pinned), scale)
+        e_own = phi - own_delta
+        return Slots(n, scale * e_own, scale * gain_per_s * e_own, slot_rate, scale)
 
 
 def neighbours(own: Member, teammates: Sequence[Member]) -> Neighbours:

@@ -256,9 +256,10 @@ def cell(
             sgn = 1.0 if j > sysid else -1.0
             nx, ny = sgn * ci, sgn * si
         # a, b, the rate it turns at (a fixed obstacle's half-plane does not), room (all of it from one
-        # that does not give way), teammate, distance, closing speed
-        room = (d - d_c) - u_j - closing * closing / (2.0 * escape_m_s2) if alone else 0.5 * (d - d_c) - u_j
+        # that does not give way, less what speeding up to its closing speed costs), teammate, distance,
+        # closing speed
+        room_j = (d - d_c) - u_j - closing * closing / (2.0 * escape_m_s2) if alone else 0.5 * (d - d_c) - u_j
         rows.append((nx * ci + ny * si, -nx * si + ny * ci, 0.0 if rate_j is None else 0.5 * (rate_rad_s + rate_j),
-                     room, j, d, closing))
+                     room_j, j, d, closing))
     radial, along, rate, room, ids, dist, closing_m_s = zip(*rows)
     return Cell(radius_m, radial, along, rate, room, ids, dist, closing_m_s if any(closing_m_s) else ())

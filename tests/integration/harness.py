@@ -231,11 +231,19 @@ class Peer:
         self.sock.close()
 
 
-def final_stats(proc: "Proc", tag: str) -> dict:
-    """The one-line JSON a process prints at exit ("companion stats {...}" / "sim-vehicle stats {...}")."""
+def stats_in(log: str, tag: str = "companion") -> dict | None:
+    """The last one-line JSON of a process's log that it prints at exit ("companion stats {...}" /
+    "sim-vehicle stats {...}"), or None."""
     import json
 
-    for line in proc.log().splitlines():
-        if line.startswith(tag + " stats "):
-            return json.loads(line[len(tag) + 7:])
-    raise AssertionError(f"{proc.name} printed no final stats:\n{proc.log()[-2000:]}")
+    head = tag + " stats "
+    lines = [line for line in log.splitlines() if line.startswith(head)]
+    return json.loads(lines[-1][len(head):]) if lines else None
+
+
+def final_stats(proc: "Proc", tag: str) -> dict:
+    """The stats ``proc`` printed at exit (``stats_in``); fails the test when it printed none."""
+    stats = stats_in(proc.log(), tag)
+    if stats is None:
+        raise AssertionError(f"{proc.name} printed no final stats:\n{proc.log()[-2000:]}")
+    return stats

@@ -6,7 +6,6 @@ abstract unix datagram socket bound here, WATCHDOG_USEC = 1 s (pings every
 stop, which is what makes systemd restart a stalled service; SIGCONT: they resume.
 """
 
-import json
 import signal
 import socket
 import uuid
@@ -14,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.integration.harness import free_udp_ports, wait_for
+from tests.integration.harness import final_stats, free_udp_ports, wait_for
 from tests.integration.test_daemon import daemon_config
 
 pytestmark = pytest.mark.timeout(180)
@@ -94,7 +93,7 @@ def test_ready_watchdog_pings_stop_when_the_daemon_is_frozen_and_resume(procs, t
 
         assert d.stop() == 0
         assert mgr.count("STOPPING=1") == 1
-        stats = next(json.loads(line[len("companion stats "):]) for line in d.log().splitlines() if line.startswith("companion stats "))
+        stats = final_stats(d, "companion")
         assert stats["stats"]["watchdog_pings"] >= 6 and "watchdog_withheld" not in stats["stats"]
     finally:
         mgr.close()

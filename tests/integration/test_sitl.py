@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from companion.lab import sitl
+from tests.integration.harness import stats_in
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1200)]
@@ -305,8 +306,8 @@ def test_arducopter_sitl_killed_daemon_restart_and_pilot_override(tmp_path):
     # no step over 0.2 m from the re-attach on: the daemon's own figure over what it sent while it
     # encircled (the tlog's last setpoints are the hold at the vehicle it sends when the lab stops it
     # at the run's end, as far from the last encircling one as the vehicle lags it: 0.43 m in one run)
-    stats = json.loads(second[second.rindex("companion stats ") + len("companion stats "):].splitlines()[0])
-    assert stats["max_setpoint_step_m"] < 0.2, stats["max_setpoint_step_m"]
+    stats = stats_in(second)
+    assert stats is not None and stats["max_setpoint_step_m"] < 0.2, stats["max_setpoint_step_m"]
     assert r([1, 2, 3], (100, 110))["gap_err_max_rad"] < 0.1  # three again
     # the pilot's LOITER on vehicle 1
     assert "vehicle left GUIDED (LOITER): not fighting the pilot, hands off" in logs["companion-1.log"]
@@ -439,7 +440,8 @@ def test_arducopter_sitl_a_gps_glitch_is_shared_flown_above_the_circle_and_the_t
     for s in (2, 3):
         assert "teammate 1: its horizontal estimate is in doubt" in logs[f"companion-{s}.log"]
     for name, text in logs.items():
-        stats = json.loads(text[text.rindex("companion stats ") + len("companion stats "):].splitlines()[0])
+        stats = stats_in(text)
+        assert stats is not None, name
         print(name, "largest setpoint step", stats["max_setpoint_step_m"], "m")
         assert stats["max_setpoint_step_m"] < 0.5, name
     t1 = tracks["truth"][1]
