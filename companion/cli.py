@@ -72,6 +72,9 @@ def _run_daemon(args: argparse.Namespace) -> int:
         if not str(args.state_dir):
             raise _Usage("--state-dir: expected a directory (systemd's ${STATE_DIRECTORY} was empty?)")
         cfg = dataclasses.replace(cfg, state_dir=str(args.state_dir))
+    if args.open_loop:
+        ctl = cfg.control
+        cfg = dataclasses.replace(cfg, control=dataclasses.replace(ctl, trajectory=dataclasses.replace(ctl.trajectory, open_loop=True)))
     daemon = Daemon(args.sysid, cfg, tlog_path=str(args.tlog) if args.tlog else None)
     _run_until_signal(daemon)
     return EXIT_OK
@@ -160,7 +163,12 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
         first_instance=args.first_instance, stock=args.stock, log_dir=args.log_dir or Path("out") / f"sitl-{args.kind}",
         autopilots_dir=args.autopilots, events=events, n_vehicles=args.vehicles, params=params, beacon=args.beacon,
         boot_params=boot_params, launcher_tuning=args.launcher_tuning, newcomer=args.newcomer,
+        daemon_args=("--open-loop",) if args.floor else (),
     )
+    if args.floor:
+        if args.vehicles not in (None, 1) or args.newcomer is not None:
+            raise _Usage("--floor: one vehicle alone (no --vehicles N > 1, no --newcomer)")
+        opts = dataclasses.replace(opts, n_vehicles=1)
     try:
         return sitl.main(opts, json_path=args.json)
     except sitl.SitlUnavailable as exc:
@@ -428,6 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", type=Path, default=None, help="record the vehicle link to this .tlog")
     p.add_argument("--state-dir", default=None,
                    help="keep the last mission flown here (mission.json), flown again after a restart (overrides state_dir)")
+    p.add_argument("--open-loop", action="store_true",
+                   help="the autopilot's floor: fly the ideal circle with no feedback, one vehicle alone "
+                        "(control.trajectory.open_loop; trajectory interface only)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     s = sub.add_parser("simulate", help="run a scenario in-process (N controllers, N emulated plants)")
@@ -479,6 +490,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--param", action="append", default=[], help="NAME=VALUE: set an autopilot parameter over the ground-station link after boot")
     q.add_argument("--boot-param", action="append", default=[],
                    help="PX4: NAME=VALUE given to the launcher (PX4_PARAM_NAME), set before its modules start (e.g. EKF2_DELAY_MAX)")
+    q.add_argument("--floor", action="store_true",
+                   help="the autopilot's own floor: the first vehicle alone, its daemon flying the ideal circle "
+                        "open loop (--open-loop), judged as the team is")
     q.add_argument("--launcher-tuning", action="store_true",
                    help="PX4: only the launcher's own tuning, without the companion's SIH estimator settings (sitl.PX4_SIH_TUNING)")
     q.add_argument("--log-dir", type=Path, default=None)

@@ -207,6 +207,10 @@ class Engagement:
         loop.position_mask = pr.type_mask
         log.info("autopilot profile %s: control mode %s, hold mode %s; %s setpoints%s", pr.name, pr.control_mode_name, pr.hold_mode_name,
                  loop.interface, " (position + velocity + acceleration)" if loop.interface == "trajectory" else "")
+        if self.cfg.control.trajectory.open_loop:
+            log.warning("open loop (control.trajectory.open_loop): %s", "flying the ideal circle with no feedback, alone; "
+                        "with a teammate heard the closed loop is flown" if loop.interface == "trajectory"
+                        else f"ignored on the {loop.interface} interface (trajectory only)")
         self.set_phase(Phase.WAIT_POSITION)
         await request_position_stream(s, self.cfg.vehicle)
         s.want_estimator_reports()  # and again from the status loop while none come

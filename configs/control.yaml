@@ -61,6 +61,9 @@ control:
     reset_error_m: 1.0                 # the vehicle this far from its reference: restart it from the vehicle [m]
     lead_s: 0.0                        # sample the reference this far ahead of the position's time [s]
     max_gap_s: 0.5                     # longer between two steps: restart the reference [s]
+    # the autopilot's own floor: the ideal circle open loop, no feedback (one vehicle alone; with a
+    # teammate heard the closed loop is flown): `companion sitl KIND --floor`, daemon `--open-loop`
+    open_loop: false
   # When this vehicle's own horizontal estimate is in doubt (companion/control/estimate.py: a GPS
   # glitch, an estimator reset): it says so in its share and flies its slot doubt_layer_m above the
   # circle until the estimate has been good for clear_after_s; its teammates fly on under it.

@@ -38,6 +38,8 @@ def test_stock_and_launcher_tuning_get_none_of_the_companions_settings():
     (["px4", "--boot-param", "EKF2_TAU_VEL"], "--boot-param: expected NAME=NUMBER"),
     (["px4", "--boot-param", "EKF2_TAU_VEL=fast"], "--boot-param: expected NAME=NUMBER"),
     (["px4", "--param", "A_NAME_LONGER_THAN_16=1"], "--param: expected NAME=NUMBER (a parameter name of at most 16"),
+    (["arducopter", "--floor", "--vehicles", "3"], "--floor: one vehicle alone"),
+    (["px4", "--floor", "--newcomer", "0,2"], "--floor: one vehicle alone"),
 ])
 def test_bad_autopilot_parameters_are_one_line_usage_errors(argv, message, capsys):
     assert cli.main(["sitl", *argv]) == 2

@@ -212,6 +212,11 @@ class TrajectorySettings:
     lead_s: Annotated[float, Range(ge=0.0, le=1.0)] = 0.0
     # A longer gap between two control steps [s] restarts the reference from the vehicle.
     max_gap_s: Positive = 0.5
+    # The autopilot's own floor: fly the mission's ideal circle (position + velocity + acceleration,
+    # from the vehicle's angle when it starts) with no feedback at all, no MPC, no offsets.  One
+    # vehicle alone (``companion sitl --floor``, daemon ``--open-loop``): with a teammate heard
+    # it flies the closed loop instead (counted as open_loop_refused_team).
+    open_loop: bool = False
 
 
 @dataclass(frozen=True)

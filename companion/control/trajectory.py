@@ -79,7 +79,7 @@ import numpy as np
 
 from companion.control.model import HorizontalState
 from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R
-from companion.control.polar import SingularPolarState, to_polar, wrap_2pi
+from companion.control.polar import PolarState, SingularPolarState, to_polar, wrap_2pi
 from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, TargetMotion, TeammateReport
 from companion.control.step import (
     ControlOutput, FormationReference, Mpc, PolarSegment, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell,
@@ -174,11 +174,13 @@ class TrajectoryController:
         self.offsets = OffsetEstimator(ts.offset_time_constant_s, ts.fixed_offset_time_constant_s, ts.max_offset_m, settings.mpc.dt_s)
         self._x0 = np.zeros(N_STATES)
         self._learning = True  # the offsets are learnt (not while the vehicle's estimate is in doubt)
+        self._open_loop_from: tuple[float, float] | None = None  # (time, angle) the ideal circle starts at (open_loop)
 
     def reset(self) -> None:
         """Start the reference from the vehicle at the next step (after a gap, a hand-over)."""
         self.reference = None
         self.offsets.reset()
+        self._open_loop_from = None
 
     def estimate_in_doubt(self, on: bool) -> None:
         """The vehicle's horizontal estimate is (on) or is no longer in doubt.  While it is, its jumps
@@ -200,6 +202,11 @@ class TrajectoryController:
         except SingularPolarState:
             self.reset()
             return self._escape(own)
+        if ts.open_loop:
+            if not teammates:
+                return self._open_loop(polar, now_s)
+            self.events["open_loop_refused_team"] += 1  # never without the cells among teammates
+            self._open_loop_from = None
         ref, est = self.reference, self.offsets
         restart: str | None = None
         if ref is None:
@@ -255,6 +262,20 @@ class TrajectoryController:
             trajectory=seg, share=(own_angle, rp.rate_rad_s, own_radius),
             offset_radial_m=d_r, offset_along_m=d_along, offset_north_m=cn, offset_east_m=ce,
         )
+
+    def _open_loop(self, polar: PolarState, now_s: float) -> ControlOutput:
+        """The mission's ideal circle from where the vehicle was when it started: radius R_D, the
+        mission's rate, no input; nothing measured feeds back (``TrajectorySettings.open_loop``)."""
+        m = self.mission
+        if self._open_loop_from is None or now_s < self._open_loop_from[0]:
+            self._open_loop_from = (now_s, polar.angle_rad)
+        t0, th0 = self._open_loop_from
+        angle = wrap_2pi(th0 + m.rate_rad_s * (now_s - t0))
+        self.reference = seg = PolarSegment(now_s, m.target.north_m, m.target.east_m, m.radius_m, angle, 0.0, m.rate_rad_s,
+                                            target_motion=self.target_motion)
+        here = seg.at(now_s)
+        return ControlOutput(here.north_m, here.east_m, 0.0, 0.0, polar, None, m.rate_rad_s, mode="open_loop",
+                             status="open_loop", trajectory=seg, share=(polar.angle_rad, polar.rate_rad_s, polar.radius_m))
 
     def _escape(self, own: HorizontalState) -> ControlOutput:
         """On (or next to) the target: a position setpoint radially out to the circle, no feed-forward."""

@@ -181,3 +181,23 @@ def test_on_the_target_it_heads_out_with_a_position_setpoint():
     out = c.step(HorizontalState(0.0, 0.0, 0.0, 0.0), [], 0.0)
     assert out.mode == "singular" and out.trajectory is None
     assert math.hypot(out.setpoint_north_m, out.setpoint_east_m) == pytest.approx(2.0)
+
+
+def test_open_loop_flies_the_ideal_circle_whatever_is_measured_and_never_among_teammates():
+    """``open_loop`` (the autopilot's floor): the mission's circle from the vehicle's first angle at the
+    mission's rate, radius R_D, no input, whatever the vehicle does after; a teammate heard: the closed loop."""
+    s = dataclasses.replace(ControllerSettings(), trajectory=dataclasses.replace(TrajectorySettings(), open_loop=True))
+    c = TrajectoryController(1, MISSION, s)
+    first = c.step(HorizontalState(0.0, 1.5, 0.0, 0.0), [], 10.0)  # 1.5 m east: angle pi/2, off the circle
+    assert first.mode == "open_loop" and first.trajectory is not None
+    assert (first.setpoint_north_m, first.setpoint_east_m) == pytest.approx((0.0, 2.0), abs=1e-9)
+    later = c.step(HorizontalState(3.0, -1.0, 0.5, 0.5), [], 14.0)  # wherever it is measured now
+    want = math.pi / 2 + 0.15 * 4.0
+    ref = later.trajectory.at(14.0)
+    assert (ref.north_m, ref.east_m) == pytest.approx((2.0 * math.cos(want), 2.0 * math.sin(want)), abs=1e-9)
+    assert math.hypot(ref.vn_m_s, ref.ve_m_s) == pytest.approx(0.3) and math.hypot(ref.an_m_s2, ref.ae_m_s2) == pytest.approx(2.0 * 0.15 ** 2)
+    mate = TeammateReport(2, math.pi, 0.15, 2.0, 14.0)
+    closed = c.step(HorizontalState(3.0, -1.0, 0.5, 0.5), [mate], 14.1)
+    assert closed.mode == "mpc" and c.events["open_loop_refused_team"] == 1
+    again = c.step(HorizontalState(0.0, 2.0, 0.0, 0.3), [], 14.2)  # alone again: a new ideal circle from here
+    assert again.mode == "open_loop" and (again.setpoint_north_m, again.setpoint_east_m) == pytest.approx((0.0, 2.0), abs=1e-9)
