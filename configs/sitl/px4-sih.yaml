@@ -25,7 +25,7 @@ mission:
 model: px4-sih-model.yaml
 # The built-in controller defaults (= configs/control.yaml) but for the slot law's gain: on SIH
 # 0.5 /s passed the teammates' wander into each vehicle's rate, 1.2-1.5x the rate error one PX4 alone
-# fed the ideal circle open loop makes (`companion sitl px4 --floor`); 0.25 /s flies at that floor
-# (docs/autopilots.md, "The autopilot's own floor").
+# fed the ideal circle open loop makes (`companion sitl px4 --floor`); with 0.25 /s, 0.85-1.24x of it
+# on a quiet host (docs/autopilots.md, "The autopilot's own floor").
 control:
   slots: {gain_per_s: 0.25}
