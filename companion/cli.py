@@ -157,18 +157,16 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     params, boot_params = _name_values("--param", args.param), _name_values("--boot-param", args.boot_param)
     if boot_params and args.kind != "px4":
         raise _Usage("--boot-param: PX4 only (given to px4-sih as PX4_PARAM_<NAME>); use --param for ArduCopter")
+    if args.floor and (args.vehicles not in (None, 1) or args.newcomer is not None):
+        raise _Usage("--floor: one vehicle alone (no --vehicles N > 1, no --newcomer)")
     opts = sitl.SitlOptions(
         kind=args.kind, config=args.config_file or paths.REPO / "configs" / "sitl" / ("arducopter.yaml" if args.kind == "arducopter" else "px4-sih.yaml"),
         starts=args.starts, duration_s=args.duration_s, judge_s=args.judge_s, speedup=args.speedup,
         first_instance=args.first_instance, stock=args.stock, log_dir=args.log_dir or Path("out") / f"sitl-{args.kind}",
-        autopilots_dir=args.autopilots, events=events, n_vehicles=args.vehicles, params=params, beacon=args.beacon,
+        autopilots_dir=args.autopilots, events=events, n_vehicles=1 if args.floor else args.vehicles, params=params, beacon=args.beacon,
         boot_params=boot_params, launcher_tuning=args.launcher_tuning, newcomer=args.newcomer,
         daemon_args=("--open-loop",) if args.floor else (),
     )
-    if args.floor:
-        if args.vehicles not in (None, 1) or args.newcomer is not None:
-            raise _Usage("--floor: one vehicle alone (no --vehicles N > 1, no --newcomer)")
-        opts = dataclasses.replace(opts, n_vehicles=1)
     try:
         return sitl.main(opts, json_path=args.json)
     except sitl.SitlUnavailable as exc:
