@@ -48,8 +48,8 @@ def recorded_steps(scenario_name: str, duration_s: float):
     steps = []
     for k, t in enumerate(res.t_s[:-1]):
         shares = {}
-        for s, arr in res.states.items():
-            p = to_polar(*arr[k], tgt.north_m, tgt.east_m)
+        for s, arr in res.states.items():  # Python floats, as the daemon's decoder hands them over
+            p = to_polar(*map(float, arr[k]), tgt.north_m, tgt.east_m)
             shares[s] = TeammateReport(s, p.angle_rad, p.rate_rad_s, p.radius_m, float(t))
         for s, arr in res.states.items():
             steps.append((s, HorizontalState(*map(float, arr[k])), [r for o, r in shares.items() if o != s], float(t)))

@@ -50,9 +50,7 @@ def run(disable_free: bool) -> tuple[float, float, float]:
     for (o, x0, ref, d, cell) in calls:
         f = objs.get(id(o))
         if f is None:
-            f = objs[id(o)] = M.FastMpc(o.problem.settings, o.problem.violation_weight)
-            if disable_free:
-                f._free = np.full_like(f._free, np.nan)
+            f = objs[id(o)] = M.FastMpc(o.problem.settings, o.problem.violation_weight, free_optimum=not disable_free)
         t0 = time.perf_counter_ns(); f.solve(x0, ref, d, cell); ts.append((time.perf_counter_ns()-t0)/1000)
     free = sum(f.free_solves for f in objs.values()) / sum(f.solves for f in objs.values())
     return float(np.median(ts)), float(np.percentile(ts, 90)), free

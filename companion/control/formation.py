@@ -84,7 +84,7 @@ class Member:
     rate_rad_s: float = 0.0
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class Neighbours:
     n_vehicles: int
     gap_ahead_rad: float
@@ -216,7 +216,7 @@ def lyapunov(angles_rad: Sequence[float]) -> float:
     return 0.5 * sum((g - target) ** 2 for _, g in ring)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class Slots:
     """One vehicle's place in the slot law (see the module docstring)."""
 

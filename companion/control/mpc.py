@@ -100,7 +100,7 @@ N_INPUTS = 2
 TRACKED = (R, RDOT, THETADOT, SEP)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class MpcSolution:
     u_radial_m_s2: float
     u_angular_rad_s2: float
@@ -141,6 +141,18 @@ def discrete_polar_model(dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
     big[:n, n + m] = e
     phi = expm(big * dt_s)
     return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m]
+
+
+class _Rows:
+    """Consecutive named row ranges of one stacked matrix: ``take(n)`` is the next n rows."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def take(self, n: int) -> slice:
+        rows = slice(self.n, self.n + n)
+        self.n += n
+        return rows
 
 
 class MpcProblem:
@@ -197,29 +209,18 @@ class MpcProblem:
         #   q       = h @ (f x0 + l w - y_radius R_ref - y_rate w_ref)
         #   c_input = d, per move                               (net input v = u + d)
         #   c_rd    = -(phi[:, RDOT] x0 + lam[:, RDOT] w)       (minus rdot's free response)
-        # and half is u_max on the input rows, the radial-speed bound on the others.
+        # and half is u_max on the input rows, the radial-speed bound on the others.  The same matvec
+        # also gives the unconstrained optimum z* = -P^-1 q (``free``), its constraint rows a z* and
+        # its displacements (``free_kept``, ``cell_kept``): in steady flight that is the whole step.
+        self.free = -np.linalg.inv(self.p)
+        self.a = np.vstack([np.eye(self.n_z), gam[:, RDOT, :]])
         self.param_x = slice(0, N_STATES)
         self.param_w, self.param_radius, self.param_rate = N_STATES, N_STATES + 1, N_STATES + 2
         self.param_d = slice(N_STATES + 3, N_STATES + 3 + N_INPUTS)
+        n_param = N_STATES + 3 + N_INPUTS
         n_rows = self.n_z + np_
-        self._rows_q = slice(0, self.n_z)
-        self._rows_centre = slice(self.n_z, self.n_z + n_rows)
-        m = np.zeros((self.n_z + n_rows, N_STATES + 3 + N_INPUTS))
-        m[self._rows_q, self.param_x] = h @ f
-        m[self._rows_q, self.param_w] = h @ l
-        m[self._rows_q, self.param_radius] = -h @ y_radius
-        m[self._rows_q, self.param_rate] = -h @ y_rate
-        centre = m[self._rows_centre]
-        centre[self.rows_input, self.param_d] = np.tile(np.eye(N_INPUTS), (nc, 1))
-        centre[self.rows_radial_speed, self.param_x] = -phi[:, RDOT, :]
-        centre[self.rows_radial_speed, self.param_w] = -lam[:, RDOT]
-        self._affine = m
-        self._param = np.zeros(N_STATES + 3 + N_INPUTS)
-        self._both = np.empty(self.n_z + n_rows)
-
-        self.a = np.vstack([np.eye(self.n_z), gam[:, RDOT, :]])
-        # Checking a plan against a cell (``cell_kept``): the predicted displacements from now,
-        # r_k - r_0 and theta_k - theta_0 (k = 1..Np), are affine in [x0, z, w]: one matvec.
+        # Checking a plan against a cell: the predicted displacements from now, r_k - r_0 and
+        # theta_k - theta_0 (k = 1..Np), are affine in [x0, z, w]: one matvec.
         self.disp_x = slice(0, N_STATES)
         self.disp_z = slice(N_STATES, N_STATES + self.n_z)
         self.disp_w = N_STATES + self.n_z
@@ -232,23 +233,58 @@ class MpcProblem:
             disp[rows, self.disp_w] = lam[:, idx]
         self._disp_map = disp
         self._disp_in = np.zeros(N_STATES + self.n_z + 1)
-        # Teammate p's row for step k is  a dr_k + c dth_k - (c w_p - closing_p) t_k - room = cell @ [dr; dth; t; 1]:
-        # the first two rows of this (4, Np) buffer are the matvec's output, the others fixed.
-        self._cell_basis = np.empty((4, np_))
-        self._cell_basis[2] = self.t_s
-        self._cell_basis[3] = 1.0
-        self._cell_disp = self._cell_basis[:2].reshape(-1)  # a view: where the matvec writes
-        self._gam_r, self._gam_theta = gam[:, R, :], gam[:, THETA, :]
-        self._phi_r, self._phi_theta = phi[:, R, :], phi[:, THETA, :]
-        self._lam_r, self._lam_theta = lam[:, R], lam[:, THETA]
+
         lim = s.limits
         self._decel_s = np.arange(1, np_ + 1) * s.dt_s  # times u1_max - |d1|: the relaxed bound's decrease
         self._half = np.empty(n_rows)
         self._half[self.rows_input] = np.tile([lim.u_radial_m_s2, lim.u_angular_rad_s2], nc)
         self._half[self.rows_radial_speed] = lim.radial_speed_m_s
+        nominal_half = self._half.copy()
         self._relaxed = False  # whether _half holds a relaxed radial-speed bound
         self._lower = np.empty(n_rows)
         self._upper = np.empty(n_rows)
+
+        rows = _Rows()
+        self._rows_q = rows.take(self.n_z)
+        self._rows_centre = rows.take(n_rows)
+        self._rows_free_plan = rows.take(self.n_z)
+        # What the free plan's checks read, as Python floats (``tolist``: a dozen numbers are
+        # checked faster in Python than numpy calls them): its constraint rows' (a z* - c) / half
+        # at the unrelaxed bounds (kept: all within +-1), and its displacements dr_k, dth_k.
+        self._rows_free_checks = rows.take(n_rows + 2 * np_)
+        self._checks_bounds = slice(0, n_rows)
+        self._checks_dr = slice(n_rows, n_rows + np_)
+        self._checks_dth = slice(n_rows + np_, n_rows + 2 * np_)
+        m = np.zeros((rows.n, n_param))
+        m_q = m[self._rows_q]
+        m_q[:, self.param_x] = h @ f
+        m_q[:, self.param_w] = h @ l
+        m_q[:, self.param_radius] = -h @ y_radius
+        m_q[:, self.param_rate] = -h @ y_rate
+        centre = m[self._rows_centre]
+        centre[self.rows_input, self.param_d] = np.tile(np.eye(N_INPUTS), (nc, 1))
+        centre[self.rows_radial_speed, self.param_x] = -phi[:, RDOT, :]
+        centre[self.rows_radial_speed, self.param_w] = -lam[:, RDOT]
+        free_plan = m[self._rows_free_plan]
+        free_plan[:] = self.free @ m_q
+        checks = m[self._rows_free_checks]
+        checks[self._checks_bounds] = (self.a @ free_plan - centre) / nominal_half[:, None]
+        disp_free = disp[:, self.disp_z] @ free_plan
+        disp_free[:, self.param_x] += disp[:, self.disp_x]
+        disp_free[:, self.param_w] += disp[:, self.disp_w]
+        checks[self._checks_dr.start : self._checks_dth.stop] = disp_free
+        self._affine = m
+        self._param = np.zeros(n_param)
+        self._both = np.empty(rows.n)
+        self._q = self._both[self._rows_q]  # views of the matvec's output
+        self._centre = self._both[self._rows_centre]
+        self.free_plan = self._both[self._rows_free_plan]  # the last ``vectors``' unconstrained optimum
+        self._free_checks = self._both[self._rows_free_checks]
+        self._t_list = self.t_s.tolist()
+        self._cell_disp = np.empty(2 * np_)  # a plan's dr_k, dth_k (``cell_kept``)
+        self._gam_r, self._gam_theta = gam[:, R, :], gam[:, THETA, :]
+        self._phi_r, self._phi_theta = phi[:, R, :], phi[:, THETA, :]
+        self._lam_r, self._lam_theta = lam[:, R], lam[:, THETA]
 
     def move(self, j: int) -> slice:
         return slice(N_INPUTS * j, N_INPUTS * (j + 1))
@@ -280,8 +316,8 @@ class MpcProblem:
         p[self.param_d] = disturbance
         if not math.isfinite(sum(p.tolist())):  # one sum catches NaN and inf anywhere
             return None
-        both = np.dot(self._affine, p, out=self._both)
-        q, centre = both[self._rows_q], both[self._rows_centre]
+        np.dot(self._affine, p, out=self._both)
+        q, centre = self._q, self._centre
         rdot0 = float(x0[RDOT])
         if abs(rdot0) > self.settings.limits.radial_speed_m_s:  # relaxed (else the bound is the limit)
             self._half[self.rows_radial_speed] = self.radial_speed_bound(rdot0, float(disturbance[U_RADIAL]))
@@ -315,24 +351,57 @@ class MpcProblem:
             return None
         return coef.reshape(k * self.settings.horizon, self.n_z), upper
 
-    def cell_kept(self, x0: np.ndarray, w_rad_s: float, cell, plan: np.ndarray) -> bool:
+    def free_kept(self) -> bool:
+        """Whether the unconstrained optimum of the last ``vectors`` (``free_plan``) keeps every bound:
+        then it is the QP's optimum, exactly.  NaN: not kept."""
+        checks = self._free_lists = self._free_checks.tolist()  # also for ``cell_kept`` with the free plan
+        if self._relaxed:  # the radial-speed bound is not the one the checks are scaled by
+            return bool(np.less_equal(np.abs(self.a @ self.free_plan - self._centre), self._half).all())
+        # inf: not kept.  (A NaN, only after an overflow, max() may skip: solve's check of the plan catches it.)
+        return max(map(abs, checks[self._checks_bounds])) <= 1.0
+
+    def cell_kept(self, x0: np.ndarray, w_rad_s: float, cell, plan: np.ndarray | None = None) -> bool:
         """Whether ``plan`` keeps every row of ``cell`` (finite, within 1e-9 m): then it is the optimum with the cell too.
 
         The cheap test ``cell_qp`` makes first, nearly always true in flight; the same rows as
-        ``cell_rows`` (rounded differently) without building them.  False when anything is not
-        finite: ``cell_rows`` then says so.
+        ``cell_rows`` (rounded differently) without building them, in Python floats (a few dozen
+        multiply-adds are faster there than numpy's calls).  ``plan`` None: ``free_plan``, whose
+        displacements ``vectors``' matvec gave already (after ``free_kept``).  False when anything
+        is not finite: ``cell_rows`` then says so.
         """
-        v = self._disp_in
-        v[self.disp_x] = x0
-        v[self.disp_z] = plan
-        v[self.disp_w] = w_rad_s
-        np.dot(self._disp_map, v, out=self._cell_disp)
+        if plan is None:
+            checks = self._free_lists
+            dr, dth = checks[self._checks_dr], checks[self._checks_dth]
+        else:
+            v = self._disp_in
+            v[self.disp_x] = x0
+            v[self.disp_z] = plan
+            v[self.disp_w] = w_rad_s
+            disp = np.dot(self._disp_map, v, out=self._cell_disp).tolist()
+            np_ = self.settings.horizon
+            dr, dth = disp[:np_], disp[np_:]
+        if not math.isfinite(sum(dr) + sum(dth)):
+            return False
         r0 = float(x0[R])
+        t_k = self._t_list
+        t_max = t_k[-1]
         closing = cell.closing_m_s or (0.0,) * len(cell)
-        rows = np.array([(a, b * r0, c - b * r0 * w, -room)
-                         for a, b, w, room, c in zip(cell.radial, cell.along, cell.rate_rad_s, cell.room_m, closing)])
-        over = (rows @ self._cell_basis).ravel().tolist()  # (K, Np): how far each predicted step enters each half-plane
-        return math.isfinite(sum(over)) and max(over) <= 1e-9  # all finite first: max() skips a NaN
+        # A bound first: with w_p = w0 + dw_p, a dr_k + b r0 (dth_k - w_p t_k) + c t_k is at most
+        # |a| max|dr| + |b| r0 (max|dth - w0 t| + |dw_p| t_max) + |c| t_max.  Within the room, the
+        # half-plane is kept at every step (for teammates not near, in flight nearly all); else exactly.
+        w0 = cell.rate_rad_s[0]
+        dr_max = max(map(abs, dr))
+        turn_max = max([abs(y - w0 * t) for y, t in zip(dth, t_k)])
+        inf = math.inf
+        for a, b, w, room, c in zip(cell.radial, cell.along, cell.rate_rad_s, cell.room_m, closing):
+            b_m = b * r0  # metres along the track per radian
+            if abs(a) * dr_max + abs(b_m) * (turn_max + abs(w - w0) * t_max) + abs(c) * t_max <= room + 1e-9 and room < inf:
+                continue
+            c_t = c - b_m * w
+            over = max([a * x + b_m * y + c_t * t for x, y, t in zip(dr, dth, t_k)]) - room
+            if not (over <= 1e-9 and over > -inf and room < inf):  # NaN fails the first
+                return False
+        return True
 
     def cell_qp(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray, cell, q: np.ndarray,
                 lower: np.ndarray, upper: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
@@ -389,7 +458,7 @@ class MpcProblem:
 class FastMpc:
     """The production path: OSQP set up once, vectors updated, warm-started."""
 
-    def __init__(self, settings: MpcSettings, violation_weight: float = 1.0e4) -> None:
+    def __init__(self, settings: MpcSettings, violation_weight: float = 1.0e4, free_optimum: bool = True) -> None:
         import osqp  # local: keeps ``import companion.control`` light
 
         self._osqp = osqp
@@ -426,10 +495,11 @@ class FastMpc:
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         self.failures: Counter[str] = Counter()
         self.solves = 0
-        # The QP's unconstrained optimum is -P^-1 q; when it keeps every bound (in steady flight
-        # nearly always) it is the QP's optimum, exactly: OSQP is not called (``free_solves``).
+        # The QP's unconstrained optimum is -P^-1 q (``MpcProblem.free_plan``): when it keeps every
+        # bound (in steady flight nearly always) it is the QP's optimum, exactly: OSQP is not called
+        # (``free_solves``; ``free_optimum`` False: OSQP every step, for the tests and benchmarks).
         # Its last such plan warm-starts OSQP's next solve (duals 0: no bound was active).
-        self._free = -np.linalg.inv(pr.p)
+        self.free_optimum = free_optimum
         self._free_plan: np.ndarray | None = None
         self._zero_duals = np.zeros(pr.a.shape[0])
         self.free_solves = 0
@@ -445,11 +515,11 @@ class FastMpc:
         if vecs is None:
             return self._fail(x0, "non_finite_input", d)
         q, lower, upper = vecs
-        x = self._free @ q
-        ax = self.problem.a @ x
-        if float(np.maximum(lower - ax, ax - upper).max()) <= 0.0:  # every bound kept (NaN: not kept)
+        pr = self.problem
+        free = self.free_optimum and pr.free_kept()
+        if free:  # every bound kept
             self.free_solves += 1
-            self._free_plan = x
+            x = self._free_plan = pr.free_plan.copy()
         else:
             # Update the vectors (bounds clamped as OSQP.update does), warm-started solve, status checked every time.
             np.maximum(lower, -self._infinity, out=lower)
@@ -475,8 +545,8 @@ class FastMpc:
         violation = 0.0
         # A plan that keeps the cell is the optimum with it too (nearly always, in flight): checked here
         # without cell_qp's slacks.
-        if cell is not None and len(cell) and not self.problem.cell_kept(x0, ref.neighbour_rate_rad_s, cell, x):
-            res = self.problem.cell_qp(x0, ref, d, cell, q, lower, upper, x)
+        if cell is not None and len(cell) and not pr.cell_kept(x0, ref.neighbour_rate_rad_s, cell, None if free else x):
+            res = pr.cell_qp(x0, ref, d, cell, q, lower, upper, x)
             if res is None:
                 return self._fail(x0, "non_finite_input", d)
             x, slacks, cell_status = res

@@ -19,7 +19,7 @@ class SingularPolarState(ValueError):
     """The vehicle is (numerically) on the target: the angle is undefined."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class PolarState:
     radius_m: float
     angle_rad: float  # wrapped to [0, 2pi)

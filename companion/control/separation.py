@@ -107,7 +107,7 @@ from typing import Sequence
 from companion.control.settings import Mission, SeparationSettings, TeammateReport
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class Cell:
     """One vehicle's half-planes, one per constrained teammate (nearest first)."""
 

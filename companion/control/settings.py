@@ -55,7 +55,7 @@ class MpcSettings:
             )
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class MpcReference:
     """What one solve tracks: radius, desired rate and the neighbours' midpoint rate."""
 

@@ -8,6 +8,12 @@ solve the same MPC (``cell_mpc``, ``solve_with_cell``) from the polar state abou
 (``PolarSegment``, sampled as ``Sample``).  Neither controller module imports the other; what picks
 one for an interface is ``companion.control.interfaces``.
 
+The values a step builds (``PolarState``, ``Neighbours``, ``Slots``, ``Cell``, ``MpcReference``,
+``MpcSolution``, ``FormationReference``, ``ControlOutput``, ``PolarSegment``, ``Sample``) are
+dataclasses with slots, not frozen: a frozen dataclass's ``__init__`` sets each field through
+``object.__setattr__`` (~2 us each on the benchmark host, ten of them a step: a third of the
+step), a plain one ~0.2 us.  Nothing changes them once built.
+
 Pure: no sockets, clocks or logging.
 """
 
@@ -26,7 +32,7 @@ from companion.control.polar import PolarState, to_polar
 from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, TargetMotion, TeammateReport
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class Sample:
     """The reference at one instant, in the local NED frame (horizontal)."""
 
@@ -38,7 +44,7 @@ class Sample:
     ae_m_s2: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class PolarSegment:
     """A reference about the target: its polar state at ``t0_s`` and the inputs held from then on.
 
@@ -86,7 +92,7 @@ class PolarSegment:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class ControlOutput:
     setpoint_north_m: float
     setpoint_east_m: float
@@ -117,7 +123,7 @@ class Mpc(Protocol):
     def solve(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray | None = None, cell=None) -> MpcSolution: ...
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a per-step value, never changed: not frozen for speed (companion.control.step)
 class FormationReference:
     """What the formation asks of one vehicle this step (``formation_reference``)."""
 

@@ -74,8 +74,7 @@ def test_the_free_optimum_is_taken_only_when_it_keeps_every_bound_and_is_what_os
     """In steady flight the unconstrained optimum keeps every bound: OSQP is not called, and the input
     is the one OSQP converges to (within its tolerance).  A state that needs a saturated input goes to
     OSQP, warm-started from the free steps before it."""
-    fast, osqp_only = FastMpc(MpcSettings()), FastMpc(MpcSettings())
-    osqp_only._free = np.full_like(osqp_only._free, np.nan)  # never feasible: OSQP every step
+    fast, osqp_only = FastMpc(MpcSettings()), FastMpc(MpcSettings(), free_optimum=False)  # OSQP every step
     rng = np.random.default_rng(11)
     worst = 0.0
     for k in range(200):
