@@ -174,6 +174,9 @@ class DisturbanceObserver:
             del inputs[0]
         if not inputs or inputs[0][0] > a_s + TIME_EPS_S:
             return None
+        if len(inputs) == 1 or inputs[1][0] >= b_s:  # one input in force over the whole interval (as below, exactly)
+            _, u1, u2 = inputs[0]
+            return u1, u2
         span = b_s - a_s
         s1 = s2 = 0.0
         for i, (start, u1, u2) in enumerate(inputs):

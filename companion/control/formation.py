@@ -141,12 +141,12 @@ class Ring:
                  teammates: Iterable[tuple[int, float, float]], pinned: Iterable[tuple[int, float, float]] = ()) -> None:
         """``teammates``: (sysid, angle, rate) of each teammate heard; ``pinned``: of each vehicle out of the
         formation crossing the circle, which the slot law opens a gap for (``slots``)."""
-        self.pinned = [(a % TWO_PI, s, w) for s, a, w in pinned if s != own_sysid]
+        self.pinned = [(a % TWO_PI, s, w) for s, a, w in pinned if s != own_sysid] if pinned else []
         own = (own_angle_rad % TWO_PI, own_sysid, own_rate_rad_s)
         team: list[tuple[float, int, float]] = [own]
         team += [(a % TWO_PI, s, w) for s, a, w in teammates if s != own_sysid]
         self.rate_sum = sum([e[RATE] for e in team])  # in team order, own first (as the slots' mean rate always was)
-        self.entries = sorted(team, key=_ANGLE_SYSID)  # stable: as ``_sorted``
+        self.entries = sorted(team)  # by angle, ties by sysid (as ``_sorted``: sysids are unique, so the rate never decides)
         self.own_index = self.entries.index(own)  # the only entry with own's sysid
 
     @classmethod
@@ -187,7 +187,7 @@ class Ring:
             flying = [d for d, e in zip(deltas, merged) if not e[3]]
             phi, own_delta = sum(pins) / len(pins), deltas[merged.index((*own, False))]
             slot_rate = sum(p[RATE] for p in self.pinned) / len(self.pinned)
-        largest = gain_per_s * max([abs(phi - d) for d in flying])
+        largest = gain_per_s * max(max(flying) - phi, phi - min(flying))  # the largest |phi - delta|
         scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
         e_own = phi - own_delta
         return Slots(n, scale * e_own, scale * gain_per_s * e_own, slot_rate, scale)

@@ -143,6 +143,38 @@ def discrete_polar_model(dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m]
 
 
+def stacked_prediction(ad: np.ndarray, bd: np.ndarray, ed: np.ndarray, horizon: int, control_horizon: int
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Phi, Gam, Lam): the stacked prediction x_k = Phi_k x0 + Gam_k z + Lam_k w, k = 1..Np, moves
+    after the ``control_horizon``-th held (z = [u_0, ..., u_{Nc-1}])."""
+    n_z = N_INPUTS * control_horizon
+    phi = np.zeros((horizon, N_STATES, N_STATES))
+    gam = np.zeros((horizon, N_STATES, n_z))
+    lam = np.zeros((horizon, N_STATES))
+    mx, mz, mw = np.eye(N_STATES), np.zeros((N_STATES, n_z)), np.zeros(N_STATES)
+    for k in range(horizon):
+        j = min(k, control_horizon - 1)
+        select = np.zeros((N_INPUTS, n_z))
+        select[:, N_INPUTS * j : N_INPUTS * (j + 1)] = np.eye(N_INPUTS)
+        mx = ad @ mx
+        mz = ad @ mz + bd @ select
+        mw = ad @ mw + ed
+        phi[k], gam[k], lam[k] = mx, mz, mw
+    return phi, gam, lam
+
+
+def displacement_map(phi: np.ndarray, gam: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """The (2 Np, 5 + n_z + 1) map from [x0, z, w] to the predicted [r_k - r_0; theta_k - theta_0], k = 1..Np."""
+    np_, _, n_z = gam.shape
+    disp = np.zeros((2 * np_, N_STATES + n_z + 1))
+    for rows, idx in ((slice(0, np_), R), (slice(np_, 2 * np_), THETA)):
+        disp[rows, :N_STATES] = phi[:, idx, :]
+        disp[rows, idx] -= 1.0
+        disp[rows, N_STATES : N_STATES + n_z] = gam[:, idx, :]
+        disp[rows, N_STATES + n_z] = lam[:, idx]
+    return disp
+
+
 class _Rows:
     """Consecutive named row ranges of one stacked matrix: ``take(n)`` is the next n rows."""
 
@@ -176,19 +208,7 @@ class MpcProblem:
         self.rows_input = slice(0, self.n_z)
         self.rows_radial_speed = slice(self.n_z, self.n_z + np_)
 
-        # Stacked prediction x_k = Phi_k x0 + Gam_k z + Lam_k w, k = 1..Np.
-        phi = np.zeros((np_, N_STATES, N_STATES))
-        gam = np.zeros((np_, N_STATES, self.n_z))
-        lam = np.zeros((np_, N_STATES))
-        mx, mz, mw = np.eye(N_STATES), np.zeros((N_STATES, self.n_z)), np.zeros(N_STATES)
-        for k in range(np_):
-            select = np.zeros((N_INPUTS, self.n_z))
-            select[:, self.move(min(k, nc - 1))] = np.eye(N_INPUTS)
-            mx = self.ad @ mx
-            mz = self.ad @ mz + self.bd @ select
-            mw = self.ad @ mw + self.ed
-            phi[k], gam[k], lam[k] = mx, mz, mw
-        self.phi, self.gam, self.lam = phi, gam, lam
+        phi, gam, lam = self.phi, self.gam, self.lam = stacked_prediction(self.ad, self.bd, self.ed, np_, nc)
 
         w = s.weights
         c = np.zeros((len(TRACKED), N_STATES))
@@ -221,17 +241,8 @@ class MpcProblem:
         n_rows = self.n_z + np_
         # Checking a plan against a cell: the predicted displacements from now, r_k - r_0 and
         # theta_k - theta_0 (k = 1..Np), are affine in [x0, z, w]: one matvec.
-        self.disp_x = slice(0, N_STATES)
-        self.disp_z = slice(N_STATES, N_STATES + self.n_z)
-        self.disp_w = N_STATES + self.n_z
-        rows_dr, rows_dth = slice(0, np_), slice(np_, 2 * np_)
-        disp = np.zeros((2 * np_, N_STATES + self.n_z + 1))
-        for rows, idx in ((rows_dr, R), (rows_dth, THETA)):
-            disp[rows, self.disp_x] = phi[:, idx, :]
-            disp[rows, idx] -= 1.0
-            disp[rows, self.disp_z] = gam[:, idx, :]
-            disp[rows, self.disp_w] = lam[:, idx]
-        self._disp_map = disp
+        self.disp_x, self.disp_z, self.disp_w = slice(0, N_STATES), slice(N_STATES, N_STATES + self.n_z), N_STATES + self.n_z
+        disp = self._disp_map = displacement_map(phi, gam, lam)
         self._disp_in = np.zeros(N_STATES + self.n_z + 1)
 
         lim = s.limits
@@ -276,7 +287,7 @@ class MpcProblem:
         self._affine = m
         self._param = np.zeros(n_param)
         self._both = np.empty(rows.n)
-        self._q = self._both[self._rows_q]  # views of the matvec's output
+        self.q = self._both[self._rows_q]  # views of the matvec's output: q of the QP loaded last
         self._centre = self._both[self._rows_centre]
         self.free_plan = self._both[self._rows_free_plan]  # the last ``vectors``' unconstrained optimum
         self._free_checks = self._both[self._rows_free_checks]
@@ -304,10 +315,19 @@ class MpcProblem:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(q, l, u) of the QP for this state, reference and input disturbance [d1, d2].
 
-        The QP's variable is the net input ``v = u + d``; l and u are reused
+        The QP's variable is the net input ``v = u + d``; q, l and u are reused
         buffers.  None when any input is NaN or infinite (the matrices are
-        fixed and finite, so otherwise q, l and u are finite).
+        fixed and finite, so otherwise q, l and u are finite).  ``load`` then ``bounds``.
         """
+        if not self.load(x0, ref, disturbance):
+            return None
+        lower, upper = self.bounds()
+        return self.q, lower, upper
+
+    def load(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray) -> bool:
+        """Take this step's parameters: q (``vectors``) and the free optimum (``free_plan``,
+        ``free_kept``) follow from one matvec; the bounds (``bounds``) only when asked for.
+        False when any input is NaN or infinite."""
         p = self._param
         p[self.param_x] = x0
         p[self.param_w] = ref.neighbour_rate_rad_s
@@ -315,9 +335,8 @@ class MpcProblem:
         p[self.param_rate] = ref.rate_rad_s
         p[self.param_d] = disturbance
         if not math.isfinite(sum(p.tolist())):  # one sum catches NaN and inf anywhere
-            return None
+            return False
         np.dot(self._affine, p, out=self._both)
-        q, centre = self._q, self._centre
         rdot0 = float(x0[RDOT])
         if abs(rdot0) > self.settings.limits.radial_speed_m_s:  # relaxed (else the bound is the limit)
             self._half[self.rows_radial_speed] = self.radial_speed_bound(rdot0, float(disturbance[U_RADIAL]))
@@ -325,9 +344,13 @@ class MpcProblem:
         elif self._relaxed:
             self._half[self.rows_radial_speed] = self.settings.limits.radial_speed_m_s
             self._relaxed = False
-        np.subtract(centre, self._half, out=self._lower)
-        np.add(centre, self._half, out=self._upper)
-        return q, self._lower, self._upper
+        return True
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(l, u) of the QP ``load``ed last (reused buffers)."""
+        np.subtract(self._centre, self._half, out=self._lower)
+        np.add(self._centre, self._half, out=self._upper)
+        return self._lower, self._upper
 
     def cell_rows(self, x0: np.ndarray, w_rad_s: float, cell) -> tuple[np.ndarray, np.ndarray] | None:
         """The rows ``coef @ z <= upper`` (without the slacks) that keep the plan in ``cell``.
@@ -384,22 +407,28 @@ class MpcProblem:
             return False
         r0 = float(x0[R])
         t_k = self._t_list
-        t_max = t_k[-1]
-        closing = cell.closing_m_s or (0.0,) * len(cell)
         # A bound first: with w_p = w0 + dw_p, a dr_k + b r0 (dth_k - w_p t_k) + c t_k is at most
         # |a| max|dr| + |b| r0 (max|dth - w0 t| + |dw_p| t_max) + |c| t_max.  Within the room, the
         # half-plane is kept at every step (for teammates not near, in flight nearly all); else exactly.
         w0 = cell.rate_rad_s[0]
         dr_max = max(map(abs, dr))
         turn_max = max([abs(y - w0 * t) for y, t in zip(dth, t_k)])
-        inf = math.inf
-        for a, b, w, room, c in zip(cell.radial, cell.along, cell.rate_rad_s, cell.room_m, closing):
+        t_max, inf = t_k[-1], math.inf
+        for a, b, w, room, c in zip(cell.radial, cell.along, cell.rate_rad_s, cell.room_m, cell.closing_m_s or (0.0,) * len(cell)):
             b_m = b * r0  # metres along the track per radian
             if abs(a) * dr_max + abs(b_m) * (turn_max + abs(w - w0) * t_max) + abs(c) * t_max <= room + 1e-9 and room < inf:
                 continue
             c_t = c - b_m * w
             over = max([a * x + b_m * y + c_t * t for x, y, t in zip(dr, dth, t_k)]) - room
             if not (over <= 1e-9 and over > -inf and room < inf):  # NaN fails the first
+                return False
+        return True
+        for a, b, w, room, c, left in zip(radial, along, rate, room_m, closing, spare):
+            if left >= common:
+                continue
+            b_m = b * r0  # metres along the track per radian
+            c_t = c - b_m * w
+            if not max([a * x + b_m * y + c_t * t for x, y, t in zip(dr, dth, t_k)]) - room <= 1e-9:
                 return False
         return True
 
@@ -511,17 +540,18 @@ class FastMpc:
         ``cell``: the vehicle's separation cell (``companion.control.separation.Cell``) or None."""
         self.solves += 1
         d = self._no_disturbance if disturbance is None else disturbance
-        vecs = self.problem.vectors(x0, ref, d)
-        if vecs is None:
-            return self._fail(x0, "non_finite_input", d)
-        q, lower, upper = vecs
         pr = self.problem
+        if not pr.load(x0, ref, d):
+            return self._fail(x0, "non_finite_input", d)
+        q = pr.q
         free = self.free_optimum and pr.free_kept()
         if free:  # every bound kept
             self.free_solves += 1
             x = self._free_plan = pr.free_plan.copy()
+            lower = upper = None
         else:
             # Update the vectors (bounds clamped as OSQP.update does), warm-started solve, status checked every time.
+            lower, upper = pr.bounds()
             np.maximum(lower, -self._infinity, out=lower)
             np.minimum(upper, self._infinity, out=upper)
             ext = self._ext
@@ -546,6 +576,8 @@ class FastMpc:
         # A plan that keeps the cell is the optimum with it too (nearly always, in flight): checked here
         # without cell_qp's slacks.
         if cell is not None and len(cell) and not pr.cell_kept(x0, ref.neighbour_rate_rad_s, cell, None if free else x):
+            if lower is None:
+                lower, upper = pr.bounds()
             res = pr.cell_qp(x0, ref, d, cell, q, lower, upper, x)
             if res is None:
                 return self._fail(x0, "non_finite_input", d)
@@ -553,9 +585,10 @@ class FastMpc:
             if cell_status != "solved":
                 self.failures[f"cell_{cell_status}"] += 1  # still feasible: the best plan found
             violation = max(float(slacks.max()), 0.0)
+            xs = x.tolist()
         self.last_plan = x  # in net inputs v = u + d (x is the solver's copy, or cell_qp's own array)
-        lim = self.problem.settings.limits
-        v1, v2 = x[self._first_move].tolist()
+        lim = pr.settings.limits
+        v1, v2 = xs[self._first_move]
         d1, d2 = d.tolist()
         # Applied = net - disturbance.  The solver meets the box to its
         # tolerance; the sent value meets it exactly.

@@ -210,10 +210,11 @@ def cell(
     reach = d_c + settings.reach_m
     unc, lost_cap, ahead = settings.uncertainty_m_s, settings.lost_uncertainty_s, settings.obstacle_lookahead_s
     doubt = settings.doubt_margin_m
-    cos, sin, hypot = math.cos, math.sin, math.hypot
+    cos, sin, sqrt = math.cos, math.sin, math.sqrt
     ci, si = cos(angle_rad), sin(angle_rad)
     xi, yi = radius_m * ci, radius_m * si
-    near = []
+    half_rate = 0.5 * rate_rad_s
+    rows = []
     for t in teammates:
         if t.sysid == sysid or not t.obstacle:
             continue
@@ -222,44 +223,40 @@ def cell(
             age = 0.0
         ext = max_extrapolation_s if max_extrapolation_s < age else age
         alone = False  # out of the formation: moves with its velocity (vx, vy) about the target, gives no way
-        vx = vy = 0.0
         if t.lost:  # its vehicle holds where it was last heard: a fixed point, as uncertain as a share just stale
-            th, rate_j, u_j = t.angle_rad, None, unc * (lost_cap if lost_cap < age else age)
+            th, turn, u_j = t.angle_rad, 0.0, unc * (lost_cap if lost_cap < age else age)
             px, py = t.radius_m * cos(th), t.radius_m * sin(th)
-        elif t.in_formation and not t.in_doubt:
-            th, rate_j, u_j = t.angle_rad + t.rate_rad_s * ext, t.rate_rad_s, unc * age
+        elif t.in_formation and not t.in_doubt:  # turns with the pair's mean rate
+            th, turn, u_j = t.angle_rad + t.rate_rad_s * ext, half_rate + 0.5 * t.rate_rad_s, unc * age
             px, py = t.radius_m * cos(th), t.radius_m * sin(th)
         else:  # moved on along its velocity (not round the target: it is not circling)
             cj, sj = cos(t.angle_rad), sin(t.angle_rad)
             vx = t.radial_speed_m_s * cj - t.radius_m * t.rate_rad_s * sj
             vy = t.radial_speed_m_s * sj + t.radius_m * t.rate_rad_s * cj
-            rate_j, u_j, alone = None, unc * age, True
+            turn, u_j, alone = 0.0, unc * age, True
             px, py = t.radius_m * cj + vx * ext, t.radius_m * sj + vy * ext
             if t.in_doubt:  # it may be this much farther from where it says
                 u_j += doubt
         dx, dy = px - xi, py - yi
-        d = hypot(dx, dy)
+        d = sqrt(dx * dx + dy * dy)
         closing = 0.0
         if alone and d > 1e-9:
             closing = max(0.0, -(dx * vx + dy * vy) / d)  # moving away counts as still
-        if d - closing * ahead < reach:
-            near.append((d, t.sysid, dx, dy, rate_j, u_j, alone, closing))
-    if not near:
-        return None
-    near.sort()
-    del near[settings.max_neighbours:]
-    rows = []
-    for d, j, dx, dy, rate_j, u_j, alone, closing in near:
+        if not d - closing * ahead < reach:
+            continue
         if d > 1e-9:
             nx, ny = dx / d, dy / d
         else:  # the same point: the lower sysid goes in, the higher out (both agree)
-            sgn = 1.0 if j > sysid else -1.0
+            sgn = 1.0 if t.sysid > sysid else -1.0
             nx, ny = sgn * ci, sgn * si
-        # a, b, the rate it turns at (a fixed obstacle's half-plane does not), room (all of it from one
-        # that does not give way, less what speeding up to its closing speed costs), teammate, distance,
-        # closing speed
+        # distance, teammate, a, b, the rate it turns at (a fixed obstacle's half-plane does not),
+        # room (all of it from one that does not give way, less what speeding up to its closing
+        # speed costs), closing speed
         room_j = (d - d_c) - u_j - closing * closing / (2.0 * escape_m_s2) if alone else 0.5 * (d - d_c) - u_j
-        rows.append((nx * ci + ny * si, -nx * si + ny * ci, 0.0 if rate_j is None else 0.5 * (rate_rad_s + rate_j),
-                     room_j, j, d, closing))
-    radial, along, rate, room, ids, dist, closing_m_s = zip(*rows)
+        rows.append((d, t.sysid, nx * ci + ny * si, ny * ci - nx * si, turn, room_j, closing))
+    if not rows:
+        return None
+    rows.sort()  # nearest first (ties by sysid)
+    del rows[settings.max_neighbours:]
+    dist, ids, radial, along, rate, room, closing_m_s = zip(*rows)
     return Cell(radius_m, radial, along, rate, room, ids, dist, closing_m_s if any(closing_m_s) else ())

@@ -153,24 +153,31 @@ def formation_reference(
     """
     cap = settings.max_extrapolation_s
     sep_s = settings.separation
-
-    def ahead(t: TeammateReport) -> tuple[int, float, float]:
-        return t.sysid, t.angle_rad + t.rate_rad_s * min(max(now_s - t.stamp_s, 0.0), cap), t.rate_rad_s
-
-    # a lost teammate, or one out of the formation, is only an obstacle (separation) ...
-    flying = [ahead(t) for t in teammates if t.sysid != sysid and t.in_formation and not t.lost]
+    slot_law = settings.formation_law == "slots"
+    # A lost teammate, or one out of the formation, is only an obstacle (separation) ...
+    flying, others = [], []
+    for t in teammates:
+        if t.sysid == sysid or t.lost:
+            continue
+        age = now_s - t.stamp_s
+        ahead = t.angle_rad + t.rate_rad_s * (cap if age > cap else age if age > 0.0 else 0.0)  # moved on to now
+        if t.in_formation:
+            flying.append((t.sysid, ahead, t.rate_rad_s))
+        elif slot_law and t.obstacle:
+            others.append((t, ahead))
     circle = separation.circle_radius_m(mission, len(flying) + 1, sep_s)
     # ... but one crossing the circle in this vehicle's layer (returning home onto it, taking off, a
     # pilot holding it there) is given a slot of its own: the slot law opens a gap for it.  Only while
     # its angle turns slowly, the gap moving at most ``slots.gap_max_speed_m_s`` along the circle: one
     # flying across, or passing near the target with its angle swinging round, would whirl the team
     # round after it (2.6 m/s along the circle on ArduCopter SITL, 0.93 m from it); it is gone round.
-    band = separation.spacing_needed_m(mission, sep_s)
-    gap_speed = settings.slots.gap_max_speed_m_s
-    crossing = [ahead(t) for t in teammates if t.sysid != sysid and not t.in_formation and not t.lost and t.obstacle
-                and abs(t.radius_m - circle) < band and not (t.up_m is not None and t.up_m < separation.LANDED_M)
-                and abs(t.rate_rad_s) * circle <= gap_speed
-                ] if settings.formation_law == "slots" else []  # (a landed one is gone round, not waited for)
+    crossing = []
+    if others:
+        band = separation.spacing_needed_m(mission, sep_s)
+        gap_speed = settings.slots.gap_max_speed_m_s
+        crossing = [(t.sysid, ahead, t.rate_rad_s) for t, ahead in others
+                    if abs(t.radius_m - circle) < band and not (t.up_m is not None and t.up_m < separation.LANDED_M)
+                    and abs(t.rate_rad_s) * circle <= gap_speed]  # (a landed one is gone round, not waited for)
     ring = formation.Ring(sysid, angle_rad, rate_rad_s, flying, crossing)
     nb = ring.neighbours()
     n = nb.n_vehicles
@@ -179,7 +186,7 @@ def formation_reference(
         sysid, angle_rad, radius_m, rate_rad_s, teammates, now_s, mission, sep_s, cap,
         escape_m_s2=min(lim.u_radial_m_s2, lim.u_angular_rad_s2 * radius_m))  # how fast it can speed away
     wide = circle > mission.radius_m
-    if settings.formation_law == "slots":
+    if slot_law:
         sl = ring.slots(settings.slots.gain_per_s, settings.slots.max_speed_m_s / circle)
         rate_ref = (sl.slot_rate_rad_s if crossing else mission.rate_rad_s) + sl.correction_rad_s  # a gap held where one crosses
         if n > 1 or crossing:
