@@ -220,7 +220,9 @@ class Fleet:
         for k in range(self.n):  # vehicles first, as `companion swarm` does
             sysid = k + 1
             a = math.radians(0.8 * 360.0 * k / self.n + 10.0)  # uneven angles: the formation law has work to do
-            r = 1.0 + 2.0 * ((k * 7) % self.n) / max(1, self.n - 1)
+            # outside the circle, at least ~2 m apart (N=20: 1.99 m): vehicles laid out on the ground take off only
+            # clear of their teammates (control_loop.traffic_above), as the daemons check
+            r = 7.0 + 2.0 * ((k * 7) % self.n) / max(1, self.n - 1)
             self.spawn(f"sim-vehicle-{sysid}", "sim-vehicle", [
                 sys.executable, "-m", "sim_vehicle", "--sysid", str(sysid), f"--start={r * math.cos(a)!r},{r * math.sin(a)!r}",
                 "--speedup", repr(self.speedup), "--seed", str(k), "--offboard", f"127.0.0.1:{ports[k]}", "--gcs", "off",

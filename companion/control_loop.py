@@ -30,18 +30,18 @@ from typing import TYPE_CHECKING
 
 from companion.config import CompanionConfig
 from companion.control import separation
-from companion.control.controller import EncirclementController
 from companion.control.estimate import EstimateHealth, EstimatorReport
 from companion.control.model import HorizontalState
 from companion.control.settings import Mission, Target, TargetMotion, TeammateReport
 from companion.control.polar import SingularPolarState, to_polar
-from companion.control.step import ControlOutput, PolarSegment
 from companion.link import codec
 from companion.link.codec import LocalPosition
 from companion.mission import MissionSpec, MissionTrack, Now, ToLocal
 from companion.team import MAX_RATE_RAD_S, TeamTable
 
-if TYPE_CHECKING:  # loaded by the engagement, for the trajectory interface only
+if TYPE_CHECKING:  # the control core (numpy, the MPC) is loaded by the engagement, once engaged: not for the first setpoint
+    from companion.control.controller import EncirclementController
+    from companion.control.step import ControlOutput, PolarSegment
     from companion.control.trajectory import TrajectoryController
 
 log = logging.getLogger(__name__)
@@ -235,7 +235,7 @@ class ControlLoop:
                                              -pos.down_m, -pos.vd_m_s, in_doubt=self.in_doubt)
         if self.controller is not None:
             self.controller.mission, self.controller.target_motion = now.mission, now.motion
-            if self.cfg.control.disturbance_observer.measured_delay and isinstance(self.controller, EncirclementController):
+            if self.cfg.control.disturbance_observer.measured_delay and self.interface == "position":
                 self.controller.input_delay_s = self.link_delay_s or 0.0  # its observer's (the trajectory interface has none)
             resets = self.controller.events.get("reference_reset", 0)
             try:

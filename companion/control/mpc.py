@@ -84,7 +84,6 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from companion.control import qp
 from companion.control.linalg import expm
@@ -488,7 +487,8 @@ class FastMpc:
     """The production path: OSQP set up once, vectors updated, warm-started."""
 
     def __init__(self, settings: MpcSettings, violation_weight: float = 1.0e4, free_optimum: bool = True) -> None:
-        import osqp  # local: keeps ``import companion.control`` light
+        import osqp  # local, as scipy: ``import companion.control.mpc`` stays light (the daemon loads them once engaged)
+        import scipy.sparse as sp
 
         self._osqp = osqp
         self.problem = MpcProblem(settings, violation_weight)
