@@ -71,6 +71,7 @@ config-reference: setup
 bench: setup
 	$(BIN)/python benchmarks/control_step.py
 	$(BIN)/python benchmarks/simulate.py
+	$(BIN)/python benchmarks/forming_up.py
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis .cache

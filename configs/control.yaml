@@ -11,7 +11,10 @@ control:
   formation_gain: 0.5
   # The slot law: thdot_Di = thdot_D + s * gain * (slot - angle), s <= 1 the same for the whole team.
   slots:
-    gain_per_s: 0.5        # rate correction per radian of slot error [1/s]
+    gain_per_s: 0.5        # rate correction per radian of slot error, formed [1/s]
+    forming_gain_per_s: 1.5  # forming up: this gain until the team's largest slot error is within forming_exit_rad [1/s]
+    forming_enter_rad: 0.1   # ... and again once it is over this (a teammate joined or left, a new mission) [rad]
+    forming_exit_rad: 0.02   # formed within this: gain_per_s alone, the one steady precision is tuned with [rad]
     max_speed_m_s: 1.5     # the team's largest correction as a speed along the circle at R_D [m/s]
     # one out of the formation on the circle (landing on it, taking off, a pilot holding it there)
     # whose angle turns slowly enough, its gap moving no faster than this along the circle, gets a
@@ -78,8 +81,8 @@ control:
     horizon: 8           # prediction horizon Np (paper: 8)
     control_horizon: 2   # control horizon Nc (paper: 2); moves after Nc are held
     weights:             # stage cost, summed over the Np predicted steps
-      radius: 2.0        # (r - R_D)^2
-      radial_speed: 2.0  # rdot^2 (damping)
+      radius: 4.0        # (r - R_D)^2
+      radial_speed: 3.0  # rdot^2 (damping)
       rate: 200.0        # (thdot - thdot_Di)^2
       separation: 5.0    # ((gap_ahead - gap_behind)/2)^2
       u_radial: 0.2      # u1^2 = rddot^2, per move

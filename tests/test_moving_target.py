@@ -151,10 +151,11 @@ INTERFACES = ("position", "trajectory")  # on the Qball model; on the cascaded a
 
 # Recorded at 32952fb, before the controllers knew of a moving target: where the vehicles are 20 s
 # into the fixed-target flight (north_m, east_m relative to the target), mid-transient, so any change
-# of what a fixed target is flown shows.  A deliberate change of the control law records them again.
+# of what a fixed target is flown shows.  A deliberate change of the control law records them again:
+# last when the slot law got its forming gain and the MPC its radius weights 4 / 3 (forming up).
 BEFORE_MOVING_TARGETS = {
-    "position": {1: (-1.954768786, 0.422553026), 2: (0.611465725, -1.904140628), 3: (1.343336771, 1.481578106)},
-    "trajectory": {1: (-1.953530956, 0.42852493), 2: (0.606243261, -1.906357234), 3: (1.345922219, 1.475872401)},
+    "position": {1: (-1.923258657, 0.548471), 2: (0.486646418, -1.9398183), 3: (1.436617334, 1.39134388)},
+    "trajectory": {1: (-1.928711068, 0.529724785), 2: (0.505238521, -1.932754369), 3: (1.418683391, 1.403982271)},
 }
 
 
@@ -181,9 +182,10 @@ def test_a_moving_target_is_encircled_evenly_spaced_at_the_missions_radius_and_r
 @pytest.mark.parametrize("interface", INTERFACES)
 def test_without_the_targets_motion_the_team_trails_it(interface, path):
     """The same flights with ``target_motion`` left at FIXED_TARGET: the team circles a point it is
-    always behind (measured: 0.55 m of radius error and 0.6 rad of gap error, both interfaces)."""
+    always behind (measured: 0.43 m of radius error and 0.2 rad of gap error on the position interface,
+    the slot law at its forming gain all along; 0.6 rad before it)."""
     with_ff, without = errors(fly(interface, path)), errors(fly(interface, path, feed_forward="none"))
-    assert without[0] > 4 * BOUNDS[0] and without[2] > 4 * BOUNDS[2], without
+    assert without[0] > 4 * BOUNDS[0] and without[2] > 3 * BOUNDS[2], without
     assert without[0] > 50 * with_ff[0] and without[2] > 50 * with_ff[2], (with_ff, without)
 
 

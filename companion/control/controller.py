@@ -38,7 +38,9 @@ from companion.control.model import HorizontalState, VehicleModel
 from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R
 from companion.control.polar import SingularPolarState
 from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, Target, TargetMotion, TeammateReport  # noqa: F401 (re-exported)
-from companion.control.step import ControlOutput, Mpc, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell
+from companion.control.step import (
+    ControlOutput, Mpc, cell_mpc, escape_output, formation_reference, forming_up, polar_about_target, solve_with_cell,
+)
 
 
 class EncirclementController:
@@ -64,11 +66,13 @@ class EncirclementController:
         self.observer = DisturbanceObserver(settings.disturbance_observer) if settings.disturbance_observer.enabled else None
         self._disturbance = np.zeros(2)  # [d1, d2] handed to the MPC
         self._last_step_s: float | None = None
+        self.forming = forming_up(settings)
 
     def reset(self) -> None:
         """Forget what was learnt in flight (the disturbance estimate): a fresh start after a gap."""
         if self.observer is not None:
             self.observer.reset()
+        self.forming.forming = True  # until the team is seen formed again
 
     def estimate_in_doubt(self, on: bool) -> None:
         """The vehicle's horizontal estimate is (on) or is no longer in doubt: the disturbance
@@ -98,7 +102,7 @@ class EncirclementController:
                 self.events[f"observer_reset_{reset}"] += 1
             d[0], d[1] = obs.input_disturbance(polar.radius_m)
 
-        fr = formation_reference(self.sysid, polar.angle_rad, polar.rate_rad_s, teammates, now_s, m, s, polar.radius_m)
+        fr = formation_reference(self.sysid, polar.angle_rad, polar.rate_rad_s, teammates, now_s, m, s, polar.radius_m, self.forming)
         nb, rate_ref = fr.neighbours, fr.rate_rad_s
 
         x0 = self._x0

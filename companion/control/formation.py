@@ -70,7 +70,7 @@ from __future__ import annotations
 import math
 import operator
 from dataclasses import dataclass
-from typing import Final, Iterable, Sequence
+from typing import Callable, Final, Iterable, Sequence
 
 TWO_PI = 2.0 * math.pi
 
@@ -166,13 +166,16 @@ class Ring:
         gap_behind = own[ANGLE] - behind[ANGLE] if i > 0 else TWO_PI - (behind[ANGLE] - own[ANGLE])
         return Neighbours(n, gap_ahead, gap_behind, ahead[SYSID], behind[SYSID], ahead[RATE], behind[RATE])
 
-    def slots(self, gain_per_s: float, max_correction_rad_s: float) -> Slots:
+    def slots(self, gain_per_s: float, max_correction_rad_s: float, gain_for: Callable[[float], float] | None = None) -> Slots:
         """The slot law for own (as ``slots``).
 
         With ``pinned`` vehicles (out of the formation, crossing the circle: they do not fly the
         slots) the slots are N + P evenly spaced, placed so that the pinned ones sit in theirs
         (the phase is their deltas' mean) and moving at their mean rate: the team opens a gap
-        where each crosses and holds it there until it has gone."""
+        where each crosses and holds it there until it has gone.
+
+        ``gain_for(largest slot error) -> gain``, when given, sets the gain from the team's largest
+        slot error (``FormingUp``: the same on every vehicle, so the corrections still sum to zero)."""
         if not self.pinned:
             ring = self.entries
             n = len(ring)
@@ -187,7 +190,10 @@ class Ring:
             flying = [d for d, e in zip(deltas, merged) if not e[3]]
             phi, own_delta = sum(pins) / len(pins), deltas[merged.index((*own, False))]
             slot_rate = sum(p[RATE] for p in self.pinned) / len(self.pinned)
-        largest = gain_per_s * max(max(flying) - phi, phi - min(flying))  # the largest |phi - delta|
+        worst = max(max(flying) - phi, phi - min(flying))  # the team's largest slot error |phi - delta|
+        if gain_for is not None:
+            gain_per_s = gain_for(worst)
+        largest = gain_per_s * worst
         scale = 1.0 if largest <= max_correction_rad_s else max_correction_rad_s / largest
         e_own = phi - own_delta
         return Slots(n, scale * e_own, scale * gain_per_s * e_own, slot_rate, scale)
@@ -225,6 +231,35 @@ class Slots:
     correction_rad_s: float  # its desired rate minus the mission's
     slot_rate_rad_s: float  # the rate the slots move at: the team's mean rate
     scale: float  # 1, or less when the team's largest correction is limited
+
+
+class FormingUp:
+    """The slot law's gain, forming up or formed (``SlotSettings.forming_*``); one per vehicle, kept across steps.
+
+    Forming (at the start, and again once the team's largest slot error is over
+    ``forming_enter_rad``: a teammate joined or left, the mission changed) the gain is
+    ``forming_gain_per_s``, easing to ``gain_per_s`` as that error comes down from twice
+    ``forming_exit_rad``; within ``forming_exit_rad`` the team is formed and the gain is
+    ``gain_per_s`` alone, the one its steady precision is tuned with.  Why a latch and not a gain
+    that grows with the error: a higher gain while formed passes the shares' noise into the rate
+    (ArduCopter SITL, the gain 1.2 throughout: the rate's rms +15 % in truth, +30 % in its estimate).
+    """
+
+    def __init__(self, gain_per_s: float, forming_gain_per_s: float, enter_rad: float, exit_rad: float) -> None:
+        self.gain_per_s, self.forming_gain_per_s = gain_per_s, forming_gain_per_s
+        self.enter_rad, self.exit_rad = enter_rad, exit_rad
+        self.forming = True
+
+    def __call__(self, largest_error_rad: float) -> float:
+        e = largest_error_rad
+        if self.forming and e < self.exit_rad:
+            self.forming = False
+        elif not self.forming and e > self.enter_rad:
+            self.forming = True
+        if not self.forming:
+            return self.gain_per_s
+        ease = min(1.0, (e - self.exit_rad) / self.exit_rad) if e == e else 1.0  # (NaN: forming on)
+        return self.gain_per_s + max(ease, 0.0) * (self.forming_gain_per_s - self.gain_per_s)
 
 
 def slot_errors(members: Sequence[Member]) -> list[tuple[Member, float]]:

@@ -15,8 +15,8 @@ from companion.bounds import NonNeg, Positive, Range
 
 @dataclass(frozen=True)
 class MpcWeights:
-    radius: NonNeg = 2.0  # on (r - R_ref)^2, per m^2
-    radial_speed: NonNeg = 2.0  # on rdot^2
+    radius: NonNeg = 4.0  # on (r - R_ref)^2, per m^2
+    radial_speed: NonNeg = 3.0  # on rdot^2
     rate: NonNeg = 200.0  # on (thdot - w_ref)^2
     separation: NonNeg = 5.0  # on sep^2
     u_radial: NonNeg = 0.2  # on u1^2
@@ -232,11 +232,21 @@ class SlotSettings:
     """
 
     gain_per_s: Positive = 0.5  # rate correction per radian of slot error [1/s]
+    # Forming up (companion.control.formation.FormingUp): this gain from the start, and again once
+    # the team's largest slot error is over forming_enter_rad, until it is within forming_exit_rad
+    # (easing to gain_per_s from twice that); formed, gain_per_s alone [1/s, rad, rad]
+    forming_gain_per_s: Positive = 1.5
+    forming_enter_rad: Positive = 0.1
+    forming_exit_rad: Positive = 0.02
     max_speed_m_s: Positive = 1.5  # the team's largest correction, as a speed along the circle at R_D [m/s]
     # A vehicle out of the formation on the circle (descending onto it, taking off, a pilot holding
     # it there) whose angle turns slowly enough, its gap moving along the circle no faster than
     # this, is given a slot: the team opens a gap for it.  Faster (flown across) it is only gone round [m/s]
     gap_max_speed_m_s: NonNeg = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.forming_enter_rad > self.forming_exit_rad:
+            raise ValueError(f"forming_enter_rad ({self.forming_enter_rad}) must be more than forming_exit_rad ({self.forming_exit_rad})")
 
 
 @dataclass(frozen=True)

@@ -142,14 +142,15 @@ class FormationReference:
 
 def formation_reference(
     sysid: int, angle_rad: float, rate_rad_s: float, teammates: Sequence[TeammateReport], now_s: float,
-    mission: Mission, settings: ControllerSettings, radius_m: float | None = None,
+    mission: Mission, settings: ControllerSettings, radius_m: float | None = None, forming: formation.FormingUp | None = None,
 ) -> FormationReference:
     """The formation law and the separation cell for one vehicle at ``angle_rad`` (and ``radius_m``) about the target.
 
     The one place both controllers (the position and the trajectory interface) take their formation
     terms from.  Teammates' shared angles are moved forward by their shared rate to ``now_s`` (at most
     ``max_extrapolation_s``).  Alone, there is nothing to space from: sep 0, midpoint rate = desired
-    rate.  Without ``radius_m`` no cell is built.
+    rate.  Without ``radius_m`` no cell is built.  ``forming``: the vehicle's slot-law gain across
+    steps (``forming_up``); None: ``slots.gain_per_s`` alone.
     """
     cap = settings.max_extrapolation_s
     sep_s = settings.separation
@@ -187,7 +188,7 @@ def formation_reference(
         escape_m_s2=min(lim.u_radial_m_s2, lim.u_angular_rad_s2 * radius_m))  # how fast it can speed away
     wide = circle > mission.radius_m
     if slot_law:
-        sl = ring.slots(settings.slots.gain_per_s, settings.slots.max_speed_m_s / circle)
+        sl = ring.slots(settings.slots.gain_per_s, settings.slots.max_speed_m_s / circle, forming)
         rate_ref = (sl.slot_rate_rad_s if crossing else mission.rate_rad_s) + sl.correction_rad_s  # a gap held where one crosses
         if n > 1 or crossing:
             return FormationReference(nb, rate_ref, sl.error_rad, sl.slot_rate_rad_s, circle, cell, wide)
@@ -196,6 +197,12 @@ def formation_reference(
     if n > 1:
         return FormationReference(nb, rate_ref, nb.separation_error_rad, nb.neighbour_rate_rad_s, circle, cell, wide)
     return FormationReference(nb, rate_ref, 0.0, rate_ref, circle, cell, wide)
+
+
+def forming_up(settings: ControllerSettings) -> formation.FormingUp:
+    """A controller's slot-law gain, forming up or formed (``formation.FormingUp``), from the settings."""
+    sl = settings.slots
+    return formation.FormingUp(sl.gain_per_s, sl.forming_gain_per_s, sl.forming_enter_rad, sl.forming_exit_rad)
 
 
 def cell_mpc(settings: ControllerSettings) -> FastMpc:

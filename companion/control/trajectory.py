@@ -82,7 +82,8 @@ from companion.control.mpc import N_STATES, RDOT, SEP, THETA, THETADOT, R
 from companion.control.polar import PolarState, SingularPolarState, to_polar, wrap_2pi
 from companion.control.settings import FIXED_TARGET, ControllerSettings, Mission, TargetMotion, TeammateReport
 from companion.control.step import (
-    ControlOutput, FormationReference, Mpc, PolarSegment, cell_mpc, escape_output, formation_reference, polar_about_target, solve_with_cell,
+    ControlOutput, FormationReference, Mpc, PolarSegment, cell_mpc, escape_output, formation_reference, forming_up, polar_about_target,
+    solve_with_cell,
 )
 
 
@@ -175,12 +176,14 @@ class TrajectoryController:
         self._x0 = np.zeros(N_STATES)
         self._learning = True  # the offsets are learnt (not while the vehicle's estimate is in doubt)
         self._open_loop_from: tuple[float, float] | None = None  # (time, angle) the ideal circle starts at (open_loop)
+        self.forming = forming_up(settings)
 
     def reset(self) -> None:
         """Start the reference from the vehicle at the next step (after a gap, a hand-over)."""
         self.reference = None
         self.offsets.reset()
         self._open_loop_from = None
+        self.forming.forming = True  # until the team is seen formed again
 
     def estimate_in_doubt(self, on: bool) -> None:
         """The vehicle's horizontal estimate is (on) or is no longer in doubt.  While it is, its jumps
@@ -247,7 +250,7 @@ class TrajectoryController:
         d_r, d_along = est.turning_m
         # The formation and the cell where the vehicle is estimated to be; the plan keeps the
         # reference's displacement in it (the vehicle moves with its reference).
-        fr = formation_reference(self.sysid, own_angle, rp.rate_rad_s, teammates, now_s, m, s, own_radius)
+        fr = formation_reference(self.sysid, own_angle, rp.rate_rad_s, teammates, now_s, m, s, own_radius, self.forming)
         nb, rate_ref = fr.neighbours, fr.rate_rad_s
         fr = FormationReference(fr.neighbours, fr.rate_rad_s, fr.separation_rad, fr.neighbour_rate_rad_s, fr.radius_m - d_r,
                                 fr.cell, fr.circle_widened)  # the circle less the radial offset

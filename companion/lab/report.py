@@ -125,6 +125,35 @@ def reform_times(series: TeamSeries, bounds: Requirements = REFORM) -> tuple[flo
     return tuple(settled_after(series.t_s, ok, c, end) for c, end in zip(starts, ends))
 
 
+def forming_up(t_s: np.ndarray, states: Mapping[int, np.ndarray], mission: Mission, steady_s: float = 60.0) -> dict:
+    """How a team formed up on a fixed mission, from its first horizontal motion (any vehicle over
+    5 cm/s, truth): ``settle_s`` until every vehicle stays within ``REFORM`` (and ``radius_s``,
+    ``rate_s``, ``gap_s``: each error alone; None: not by the end), ``overshoot_m`` (how far a vehicle
+    that started off the circle went past it, to the other side) and the worst errors over the last
+    ``steady_s`` (``steady_*``).  ``benchmarks/forming_up.py`` prints them."""
+    series = team_series(t_s, states, mission)
+    e_r, e_w, e_g = _errors(series)
+    t = series.t_s
+    speed = np.max([np.hypot(a[:, 2], a[:, 3]) for a in states.values()], axis=0)
+    moving = np.nonzero(speed > 0.05)[0]
+    t0 = float(t[moving[0]]) if moving.size else float(t[0])
+    b = REFORM
+    ok_r, ok_w, ok_g = (np.all(e <= tol, axis=0) for e, tol in ((e_r, b.radius_tol_m), (e_w, b.rate_tol_rad_s), (e_g, b.gap_tol_rad)))
+    over = 0.0
+    for i in range(len(series.sysids)):
+        e0 = float(series.radius_m[i, 0] - mission.radius_m)
+        if abs(e0) > b.radius_tol_m:
+            over = max(over, float(np.max(-math.copysign(1.0, e0) * (series.radius_m[i] - mission.radius_m))))
+    tail = t >= t[-1] - steady_s
+    return {
+        "settle_s": settled_after(t, ok_r & ok_w & ok_g, t0, math.inf), "radius_s": settled_after(t, ok_r, t0, math.inf),
+        "rate_s": settled_after(t, ok_w, t0, math.inf), "gap_s": settled_after(t, ok_g, t0, math.inf),
+        "first_motion_s": t0, "overshoot_m": round(over, 4),
+        "steady_radius_m": round(float(e_r[:, tail].max()), 4), "steady_rate_rad_s": round(float(e_w[:, tail].max()), 4),
+        "steady_gap_rad": round(float(e_g[:, tail].max()), 4),
+    }
+
+
 @dataclass(frozen=True)
 class VehicleMetrics:
     sysid: int

@@ -96,8 +96,11 @@ def run(
     duration_s: float | None = None,
     disturbance: Disturbance | None = None,
     mpc_factory=None,
+    controller_factory=None,
 ) -> SimResult:
-    """Run ``scenario``; ``mpc_factory(MpcSettings) -> Mpc`` swaps the solver (default: FastMpc)."""
+    """Run ``scenario``; ``mpc_factory(MpcSettings) -> Mpc`` swaps the solver (default: FastMpc);
+    ``controller_factory(sysid) -> controller`` the whole control core (``step(own, teammates, now_s)``
+    returning a ``ControlOutput``, with ``events``: a law to compare with, ``benchmarks/forming_up.py``)."""
     duration = scenario.duration_s if duration_s is None else duration_s
     dt = scenario.control.mpc.dt_s
     n_steps = int(round(duration / dt))
@@ -114,7 +117,9 @@ def run(
         seed = scenario.seed * 1000 + idx
         plants[v.sysid] = CascadedPlant(scenario.cascaded, start, dist, seed=seed) if cascaded else Plant(scenario.plant_model, start, dist, seed=seed)
         mpc: Mpc | None = mpc_factory(scenario.control.mpc) if mpc_factory else None
-        if scenario.interface == "position":
+        if controller_factory is not None:
+            controllers[v.sysid] = controller_factory(v.sysid)
+        elif scenario.interface == "position":
             controllers[v.sysid] = EncirclementController(v.sysid, mission, scenario.model, scenario.control, mpc)
         else:
             controllers[v.sysid] = make_controller(scenario.interface, v.sysid, mission, scenario.model, scenario.control)

@@ -77,7 +77,7 @@ def test_on_the_orbit_about_a_moving_target_both_interfaces_see_the_orbit_and_ad
 
 import dataclasses  # noqa: E402
 
-from companion.control.step import formation_reference  # noqa: E402
+from companion.control.step import formation_reference, forming_up  # noqa: E402
 from companion.control.trajectory import TrajectoryController  # noqa: E402
 
 # four vehicles (at three the slot law's rate is eq. (20)'s: both are the same linear map of the gaps)
@@ -88,7 +88,7 @@ MATES = [TeammateReport(2, 0.4, 0.15, 2.0, 0.0), TeammateReport(3, 2.0, 0.15, 2.
 def test_both_interfaces_fly_the_law_the_settings_name(law):
     s = dataclasses.replace(ControllerSettings(), formation_law=law)
     m = Mission(radius_m=2.0, rate_rad_s=0.15)
-    want = formation_reference(1, 0.0, 0.3 / 2.0, MATES, 0.0, m, s, 2.0)
+    want = formation_reference(1, 0.0, 0.3 / 2.0, MATES, 0.0, m, s, 2.0, forming_up(s))  # as a controller's first step: forming
     own = HorizontalState(2.0, 0.0, 0.0, 0.3)
     for c in (EncirclementController(1, m, MODEL, s), TrajectoryController(1, m, s)):
         out = c.step(own, MATES, 0.0)

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from companion.control.formation import Member, desired_rate, lyapunov, neighbours, ring_gaps
+from companion.control.formation import FormingUp, Member, Ring, desired_rate, lyapunov, neighbours, ring_gaps
 
 TWO_PI = 2 * math.pi
 
@@ -220,3 +220,28 @@ def test_a_vehicle_crossing_the_circle_is_given_a_slot_and_the_team_holds_the_ga
     # without it the two would space by their own mean: 150 and 330
     free = Ring(2, _m.radians(100.0), 0.15, [(3, _m.radians(200.0), 0.15)]).slots(0.5, 10.0)
     assert free.n_vehicles == 2 and _m.degrees(free.error_rad) == pytest.approx(-40.0)
+
+
+def test_forming_up_takes_the_forming_gain_until_the_team_is_formed_and_only_a_disruption_brings_it_back():
+    """``FormingUp``: the forming gain from the start, eased to the steady one over the last stretch
+    (twice the exit error down to it), latched off within the exit error; formed, errors between exit
+    and enter keep the steady gain (the shares' noise does not switch it); over enter, forming again."""
+    f = FormingUp(0.5, 1.5, enter_rad=0.1, exit_rad=0.02)
+    assert f(0.5) == 1.5 and f(0.04) == 1.5  # forming, from the start
+    assert f(0.03) == pytest.approx(1.0)  # eased: half way between 0.04 and 0.02
+    assert f(0.019) == 0.5 and not f.forming  # formed
+    for e in (0.03, 0.05, 0.099, 0.01):
+        assert f(e) == 0.5 and not f.forming  # noise within enter: still formed
+    assert f(0.2) == 1.5 and f.forming  # a disruption (a teammate joined, the mission changed)
+    assert FormingUp(0.5, 1.5, 0.1, 0.02)(math.nan) == 1.5  # a NaN error: not taken as formed
+
+
+@given(st.lists(st.floats(-10, 10), min_size=2, max_size=20))
+def test_with_the_forming_gain_the_slot_corrections_still_sum_to_zero(angles):
+    """Every vehicle's ``FormingUp`` sees the same largest slot error, so all take one gain."""
+    team = [Member(i + 1, a) for i, a in enumerate(angles)]
+    sls = []
+    for m in team:
+        ring = Ring.of(m, [t for t in team if t.sysid != m.sysid])
+        sls.append(ring.slots(0.5, 10.0, FormingUp(0.5, 1.5, 0.1, 0.02)))
+    assert sum(s.correction_rad_s for s in sls) == pytest.approx(0.0, abs=1e-9)
