@@ -237,6 +237,8 @@ class MpcProblem:
         self.param_w, self.param_radius, self.param_rate = N_STATES, N_STATES + 1, N_STATES + 2
         self.param_d = slice(N_STATES + 3, N_STATES + 3 + N_INPUTS)
         n_param = N_STATES + 3 + N_INPUTS
+        self._param_rest = slice(self.param_w, n_param)  # w, R_ref, w_ref, d1, d2 in this order (``load``)
+        assert (self.param_w, self.param_radius, self.param_rate, self.param_d.start) == (5, 6, 7, 8)
         n_rows = self.n_z + np_
         # Checking a plan against a cell: the predicted displacements from now, r_k - r_0 and
         # theta_k - theta_0 (k = 1..Np), are affine in [x0, z, w]: one matvec.
@@ -329,10 +331,8 @@ class MpcProblem:
         False when any input is NaN or infinite."""
         p = self._param
         p[self.param_x] = x0
-        p[self.param_w] = ref.neighbour_rate_rad_s
-        p[self.param_radius] = ref.radius_m
-        p[self.param_rate] = ref.rate_rad_s
-        p[self.param_d] = disturbance
+        d1, d2 = disturbance.tolist()
+        p[self._param_rest] = (ref.neighbour_rate_rad_s, ref.radius_m, ref.rate_rad_s, d1, d2)  # one assignment: w, R, w_ref, d
         if not math.isfinite(sum(p.tolist())):  # one sum catches NaN and inf anywhere
             return False
         np.dot(self._affine, p, out=self._both)
