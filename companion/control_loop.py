@@ -235,7 +235,7 @@ class ControlLoop:
                                              -pos.down_m, -pos.vd_m_s, in_doubt=self.in_doubt)
         if self.controller is not None:
             self.controller.mission, self.controller.target_motion = now.mission, now.motion
-            if self.cfg.control.disturbance_observer.measured_delay and self.interface == "position":
+            if self.cfg.control.disturbance_observer.measured_delay:
                 self.controller.input_delay_s = self.link_delay_s or 0.0  # its observer's (the trajectory interface has none)
             resets = self.controller.events.get("reference_reset", 0)
             try:

@@ -422,14 +422,6 @@ class MpcProblem:
             if not (over <= 1e-9 and over > -inf and room < inf):  # NaN fails the first
                 return False
         return True
-        for a, b, w, room, c, left in zip(radial, along, rate, room_m, closing, spare):
-            if left >= common:
-                continue
-            b_m = b * r0  # metres along the track per radian
-            c_t = c - b_m * w
-            if not max([a * x + b_m * y + c_t * t for x, y, t in zip(dr, dth, t_k)]) - room <= 1e-9:
-                return False
-        return True
 
     def cell_qp(self, x0: np.ndarray, ref: MpcReference, disturbance: np.ndarray, cell, q: np.ndarray,
                 lower: np.ndarray, upper: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
@@ -576,7 +568,7 @@ class FastMpc:
         # A plan that keeps the cell is the optimum with it too (nearly always, in flight): checked here
         # without cell_qp's slacks.
         if cell is not None and len(cell) and not pr.cell_kept(x0, ref.neighbour_rate_rad_s, cell, None if free else x):
-            if lower is None:
+            if lower is None or upper is None:
                 lower, upper = pr.bounds()
             res = pr.cell_qp(x0, ref, d, cell, q, lower, upper, x)
             if res is None:

@@ -167,6 +167,7 @@ class TrajectoryController:
         self.sysid = sysid
         self.mission = mission
         self.target_motion: TargetMotion = FIXED_TARGET  # the caller's, with ``mission``, before each step
+        self.input_delay_s = 0.0  # the caller's (the link's delay), as the position interface's; no observer here uses it
         self.settings = settings
         self.mpc: Mpc = mpc if mpc is not None else cell_mpc(settings)
         self.events: Counter[str] = Counter()
