@@ -40,8 +40,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
-
 from companion.control import formation  # noqa: E402
 from companion.control.step import ControlOutput, PolarSegment, polar_about_target  # noqa: E402
 from companion.control.polar import SingularPolarState  # noqa: E402
