@@ -145,9 +145,13 @@ def forming_up(t_s: np.ndarray, states: Mapping[int, np.ndarray], mission: Missi
         if abs(e0) > b.radius_tol_m:
             over = max(over, float(np.max(-math.copysign(1.0, e0) * (series.radius_m[i] - mission.radius_m))))
     tail = t >= t[-1] - steady_s
+
+    def since(ok: np.ndarray) -> float | None:
+        s = settled_after(t, ok, t0, math.inf)
+        return None if s is None else round(s, 3)
+
     return {
-        "settle_s": settled_after(t, ok_r & ok_w & ok_g, t0, math.inf), "radius_s": settled_after(t, ok_r, t0, math.inf),
-        "rate_s": settled_after(t, ok_w, t0, math.inf), "gap_s": settled_after(t, ok_g, t0, math.inf),
+        "settle_s": since(ok_r & ok_w & ok_g), "radius_s": since(ok_r), "rate_s": since(ok_w), "gap_s": since(ok_g),
         "first_motion_s": t0, "overshoot_m": round(over, 4),
         "steady_radius_m": round(float(e_r[:, tail].max()), 4), "steady_rate_rad_s": round(float(e_w[:, tail].max()), 4),
         "steady_gap_rad": round(float(e_g[:, tail].max()), 4),
