@@ -27,5 +27,11 @@ model: px4-sih-model.yaml
 # 0.5 /s passed the teammates' wander into each vehicle's rate, 1.2-1.5x the rate error one PX4 alone
 # fed the ideal circle open loop makes (`companion sitl px4 --floor`); with 0.25 /s, 0.85-1.24x of it
 # on a quiet host (docs/autopilots.md, "The autopilot's own floor").
+# The forming gain and the MPC's radius weights of the forming-up work (2026-12-25) are not used here
+# yet: flown with them, the killed-daemon test's two remaining vehicles were not pi apart in its
+# window (gap 0.186 rad against 0.15, fresh-clone CI), swinging round the lost teammate; its calm and
+# windy floor runs passed (0.94-1.21x).  Until that is understood PX4 SIH flies as it did before.
 control:
-  slots: {gain_per_s: 0.25}
+  slots: {gain_per_s: 0.25, forming_gain_per_s: 0.25}
+  mpc:
+    weights: {radius: 2.0, radial_speed: 2.0}
