@@ -59,7 +59,7 @@ import numpy as np
 
 from companion.bounds import NonNeg, Positive, Range
 from companion.control.model import HorizontalState
-from sim_vehicle.disturbance import Disturbance, DisturbanceProcess, gauss_markov_step
+from sim_vehicle.disturbance import Disturbance, DisturbanceProcess, NormalPairs, gauss_markov_coefficients
 
 @dataclass(frozen=True)
 class EstimatorNoise:
@@ -122,17 +122,17 @@ class HorizontalTarget:
         return all(math.isfinite(v) for v in (self.north_m, self.east_m, self.vn_m_s, self.ve_m_s, self.an_m_s2, self.ae_m_s2))
 
 
-def sqrt_controller(error: np.ndarray, p: float, accel_limit: float, dt_s: float) -> np.ndarray:
-    """ArduPilot's square-root controller on a 2-vector error: linear near zero, sqrt beyond.
+def sqrt_correction(error_n: float, error_e: float, p: float, accel_limit: float, dt_s: float) -> tuple[float, float]:
+    """ArduPilot's square-root controller on an error (north, east): linear near zero, sqrt beyond.
 
     Within ``accel_limit / p^2`` the correction is ``p * error``; farther out it
     is ``sqrt(2 * accel_limit * (|error| - accel_limit / (2 p^2)))``, the speed
     from which ``accel_limit`` stops at the target (continuous in value and
     slope at the switch). Never more than would cross the target in ``dt_s``.
     """
-    length = float(math.hypot(error[0], error[1]))
+    length = math.hypot(error_n, error_e)
     if length == 0.0:
-        return np.zeros(2)
+        return 0.0, 0.0
     if accel_limit <= 0.0:
         corr = p * length
     elif p == 0.0:
@@ -142,30 +142,44 @@ def sqrt_controller(error: np.ndarray, p: float, accel_limit: float, dt_s: float
         corr = p * length if length <= linear else math.sqrt(2.0 * accel_limit * (length - linear / 2.0))
     if dt_s > 0.0:
         corr = min(corr, length / dt_s)
-    return error * (corr / length)
+    k = corr / length
+    return error_n * k, error_e * k
+
+
+def sqrt_controller(error: np.ndarray, p: float, accel_limit: float, dt_s: float) -> np.ndarray:
+    """``sqrt_correction`` on a 2-vector."""
+    return np.array(sqrt_correction(float(error[0]), float(error[1]), p, accel_limit, dt_s))
+
+
+def constrained_sum(pn: float, pe: float, rn: float, re: float, max_length: float) -> tuple[float, float]:
+    """``priority + rest`` limited to ``max_length``, keeping as much of ``priority`` as fits (PX4's
+    ``ControlMath::constrainXY``); vectors as (north, east)."""
+    tn, te = pn + rn, pe + re
+    if math.hypot(tn, te) <= max_length:
+        return tn, te
+    lp = math.hypot(pn, pe)
+    if lp >= max_length:
+        k = max_length / lp
+        return pn * k, pe * k
+    lr = math.hypot(rn, re)
+    # |priority + s * u| = max_length for s >= 0, with u the unit vector of rest
+    un, ue = rn / lr, re / lr
+    m = un * pn + ue * pe
+    s = -m + math.sqrt(max(m * m - (lp * lp - max_length * max_length), 0.0))
+    return pn + un * s, pe + ue * s
 
 
 def constrain_xy(v_priority: np.ndarray, v_rest: np.ndarray, max_length: float) -> np.ndarray:
-    """``v_priority + v_rest`` limited to ``max_length``, keeping as much of ``v_priority`` as fits (PX4)."""
-    total = v_priority + v_rest
-    if math.hypot(total[0], total[1]) <= max_length:
-        return total
-    lp = math.hypot(v_priority[0], v_priority[1])
-    if lp >= max_length:
-        return v_priority * (max_length / lp)
-    lr = math.hypot(v_rest[0], v_rest[1])
-    # |v_priority + s * u| = max_length for s >= 0, with u the unit vector of v_rest
-    u = v_rest / lr
-    m = float(u @ v_priority)
-    s = -m + math.sqrt(max(m * m - (lp * lp - max_length * max_length), 0.0))
-    return v_priority + u * s
+    """``constrained_sum`` on 2-vectors."""
+    return np.array(constrained_sum(float(v_priority[0]), float(v_priority[1]), float(v_rest[0]), float(v_rest[1]), max_length))
 
 
-def _limit_length(v: np.ndarray, max_length: float) -> tuple[np.ndarray, bool]:
-    length = math.hypot(v[0], v[1])
+def _limit_length(vn: float, ve: float, max_length: float) -> tuple[float, float, bool]:
+    length = math.hypot(vn, ve)
     if length > max_length:
-        return v * (max_length / length), True
-    return v, False
+        k = max_length / length
+        return vn * k, ve * k, True
+    return vn, ve, False
 
 
 def _alpha(cutoff_hz: float, dt_s: float) -> float:
@@ -176,8 +190,17 @@ def _alpha(cutoff_hz: float, dt_s: float) -> float:
     return dt_s / (dt_s + rc)
 
 
+Vec = tuple[float, float]  # (north, east)
+Target = tuple[float, float, float, float, float, float]  # a HorizontalTarget's fields, in order
+
+
 class CascadedPlant:
-    """One vehicle's horizontal flight under a PX4/ArduCopter-like position controller."""
+    """One vehicle's horizontal flight under a PX4/ArduCopter-like position controller.
+
+    Its state is kept in Python floats, pairs (north, east): a control period is a few dozen
+    operations on 2-vectors, which numpy's per-call cost made five times slower (every test and
+    emulator flying the cascaded plant runs 100 of them per vehicle-second).
+    """
 
     def __init__(
         self,
@@ -190,29 +213,34 @@ class CascadedPlant:
         self.disturbance = disturbance
         dist_ss, est_ss = np.random.SeedSequence(seed).spawn(2)
         self._dist = DisturbanceProcess(disturbance, np.random.default_rng(dist_ss))
-        self._est_rng = np.random.default_rng(est_ss)
-        self._pos = np.array([initial.north_m, initial.east_m], dtype=float)
-        self._vel = np.array([initial.vn_m_s, initial.ve_m_s], dtype=float)
-        self._acc = np.zeros(2)  # true acceleration from the attitude lag (without the disturbance)
+        est_rng = np.random.default_rng(est_ss)
+        self._pos: Vec = (float(initial.north_m), float(initial.east_m))
+        self._vel: Vec = (float(initial.vn_m_s), float(initial.ve_m_s))
+        self._acc: Vec = (0.0, 0.0)  # true acceleration from the attitude lag (without the disturbance)
         # estimator errors: Gauss-Markov parts start from their stationary spread
         est = settings.estimator
-        self._pos_gm = est.position_gm_std_m * self._est_rng.standard_normal(2)
-        self._vel_gm = est.velocity_gm_std_m_s * self._est_rng.standard_normal(2)
-        self._pos_err = self._pos_gm.copy()
-        self._vel_err = self._vel_gm.copy()
+        pn, pe = (est.position_gm_std_m * est_rng.standard_normal(2)).tolist()
+        vn, ve = (est.velocity_gm_std_m_s * est_rng.standard_normal(2)).tolist()
+        self._pos_gm: Vec = (pn, pe)
+        self._vel_gm: Vec = (vn, ve)
+        self._normals = NormalPairs(est_rng)  # the estimator's draws from here on
+        self._pos_err = self._pos_gm
+        self._vel_err = self._vel_gm
+        self._coeff_h = -1.0  # the period the cached coefficients below are for
+        self._coeffs = (1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0)
         self.t_s = 0.0
-        self._queue: deque[tuple[float, HorizontalTarget]] = deque()
+        self._queue: deque[tuple[float, Target]] = deque()
         self.last_disturbance_m_s2 = (0.0, 0.0)
         self.saturations = 0  # control periods whose acceleration setpoint hit max_accel_m_s2
         self._reset_controller()
 
     def _reset_controller(self) -> None:
-        self._integrator = np.zeros(2)
-        self._err_filt: np.ndarray | None = None  # None: the next period starts the filters
-        self._deriv_filt = np.zeros(2)
-        self._acc_cmd = self._acc.copy()
-        self.last_velocity_setpoint_m_s = np.zeros(2)
-        self.last_accel_setpoint_m_s2 = np.zeros(2)
+        self._integrator: Vec = (0.0, 0.0)
+        self._err_filt: Vec | None = None  # None: the next period starts the filters
+        self._deriv_filt: Vec = (0.0, 0.0)
+        self._acc_cmd: Vec = self._acc
+        self.last_velocity_setpoint_m_s: Vec = (0.0, 0.0)
+        self.last_accel_setpoint_m_s2: Vec = (0.0, 0.0)
         self.last_accel_saturated = False
 
     # -- what the world and the autopilot see --------------------------------
@@ -220,23 +248,23 @@ class CascadedPlant:
     @property
     def state(self) -> HorizontalState:
         """The true state (what a ground-truth observer, the GCS stream, sees)."""
-        return HorizontalState(float(self._pos[0]), float(self._pos[1]), float(self._vel[0]), float(self._vel[1]))
+        return HorizontalState(self._pos[0], self._pos[1], self._vel[0], self._vel[1])
 
     @property
     def estimate(self) -> HorizontalState:
         """The autopilot's estimate (what its EKF would send as LOCAL_POSITION_NED)."""
-        p, v = self._pos + self._pos_err, self._vel + self._vel_err
-        return HorizontalState(float(p[0]), float(p[1]), float(v[0]), float(v[1]))
+        (pn, pe), (vn, ve), (epn, epe), (evn, eve) = self._pos, self._vel, self._pos_err, self._vel_err
+        return HorizontalState(pn + epn, pe + epe, vn + evn, ve + eve)
 
     @property
     def estimator_error(self) -> tuple[float, float, float, float]:
         """estimate - truth: (north_m, east_m, vn_m_s, ve_m_s)."""
-        return (float(self._pos_err[0]), float(self._pos_err[1]), float(self._vel_err[0]), float(self._vel_err[1]))
+        return (*self._pos_err, *self._vel_err)
 
     @property
     def accel_m_s2(self) -> tuple[float, float]:
         """The true acceleration over the last period, disturbance included."""
-        return (float(self._acc[0] + self.last_disturbance_m_s2[0]), float(self._acc[1] + self.last_disturbance_m_s2[1]))
+        return (self._acc[0] + self.last_disturbance_m_s2[0], self._acc[1] + self.last_disturbance_m_s2[1])
 
     # -- stepping --------------------------------------------------------------
 
@@ -244,119 +272,152 @@ class CascadedPlant:
         n = max(1, math.ceil(dt_s * self.settings.control_rate_hz - 1e-9))
         return n, dt_s / n
 
+    def _coefficients(self, h: float) -> tuple[float, float, float, float, float, float, float]:
+        """Per period ``h``: the estimator's Gauss-Markov (rho, c) for position and velocity, the
+        filters' alphas (error, derivative), the attitude lag's decay (cached: h rarely changes)."""
+        if h != self._coeff_h:
+            s = self.settings
+            est = s.estimator
+            tau = s.attitude_time_constant_s
+            self._coeffs = (*gauss_markov_coefficients(est.position_gm_std_m, est.position_gm_tau_s, h),
+                            *gauss_markov_coefficients(est.velocity_gm_std_m_s, est.velocity_gm_tau_s, h),
+                            _alpha(s.velocity_error_filter_hz, h), _alpha(s.velocity_d_filter_hz, h),
+                            math.exp(-h / tau) if tau > 0.0 else 0.0)
+            self._coeff_h = h
+        return self._coeffs
+
     def _advance_estimator(self, h: float) -> None:
-        est, rng = self.settings.estimator, self._est_rng
+        est, nrm = self.settings.estimator, self._normals
+        rho_p, c_p, rho_v, c_v = self._coefficients(h)[:4]
+        pn, pe = self._pos_gm
         if est.position_gm_std_m > 0.0:
-            self._pos_gm = gauss_markov_step(self._pos_gm, est.position_gm_std_m, est.position_gm_tau_s, h, rng)
+            a, b = nrm.pair()
+            pn, pe = self._pos_gm = (rho_p * pn + c_p * a, rho_p * pe + c_p * b)
+        vn, ve = self._vel_gm
         if est.velocity_gm_std_m_s > 0.0:
-            self._vel_gm = gauss_markov_step(self._vel_gm, est.velocity_gm_std_m_s, est.velocity_gm_tau_s, h, rng)
-        self._pos_err = self._pos_gm + (est.position_white_std_m * rng.standard_normal(2) if est.position_white_std_m > 0.0 else 0.0)
-        self._vel_err = self._vel_gm + (est.velocity_white_std_m_s * rng.standard_normal(2) if est.velocity_white_std_m_s > 0.0 else 0.0)
+            a, b = nrm.pair()
+            vn, ve = self._vel_gm = (rho_v * vn + c_v * a, rho_v * ve + c_v * b)
+        if est.position_white_std_m > 0.0:
+            a, b = nrm.pair()
+            w = est.position_white_std_m
+            pn, pe = pn + w * a, pe + w * b
+        if est.velocity_white_std_m_s > 0.0:
+            a, b = nrm.pair()
+            w = est.velocity_white_std_m_s
+            vn, ve = vn + w * a, ve + w * b
+        self._pos_err, self._vel_err = (pn, pe), (vn, ve)
 
     def rest(self, dt_s: float) -> HorizontalState:
         """On the ground or motors off: no motion, the controller reset; the estimator keeps running."""
         n, h = self._periods(dt_s)
         for _ in range(n):
             self._advance_estimator(h)
-        self._vel[:] = 0.0
-        self._acc[:] = 0.0
+        self._vel = (0.0, 0.0)
+        self._acc = (0.0, 0.0)
         self.last_disturbance_m_s2 = (0.0, 0.0)
         self._queue.clear()
         self._reset_controller()
         self.t_s += dt_s
         return self.state
 
-    def _active_target(self, target: HorizontalTarget) -> HorizontalTarget:
+    def _active_target(self, target: Target) -> Target:
         """The target in force now: each new target takes effect setpoint_latency_s after it
         was given, then (extrapolate_target) moves on by its own velocity and acceleration."""
-        lat = self.settings.setpoint_latency_s
-        if not self._queue:
-            self._queue.append((self.t_s, target))  # the first one (after a rest) at once
-        elif self._queue[-1][1] != target:
-            self._queue.append((self.t_s + lat, target))
-        while len(self._queue) > 1 and self._queue[1][0] <= self.t_s + 1e-12:
-            self._queue.popleft()
-        since, tgt = self._queue[0]
+        q = self._queue
+        if not q:
+            q.append((self.t_s, target))  # the first one (after a rest) at once
+        elif q[-1][1] != target:
+            q.append((self.t_s + self.settings.setpoint_latency_s, target))
+        while len(q) > 1 and q[1][0] <= self.t_s + 1e-12:
+            q.popleft()
+        since, tgt = q[0]
         age = self.t_s - since
         if age <= 0.0:
             return tgt
         timeout = self.settings.feedforward_timeout_s
         expired = timeout > 0.0 and age > timeout
+        north, east, vn, ve, an, ae = tgt
         if not self.settings.extrapolate_target:
-            return HorizontalTarget(tgt.north_m, tgt.east_m) if expired else tgt
+            return (north, east, 0.0, 0.0, 0.0, 0.0) if expired else tgt
         a = min(age, timeout) if timeout > 0.0 else age
-        north = tgt.north_m + tgt.vn_m_s * a + 0.5 * tgt.an_m_s2 * a * a
-        east = tgt.east_m + tgt.ve_m_s * a + 0.5 * tgt.ae_m_s2 * a * a
+        north = north + vn * a + 0.5 * an * a * a
+        east = east + ve * a + 0.5 * ae * a * a
         if expired:  # stopped where the extrapolation got to
-            return HorizontalTarget(north, east)
-        return HorizontalTarget(north, east, tgt.vn_m_s + tgt.an_m_s2 * a, tgt.ve_m_s + tgt.ae_m_s2 * a, tgt.an_m_s2, tgt.ae_m_s2)
+            return (north, east, 0.0, 0.0, 0.0, 0.0)
+        return (north, east, vn + an * a, ve + ae * a, an, ae)
 
     def step(self, target: HorizontalTarget, dt_s: float) -> HorizontalState:
         """Advance by ``dt_s`` tracking ``target``; return the new true state."""
         if not target.finite:
             raise ValueError(f"non-finite target {target!r}")
+        t = (target.north_m, target.east_m, target.vn_m_s, target.ve_m_s, target.an_m_s2, target.ae_m_s2)
         n, h = self._periods(dt_s)
         for _ in range(n):
-            self._control_period(self._active_target(target), h)
+            self._control_period(self._active_target(t), h)
         return self.state
 
-    def _control_period(self, tgt: HorizontalTarget, h: float) -> None:
+    def _control_period(self, tgt: Target, h: float) -> None:
         s = self.settings
         self._advance_estimator(h)
-        pos_est = self._pos + self._pos_err
-        vel_est = self._vel + self._vel_err
+        alpha_e, alpha_d, decay = self._coeffs[4:]
+        (pn, pe), (vn, ve) = self._pos, self._vel
+        (epn, epe), (evn, eve) = self._pos_err, self._vel_err
+        t_n, t_e, t_vn, t_ve, t_an, t_ae = tgt
 
         # position loop -> velocity setpoint
-        pos_sp = np.array([tgt.north_m, tgt.east_m])
-        vel_ff = np.array([tgt.vn_m_s, tgt.ve_m_s])
-        vel_corr = sqrt_controller(pos_sp - pos_est, s.position_p_per_s, s.position_accel_m_s2, h)
-        vel_sp = constrain_xy(vel_corr, vel_ff, s.max_speed_m_s)
+        cn, ce = sqrt_correction(t_n - (pn + epn), t_e - (pe + epe), s.position_p_per_s, s.position_accel_m_s2, h)
+        sp_vn, sp_ve = constrained_sum(cn, ce, t_vn, t_ve, s.max_speed_m_s)
 
         # velocity loop (PID) -> acceleration setpoint
-        err = vel_sp - vel_est
+        en, ee = sp_vn - (vn + evn), sp_ve - (ve + eve)
         if self._err_filt is None:  # (re)started: filters take the first error, no derivative kick
-            self._err_filt = err.copy()
-            self._deriv_filt = np.zeros(2)
+            dn = de = 0.0
         else:
-            prev = self._err_filt
-            self._err_filt = prev + _alpha(s.velocity_error_filter_hz, h) * (err - prev)
-            deriv = (self._err_filt - prev) / h
-            self._deriv_filt = self._deriv_filt + _alpha(s.velocity_d_filter_hz, h) * (deriv - self._deriv_filt)
-        e = self._err_filt
-        acc_ff = np.array([tgt.an_m_s2, tgt.ae_m_s2])
-        unlimited = acc_ff + s.velocity_p_per_s * e + self._integrator + s.velocity_d * self._deriv_filt
-        acc_sp, saturated = _limit_length(unlimited, s.max_accel_m_s2)
+            qn, qe = self._err_filt
+            en, ee = qn + alpha_e * (en - qn), qe + alpha_e * (ee - qe)
+            d0n, d0e = self._deriv_filt
+            dn = d0n + alpha_d * ((en - qn) / h - d0n)
+            de = d0e + alpha_d * ((ee - qe) / h - d0e)
+        self._err_filt, self._deriv_filt = (en, ee), (dn, de)
+        kp, kd, ki = s.velocity_p_per_s, s.velocity_d, s.velocity_i_per_s2
+        i_n, i_e = self._integrator
+        un = t_an + kp * en + i_n + kd * dn
+        ue = t_ae + kp * ee + i_e + kd * de
+        an, ae, saturated = _limit_length(un, ue, s.max_accel_m_s2)
         # anti-windup: along a saturated output the integrator may turn but not grow
-        delta = s.velocity_i_per_s2 * e * h
-        before = math.hypot(self._integrator[0], self._integrator[1])
-        self._integrator = self._integrator + delta
-        if saturated and float(delta @ unlimited) > 0.0:
-            self._integrator, _ = _limit_length(self._integrator, before)
-        self._integrator, _ = _limit_length(self._integrator, s.velocity_i_max_m_s2)
+        dl_n, dl_e = ki * en * h, ki * ee * h
+        before = math.hypot(i_n, i_e)
+        i_n, i_e = i_n + dl_n, i_e + dl_e
+        if saturated and dl_n * un + dl_e * ue > 0.0:
+            i_n, i_e, _ = _limit_length(i_n, i_e, before)
+        i_n, i_e, _ = _limit_length(i_n, i_e, s.velocity_i_max_m_s2)
+        self._integrator = (i_n, i_e)
         self.saturations += saturated
-        self.last_velocity_setpoint_m_s = vel_sp
-        self.last_accel_setpoint_m_s2 = acc_sp
+        self.last_velocity_setpoint_m_s = (sp_vn, sp_ve)
+        self.last_accel_setpoint_m_s2 = (an, ae)
         self.last_accel_saturated = saturated
 
         # optional jerk limit on the command
         if s.max_jerk_m_s3 > 0.0:
-            step, _ = _limit_length(acc_sp - self._acc_cmd, s.max_jerk_m_s3 * h)
-            self._acc_cmd = self._acc_cmd + step
-        else:
-            self._acc_cmd = acc_sp
+            c0n, c0e = self._acc_cmd
+            jn, je, _ = _limit_length(an - c0n, ae - c0e, s.max_jerk_m_s3 * h)
+            an, ae = c0n + jn, c0e + je
+        self._acc_cmd = (an, ae)
 
         # airframe: first-order lag to the command, plus the disturbance, integrated exactly over h
-        d = np.array(self._dist.sample(h))
-        self.last_disturbance_m_s2 = (float(d[0]), float(d[1]))
-        u, a0, tau = self._acc_cmd, self._acc, s.attitude_time_constant_s
+        d_n, d_e = self.last_disturbance_m_s2 = self._dist.sample(h)
+        tau = s.attitude_time_constant_s
+        wn, we = an + d_n, ae + d_e  # command + disturbance
+        h2 = h * h / 2.0
         if tau > 0.0:
-            decay = math.exp(-h / tau)
-            gap = a0 - u
-            self._pos = self._pos + self._vel * h + (u + d) * (h * h / 2.0) + gap * tau * (h - tau * (1.0 - decay))
-            self._vel = self._vel + (u + d) * h + gap * tau * (1.0 - decay)
-            self._acc = u + gap * decay
+            a0n, a0e = self._acc
+            gn, ge = a0n - an, a0e - ae
+            xp, xv = h - tau * (1.0 - decay), 1.0 - decay
+            self._pos = (pn + vn * h + wn * h2 + gn * tau * xp, pe + ve * h + we * h2 + ge * tau * xp)
+            self._vel = (vn + wn * h + gn * tau * xv, ve + we * h + ge * tau * xv)
+            self._acc = (an + gn * decay, ae + ge * decay)
         else:
-            self._pos = self._pos + self._vel * h + (u + d) * (h * h / 2.0)
-            self._vel = self._vel + (u + d) * h
-            self._acc = u.copy()
+            self._pos = (pn + vn * h + wn * h2, pe + ve * h + we * h2)
+            self._vel = (vn + wn * h, ve + we * h)
+            self._acc = (an, ae)
         self.t_s += h

@@ -41,10 +41,34 @@ class Disturbance:
         )
 
 
-def gauss_markov_step(x: np.ndarray, std: float, tau_s: float, dt_s: float, rng: np.random.Generator) -> np.ndarray:
-    """One exact step of a first-order Gauss-Markov process of stationary ``std`` and correlation time ``tau_s``."""
+def gauss_markov_coefficients(std: float, tau_s: float, dt_s: float) -> tuple[float, float]:
+    """(rho, c): one exact step of a first-order Gauss-Markov process of stationary ``std`` and
+    correlation time ``tau_s`` over ``dt_s`` is ``x' = rho x + c n``, n a standard normal."""
     rho = math.exp(-dt_s / tau_s)
-    return rho * x + std * math.sqrt(1.0 - rho * rho) * rng.standard_normal(x.shape)
+    return rho, std * math.sqrt(1.0 - rho * rho)
+
+
+class NormalPairs:
+    """Standard normals from ``rng``, two at a time, drawn in blocks.
+
+    The same numbers in the same order as ``rng.standard_normal(2)`` call after call (numpy's
+    Generator draws a block as those calls would; a test pins it), at a fraction of the cost: the
+    plants draw two to eight per 10 ms control period.  Nothing else may draw from ``rng``.
+    """
+
+    BLOCK = 512  # even
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+        self._buf: list[float] = []
+        self._i = 0
+
+    def pair(self) -> tuple[float, float]:
+        i = self._i
+        if i >= len(self._buf):
+            self._buf, i = self._rng.standard_normal(self.BLOCK).tolist(), 0
+        self._i = i + 2
+        return self._buf[i], self._buf[i + 1]
 
 
 class DisturbanceProcess:
@@ -52,17 +76,21 @@ class DisturbanceProcess:
 
     def __init__(self, disturbance: Disturbance, rng: np.random.Generator) -> None:
         self.disturbance = disturbance
-        self._rng = rng
-        self._gust = np.zeros(2)
+        self._normals = NormalPairs(rng)
+        self._zero = disturbance.is_zero
+        self._gust = (0.0, 0.0)
 
     def sample(self, dt_s: float) -> tuple[float, float]:
-        dist = self.disturbance
-        if dist.is_zero:
+        if self._zero:
             return 0.0, 0.0
+        dist = self.disturbance
+        gn, ge = self._gust
         if dist.gust_std_m_s2 > 0.0:
-            self._gust = gauss_markov_step(self._gust, dist.gust_std_m_s2, dist.gust_tau_s, dt_s, self._rng)
-        noise = dist.noise_std_m_s2 * self._rng.standard_normal(2) if dist.noise_std_m_s2 > 0.0 else np.zeros(2)
-        return (
-            dist.constant_north_m_s2 + float(self._gust[0]) + float(noise[0]),
-            dist.constant_east_m_s2 + float(self._gust[1]) + float(noise[1]),
-        )
+            rho, c = gauss_markov_coefficients(dist.gust_std_m_s2, dist.gust_tau_s, dt_s)
+            a, b = self._normals.pair()
+            gn, ge = self._gust = (rho * gn + c * a, rho * ge + c * b)
+        wn = we = 0.0
+        if dist.noise_std_m_s2 > 0.0:
+            a, b = self._normals.pair()
+            wn, we = dist.noise_std_m_s2 * a, dist.noise_std_m_s2 * b
+        return dist.constant_north_m_s2 + gn + wn, dist.constant_east_m_s2 + ge + we

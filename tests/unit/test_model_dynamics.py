@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 
 from companion.config import load_model
 from companion.control.model import AxisModel, HorizontalState, VehicleModel, step_characteristics
+from sim_vehicle.disturbance import NormalPairs
 from sim_vehicle.dynamics import Disturbance, Plant
 from tests.conftest import CONFIGS
 
@@ -95,6 +96,14 @@ def test_gust_has_the_configured_spread():
         p.step(0.0, 0.0, 0.05)
         samples.append(p.last_disturbance_m_s2[0])
     assert 0.17 < float(np.std(samples)) < 0.23
+
+
+def test_normals_drawn_in_blocks_are_the_ones_drawn_two_at_a_time():
+    """The plants draw their noise through ``NormalPairs`` (blocks of 512): a run is the same run
+    as when each pair was drawn on its own, so seeds keep their meaning across the change."""
+    pairs, rng = NormalPairs(np.random.default_rng(11)), np.random.default_rng(11)
+    for _ in range(3 * NormalPairs.BLOCK // 2 + 7):  # across block boundaries
+        assert pairs.pair() == tuple(rng.standard_normal(2).tolist())
 
 
 def test_non_finite_setpoint_is_refused():
