@@ -59,15 +59,15 @@ class Plant:
         self.model = model
         self.disturbance = disturbance
         self._dist = DisturbanceProcess(disturbance, np.random.default_rng(seed))
-        self._north = np.array([initial.north_m, initial.vn_m_s], dtype=float)
-        self._east = np.array([initial.east_m, initial.ve_m_s], dtype=float)
+        self._north = (float(initial.north_m), float(initial.vn_m_s))  # (position, velocity), floats:
+        self._east = (float(initial.east_m), float(initial.ve_m_s))  # a step is a few multiply-adds
+        self._step_dt_s = -1.0  # the step the coefficients below are for (the same step nearly always)
+        self._coeffs: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())
         self.last_disturbance_m_s2 = (0.0, 0.0)
 
     @property
     def state(self) -> HorizontalState:
-        return HorizontalState(
-            float(self._north[0]), float(self._east[0]), float(self._north[1]), float(self._east[1])
-        )
+        return HorizontalState(self._north[0], self._east[0], self._north[1], self._east[1])
 
     @property
     def estimate(self) -> HorizontalState:
@@ -76,8 +76,20 @@ class Plant:
 
     def stop(self) -> None:
         """Zero the velocity (the vehicle is held, e.g. sitting on the ground)."""
-        self._north[1] = 0.0
-        self._east[1] = 0.0
+        self._north = (self._north[0], 0.0)
+        self._east = (self._east[0], 0.0)
+
+    def _coefficients(self, dt_s: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Per axis, the exact discretization over ``dt_s`` (``AxisModel.discretize``) as floats:
+        (ad00, ad01, ad10, ad11, bd0, bd1, ed0, ed1)."""
+        if dt_s != self._step_dt_s:
+            axes = []
+            for axis in (self.model.north, self.model.east):
+                d = axis.discretize(dt_s)
+                axes.append((*d.ad.ravel().tolist(), *d.bd.tolist(), *d.ed.tolist()))
+            self._coeffs = (tuple(axes[0]), tuple(axes[1]))
+            self._step_dt_s = dt_s
+        return self._coeffs
 
     def step(self, setpoint_north_m: float, setpoint_east_m: float, dt_s: float) -> HorizontalState:
         """Advance by ``dt_s`` with the setpoint held; return the new state."""
@@ -85,10 +97,11 @@ class Plant:
             raise ValueError(f"non-finite setpoint ({setpoint_north_m!r}, {setpoint_east_m!r})")
         d_north, d_east = self._dist.sample(dt_s)
         self.last_disturbance_m_s2 = (d_north, d_east)
-        dn = self.model.north.discretize(dt_s)
-        de = self.model.east.discretize(dt_s)
-        self._north = dn.ad @ self._north + dn.bd * setpoint_north_m + dn.ed * d_north
-        self._east = de.ad @ self._east + de.bd * setpoint_east_m + de.ed * d_east
+        cn, ce = self._coefficients(dt_s)
+        (x, v), sp, d = self._north, setpoint_north_m, d_north
+        self._north = (cn[0] * x + cn[1] * v + cn[4] * sp + cn[6] * d, cn[2] * x + cn[3] * v + cn[5] * sp + cn[7] * d)
+        (x, v), sp, d = self._east, setpoint_east_m, d_east
+        self._east = (ce[0] * x + ce[1] * v + ce[4] * sp + ce[6] * d, ce[2] * x + ce[3] * v + ce[5] * sp + ce[7] * d)
         return self.state
 
 
