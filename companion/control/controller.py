@@ -72,7 +72,7 @@ class EncirclementController:
         """Forget what was learnt in flight (the disturbance estimate): a fresh start after a gap."""
         if self.observer is not None:
             self.observer.reset()
-        self.forming.forming = True  # until the team is seen formed again
+        self.forming.reset()
 
     def estimate_in_doubt(self, on: bool) -> None:
         """The vehicle's horizontal estimate is (on) or is no longer in doubt: the disturbance

@@ -250,6 +250,10 @@ class FormingUp:
         self.enter_rad, self.exit_rad = enter_rad, exit_rad
         self.forming = True
 
+    def reset(self) -> None:
+        """Forming again until the team is seen formed (a fresh start after a gap, a hand-over)."""
+        self.forming = True
+
     def __call__(self, largest_error_rad: float) -> float:
         e = largest_error_rad
         if self.forming and e < self.exit_rad:

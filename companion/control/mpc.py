@@ -294,6 +294,7 @@ class MpcProblem:
         self._free_checks = self._both[self._rows_free_checks]
         self._t_list = self.t_s.tolist()
         self._cell_disp = np.empty(2 * np_)  # a plan's dr_k, dth_k (``cell_kept``)
+        self._free_lists: list[float] | None = None  # the free checks as floats (``free_kept``), None until then
         self._gam_r, self._gam_theta = gam[:, R, :], gam[:, THETA, :]
         self._phi_r, self._phi_theta = phi[:, R, :], phi[:, THETA, :]
         self._lam_r, self._lam_theta = lam[:, R], lam[:, THETA]
@@ -336,6 +337,7 @@ class MpcProblem:
         if not math.isfinite(sum(p.tolist())):  # one sum catches NaN and inf anywhere
             return False
         np.dot(self._affine, p, out=self._both)
+        self._free_lists = None  # of the QP loaded before
         rdot0 = float(x0[RDOT])
         if abs(rdot0) > self.settings.limits.radial_speed_m_s:  # relaxed (else the bound is the limit)
             self._half[self.rows_radial_speed] = self.radial_speed_bound(rdot0, float(disturbance[U_RADIAL]))
@@ -392,7 +394,7 @@ class MpcProblem:
         is not finite: ``cell_rows`` then says so.
         """
         if plan is None:
-            checks = self._free_lists
+            checks = self._free_lists if self._free_lists is not None else self._free_checks.tolist()
             dr, dth = checks[self._checks_dr], checks[self._checks_dth]
         else:
             v = self._disp_in
@@ -428,11 +430,10 @@ class MpcProblem:
         """The plan (moves, slacks, status) of the QP with ``cell``, from a plan that keeps the other rows.
 
         ``q``, ``lower``, ``upper`` are this step's ``vectors``; ``plan`` their solution.  When
-        ``plan`` already keeps the cell it is the optimum (slacks 0) and is returned as it is.
+        ``plan`` already keeps the cell's rows it is the optimum (slacks 0) and is returned as it is
+        (the caller asks ``cell_kept`` first, the cheap test; this is the exact one on the rows).
         None when the cell is not finite.
         """
-        if self.cell_kept(x0, ref.neighbour_rate_rad_s, cell, plan):
-            return plan, np.zeros(len(cell)), "solved"
         rows = self.cell_rows(x0, ref.neighbour_rate_rad_s, cell)
         if rows is None:
             return None

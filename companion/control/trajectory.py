@@ -184,7 +184,7 @@ class TrajectoryController:
         self.reference = None
         self.offsets.reset()
         self._open_loop_from = None
-        self.forming.forming = True  # until the team is seen formed again
+        self.forming.reset()
 
     def estimate_in_doubt(self, on: bool) -> None:
         """The vehicle's horizontal estimate is (on) or is no longer in doubt.  While it is, its jumps
