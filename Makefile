@@ -34,7 +34,7 @@ simulate: setup
 # Two workers: the team runs (three vehicles and three daemons each, xdist_group "team") go one after
 # another on one, everything else on the other.
 test: setup
-	$(BIN)/python -m pytest -n 2 --dist loadgroup -m "not sitl and not systemd_boot"
+	$(BIN)/python -m pytest -n 3 --dist loadgroup -m "not sitl and not systemd_boot"
 
 # The real autopilots (ArduCopter SITL, PX4 SIH from ../shared/autopilots), each test in a network
 # namespace of its own; skipped, saying why, where the SITLs or namespaces are missing.

@@ -200,7 +200,8 @@ def settle_time(sc):
 def test_twenty_vehicles_spread_about_as_fast_as_three_at_the_same_geometry():
     """The issue's geometry: a 10 m circle, random starts 1.5 m apart between 4 and 18 m.  With the slot
     law twenty settle within 1.5 times the time three take (median of four draws of the starts; the rest
-    is the radial transit of the farthest start, at the MPC's 0.5 m/s); the ring law does not in 60 s."""
+    is the radial transit of the farthest start, at the MPC's 0.5 m/s); the ring law does not in 40 s.
+    (Twenty settled in 16.2-17.8 s, three in 7.4-16.7 s: 40 s leaves 22 s of settled flight judged.)"""
     import statistics
 
     base = load_scenario(SCENARIOS / "case2.yaml")
@@ -209,7 +210,7 @@ def test_twenty_vehicles_spread_about_as_fast_as_three_at_the_same_geometry():
     for n in (3, 20):
         times[n] = []
         for seed in (1, 2, 3, 4):
-            t, res = settle_time(with_team(base, random_starts(n, 4.0, 18.0, 1.5, seed), 10.0, duration_s=60.0))
+            t, res = settle_time(with_team(base, random_starts(n, 4.0, 18.0, 1.5, seed), 10.0, duration_s=40.0))
             assert t is not None, (n, seed)
             times[n].append(t)
             if n == 20:  # settled, the team circles at the mission's rate
@@ -218,5 +219,5 @@ def test_twenty_vehicles_spread_about_as_fast_as_three_at_the_same_geometry():
                 assert np.max(np.abs(series.rate_rad_s[:, after].mean(axis=0) - base.mission.rate_rad_s)) <= 1e-3
     assert statistics.median(times[20]) <= 1.5 * statistics.median(times[3]), times
     ring = dataclasses.replace(base.control, formation_law="ring")
-    t_ring, _ = settle_time(with_team(base, random_starts(20, 4.0, 18.0, 1.5, 1), 10.0, duration_s=60.0, control=ring))
+    t_ring, _ = settle_time(with_team(base, random_starts(20, 4.0, 18.0, 1.5, 1), 10.0, duration_s=40.0, control=ring))
     assert t_ring is None

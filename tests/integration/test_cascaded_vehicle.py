@@ -11,7 +11,7 @@ from companion.link import codec
 from companion.link.codec import M
 from tests.integration.harness import Peer, final_stats, free_udp_ports, wait_for
 
-pytestmark = [pytest.mark.timeout(180), pytest.mark.xdist_group("team")]
+pytestmark = pytest.mark.timeout(180)  # one emulator, the test its companion: not one of the team runs
 SYSID = 6
 SPEEDUP = 2.0
 R_M, RATE_RAD_S = 2.0, 0.15
@@ -66,11 +66,14 @@ def test_cascaded_vehicle_tracks_a_pos_vel_acc_circle_and_streams_estimate_and_t
         t0 = offboard.get(SYSID).position.time_boot_ms / 1000.0
         t_end = t0 + CIRCLE_S
         deadline = time.monotonic() + 2 * CIRCLE_S / SPEEDUP + 30
+        period_s = 0.05 / SPEEDUP  # the 20 Hz stream (vehicle time), paced on the clock: a busy host's
+        next_s = time.monotonic()  # late wake-up shortens the next wait instead of thinning the stream
         while (t := offboard.get(SYSID).position.time_boot_ms / 1000.0) < t_end:
             assert time.monotonic() < deadline, "the vehicle clock stopped"
             n, e, vn, ve, an, ae = circle_point(t - t0)
             send(n, e, -2.0, vn, ve, an, ae, mask=codec.TYPE_MASK_POSITION_VELOCITY_ACCEL)
-            time.sleep(0.05 / SPEEDUP)
+            next_s = max(next_s + period_s, time.monotonic() - period_s)
+            time.sleep(max(0.0, next_s - time.monotonic()))
         assert v.stop() == 0
         stats = final_stats(v, "sim-vehicle")
     finally:

@@ -146,7 +146,9 @@ def test_serial_link_over_a_real_pty(procs, tmp_path):
     deadline = time.monotonic() + 30
     loiter = codec.px4_custom_mode(codec.PX4_MAIN_AUTO, codec.PX4_AUTO_LOITER)
     try:
-        while time.monotonic() < deadline and not any(isinstance(m, PositionTarget) for m in got):
+        # until its first heartbeat and its first setpoint have both come (either may come first)
+        while time.monotonic() < deadline and not (any(isinstance(m, PositionTarget) for m in got)
+                                                   and any(isinstance(m, Heartbeat) for m in got)):
             t_ms += 20
             frames = vehicle.local_position(t_ms, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
             if t_ms % 1000 == 0 or t_ms == 20:

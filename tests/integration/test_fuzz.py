@@ -29,7 +29,7 @@ from tests.conftest import SCENARIOS
 from tests.fuzz_frames import FORGED_LOG_LINE
 from tests.integration.harness import REPO, Peer, cpu_seconds, final_stats, free_udp_ports, udp_socket_drops, wait_for
 
-pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs two)
+pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs three)
 
 SYSIDS = (1, 2, 3)
 SPEEDUP = 4.0

@@ -40,7 +40,7 @@ from tests.integration.harness import final_stats, free_udp_ports, wait_for
 from tests.integration.netns import Lan, Unavailable
 from tests.integration.test_swarm import judge
 
-pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs two)
+pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs three)
 
 SPEEDUP = 4.0
 DURATION_S = 60.0  # vehicle time after the last vehicle is engaged

@@ -13,7 +13,7 @@ from companion.lab.scenario import load_scenario
 from tests.conftest import SCENARIOS
 from tests.integration.harness import free_udp_ports, processes_mentioning
 
-pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs two)
+pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs three)
 
 # The bounds for the networked system, over the last half of the run.
 RADIUS_TOL_M, RATE_TOL_RAD_S, GAP_TOL_RAD = 0.05, 0.01, 0.05
