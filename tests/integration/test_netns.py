@@ -43,7 +43,7 @@ from tests.integration.test_swarm import judge
 pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs three)
 
 SPEEDUP = 4.0
-DURATION_S = 60.0  # vehicle time after the last vehicle is engaged
+DURATION_S = 40.0  # vehicle time after the last vehicle is engaged (the last half judged)
 LOSS_PCT = 10.0  # at each end of each veth: a share crosses two (~19 %), telemetry to the ground station one
 ALTITUDE_M = 2.0
 

@@ -14,6 +14,9 @@ from tests.conftest import SCENARIOS
 from tests.integration.harness import free_udp_ports, processes_mentioning
 
 pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another on one worker (make test runs three)
+# Vehicle seconds flown after engagement where a test need not fly the scenario's own: judged over the
+# last half (Case 2 settles in 3-5 s there), which is as long as the real processes and sockets need to show it.
+FLIGHT_S = 40.0
 
 # The issue's bounds for the networked system, over the last half of the run.
 RADIUS_TOL_M, RATE_TOL_RAD_S, GAP_TOL_RAD = 0.05, 0.01, 0.05
@@ -63,9 +66,9 @@ def judge(name, t, states, scale=1.0, rate_scale=None):
 def test_case2_on_emulated_cascaded_autopilots_with_the_trajectory_interface(procs, tmp_path):
     """The emulators fly like the real stacks (sim_vehicle/cascaded.py, a noisy estimate; the GCS
     stream, and so the judge, sees the truth); the daemons send position + velocity + acceleration."""
-    t, states, log = run_swarm(procs, tmp_path, "case2-cascaded", speedup=4.0, duration_s=60)
+    t, states, log = run_swarm(procs, tmp_path, "case2-cascaded", speedup=4.0, duration_s=FLIGHT_S)
     sc = load_scenario(SCENARIOS / "case2-cascaded.yaml")
-    req = sc.swarm_requirements.for_duration(60, sc.duration_s)  # the last half, as the swarm judges it
+    req = sc.swarm_requirements.for_duration(FLIGHT_S, sc.duration_s)  # the last half, as the swarm judges it
     series = report.team_series(t, states, sc.mission)
     late = t >= req.after_s
     assert np.max(np.abs(series.radius_m[:, late] - 2.0)) <= req.radius_tol_m
@@ -120,7 +123,7 @@ def test_mixed_team_with_their_own_gps_origins_circles_one_lat_lon_target(procs,
     The swarm's CSV is in the common frame (each vehicle's local positions moved by its origin
     offset); judged there, around the target's common-frame position.
     """
-    t, states, log = run_swarm(procs, tmp_path, "case2-gps", speedup=4.0, duration_s=60, extra=("--autopilot", "mixed"))
+    t, states, log = run_swarm(procs, tmp_path, "case2-gps", speedup=4.0, duration_s=FLIGHT_S, extra=("--autopilot", "mixed"))
     judge("case2-gps", t, states)
     assert "(1 px4, 2 ardupilot, 3 px4)" in log
     sc = load_scenario(SCENARIOS / "case2-gps.yaml")
