@@ -146,11 +146,6 @@ def sqrt_correction(error_n: float, error_e: float, p: float, accel_limit: float
     return error_n * k, error_e * k
 
 
-def sqrt_controller(error: np.ndarray, p: float, accel_limit: float, dt_s: float) -> np.ndarray:
-    """``sqrt_correction`` on a 2-vector."""
-    return np.array(sqrt_correction(float(error[0]), float(error[1]), p, accel_limit, dt_s))
-
-
 def constrained_sum(pn: float, pe: float, rn: float, re: float, max_length: float) -> tuple[float, float]:
     """``priority + rest`` limited to ``max_length``, keeping as much of ``priority`` as fits (PX4's
     ``ControlMath::constrainXY``); vectors as (north, east)."""
@@ -167,11 +162,6 @@ def constrained_sum(pn: float, pe: float, rn: float, re: float, max_length: floa
     m = un * pn + ue * pe
     s = -m + math.sqrt(max(m * m - (lp * lp - max_length * max_length), 0.0))
     return pn + un * s, pe + ue * s
-
-
-def constrain_xy(v_priority: np.ndarray, v_rest: np.ndarray, max_length: float) -> np.ndarray:
-    """``constrained_sum`` on 2-vectors."""
-    return np.array(constrained_sum(float(v_priority[0]), float(v_priority[1]), float(v_rest[0]), float(v_rest[1]), max_length))
 
 
 def _limit_length(vn: float, ve: float, max_length: float) -> tuple[float, float, bool]:

@@ -15,8 +15,8 @@ from sim_vehicle.cascaded import (
     CascadedSettings,
     EstimatorNoise,
     HorizontalTarget,
-    constrain_xy,
-    sqrt_controller,
+    constrained_sum,
+    sqrt_correction,
 )
 from sim_vehicle.disturbance import Disturbance
 
@@ -77,17 +77,17 @@ def test_sqrt_law_brakes_a_long_step_without_overshoot_where_a_linear_p_overshoo
     assert max(r[0].north_m for r in lin) - 20.0 > 0.5
 
 
-def test_sqrt_controller_and_constrain_xy():
-    e = np.array([3.0, 4.0])  # 5 m away
-    assert np.allclose(sqrt_controller(e, 1.0, 0.0, 0.0), e)  # no limit: linear
-    v = sqrt_controller(e, 1.0, 2.5, 0.0)  # linear up to 2.5 m, then sqrt(2 a (|e| - 1.25))
+def test_sqrt_correction_and_constrained_sum():
+    e = (3.0, 4.0)  # 5 m away
+    assert np.allclose(sqrt_correction(*e, 1.0, 0.0, 0.0), e)  # no limit: linear
+    v = sqrt_correction(*e, 1.0, 2.5, 0.0)  # linear up to 2.5 m, then sqrt(2 a (|e| - 1.25))
     assert math.hypot(*v) == pytest.approx(math.sqrt(2 * 2.5 * (5 - 1.25))) and v[1] / v[0] == pytest.approx(4 / 3)
-    assert np.allclose(sqrt_controller(np.array([0.5, 0.0]), 1.0, 2.5, 0.0), [0.5, 0.0])
-    assert np.allclose(sqrt_controller(np.array([0.5, 0.0]), 100.0, 0.0, 0.01), [50.0, 0.0])  # never crosses in one step
+    assert np.allclose(sqrt_correction(0.5, 0.0, 1.0, 2.5, 0.0), [0.5, 0.0])
+    assert np.allclose(sqrt_correction(0.5, 0.0, 100.0, 0.0, 0.01), [50.0, 0.0])  # never crosses in one step
     # the position part keeps priority over the feed-forward
-    assert np.allclose(constrain_xy(np.array([3.0, 0.0]), np.array([0.0, 4.0]), 10.0), [3.0, 4.0])
-    assert np.allclose(constrain_xy(np.array([12.0, 0.0]), np.array([0.0, 4.0]), 10.0), [10.0, 0.0])
-    out = constrain_xy(np.array([6.0, 0.0]), np.array([0.0, 10.0]), 10.0)
+    assert np.allclose(constrained_sum(3.0, 0.0, 0.0, 4.0, 10.0), [3.0, 4.0])
+    assert np.allclose(constrained_sum(12.0, 0.0, 0.0, 4.0, 10.0), [10.0, 0.0])
+    out = constrained_sum(6.0, 0.0, 0.0, 10.0, 10.0)
     assert out[0] == pytest.approx(6.0) and math.hypot(*out) == pytest.approx(10.0)
 
 
