@@ -216,8 +216,8 @@ class CascadedPlant:
         self._normals = NormalPairs(est_rng)  # the estimator's draws from here on
         self._pos_err = self._pos_gm
         self._vel_err = self._vel_gm
-        self._coeff_h = -1.0  # the period the cached coefficients below are for
-        self._coeffs = (1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0)
+        self._coeff_h = -1.0  # the period the cached coefficients below are for (none yet)
+        self._coeffs: tuple[float, ...] = ()
         self.t_s = 0.0
         self._queue: deque[tuple[float, Target]] = deque()
         self.last_disturbance_m_s2 = (0.0, 0.0)
@@ -262,7 +262,7 @@ class CascadedPlant:
         n = max(1, math.ceil(dt_s * self.settings.control_rate_hz - 1e-9))
         return n, dt_s / n
 
-    def _coefficients(self, h: float) -> tuple[float, float, float, float, float, float, float]:
+    def _coefficients(self, h: float) -> tuple[float, ...]:
         """Per period ``h``: the estimator's Gauss-Markov (rho, c) for position and velocity, the
         filters' alphas (error, derivative), the attitude lag's decay (cached: h rarely changes)."""
         if h != self._coeff_h:
@@ -349,7 +349,7 @@ class CascadedPlant:
     def _control_period(self, tgt: Target, h: float) -> None:
         s = self.settings
         self._advance_estimator(h)
-        alpha_e, alpha_d, decay = self._coeffs[4:]
+        alpha_e, alpha_d, decay = self._coefficients(h)[4:]
         (pn, pe), (vn, ve) = self._pos, self._vel
         (epn, epe), (evn, eve) = self._pos_err, self._vel_err
         t_n, t_e, t_vn, t_ve, t_an, t_ae = tgt
