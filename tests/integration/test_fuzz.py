@@ -34,6 +34,8 @@ pytestmark = pytest.mark.xdist_group("team")  # the team runs, one after another
 SYSIDS = (1, 2, 3)
 SPEEDUP = 4.0
 COUNT = 100_000
+# paced datagrams a second (floods come on top, at the socket's rate): the fuzz takes ~17 s of wall time
+RATE_PER_S = 5000
 SETTLE_S, AFTER_S = 10.0, 30.0  # vehicle seconds after the fuzz: allowed to settle, then judged
 RADIUS_TOL_M, RATE_TOL_RAD_S, GAP_TOL_RAD = 0.05, 0.01, 0.05  # Case 2 over MAVLink (its swarm_requirements)
 LIMIT_M = 5.0  # vehicle.max_setpoint_offset_m
@@ -87,7 +89,8 @@ def test_hostile_datagrams_break_nothing_and_the_formation_converges(procs, tmp_
                             "--relay-ports", ",".join(str(rport[s]) for s in SYSIDS), "--gcs-relay", f"{gcs_relay}:{gcs_port}",
                             "--inject-port", str(inject_port))
         fz = procs.spawn("fuzzer", "-m", "tests.integration.fuzzer", "fuzz", "--sysids", ids, "--daemon-ports", dports,
-                         "--inject-port", str(inject_port), "--bus-port", str(bus_port), "--count", str(COUNT))
+                         "--inject-port", str(inject_port), "--bus-port", str(bus_port), "--count", str(COUNT),
+                         "--rate", str(RATE_PER_S))
         wait_for(lambda: "relay ready" in relay.log() and "fuzzer ready" in fz.log(), 60, "the relay and the fuzzer", watch=(relay, fz))
         world = tmp_path / "world.clock"
         sim_cfg = tmp_path / "sim_vehicle.yaml"
