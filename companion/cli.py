@@ -126,6 +126,7 @@ def _cmd_swarm(args: argparse.Namespace) -> int:
         tolerance_scale=args.tolerance_scale,
         autopilot=args.autopilot,
         team_signing=args.team_signing,
+        engage_timeout_s=swarm.ENGAGE_TIMEOUT_S if args.engage_timeout_s is None else args.engage_timeout_s,
     )
     return swarm.run(sc, opts, csv_path=args.csv, plot_path=args.plot)
 
@@ -461,6 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--tolerance-scale", type=float, default=1.0, help="judge with the scenario's bounds times this")
     w.add_argument("--autopilot", choices=("px4", "ardupilot", "mixed"), default=None,
                    help="what the emulated vehicles speak (mixed: alternating PX4 and ArduCopter; default: the scenario's autopilot key)")
+    w.add_argument("--engage-timeout-s", type=_positive, default=None,
+                   help="emulator seconds for every vehicle to be up, in OFFBOARD and at altitude (default: companion.lab.swarm.ENGAGE_TIMEOUT_S, 60)")
     w.add_argument("--team-signing", action="store_true", help="sign the team bus (MAVLink 2) with a fresh key in the log dir")
     w.set_defaults(func=_cmd_swarm)
 

@@ -63,7 +63,7 @@ from companion.operator import point_of
 
 log = logging.getLogger(__name__)
 
-ENGAGE_TIMEOUT_S = 60.0  # emulator seconds for every vehicle to be up, in OFFBOARD and at altitude
+ENGAGE_TIMEOUT_S = 60.0  # emulator seconds for every vehicle to be up, in OFFBOARD and at altitude (the default)
 # Keep flying a little past the judged window before stopping, so the shutdown
 # (daemons handing the vehicles to hold) is well clear of the last judged sample.
 TAIL_S = 1.0
@@ -84,6 +84,7 @@ class SwarmOptions:
     tolerance_scale: float = 1.0
     autopilot: str | None = None  # px4 | ardupilot | mixed (alternating); default: the scenario's
     team_signing: bool = False  # sign the team bus with a fresh key written to log_dir/team.key
+    engage_timeout_s: float = ENGAGE_TIMEOUT_S  # emulator seconds for every vehicle to be up, in OFFBOARD and at altitude
 
 
 @dataclass
@@ -374,9 +375,9 @@ async def _watch(sw: Swarm, gcs: _Gcs, on_engaged=None, target_at=None) -> tuple
                 next_progress = t_start
                 if on_engaged is not None:
                     on_engaged(t_start)
-            elif gcs.wall_emulated() > ENGAGE_TIMEOUT_S:
+            elif gcs.wall_emulated() > o.engage_timeout_s:
                 missing = [s for s in sysids if not gcs.engaged(s, o.altitude_m)]
-                raise RuntimeError(f"vehicles {missing} not engaged after {ENGAGE_TIMEOUT_S:g} s (see logs in {o.log_dir})")
+                raise RuntimeError(f"vehicles {missing} not engaged after {o.engage_timeout_s:g} s (see logs in {o.log_dir})")
             continue
         assert t is not None  # every vehicle was heard at t_start, and a track only grows
         if t >= next_progress and t <= t_start + duration:

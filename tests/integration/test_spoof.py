@@ -21,15 +21,20 @@ from tests.integration.harness import free_udp_ports
 from tests.integration.test_swarm import judge, run_swarm
 
 pytestmark = [pytest.mark.timeout(400), pytest.mark.xdist_group("team")]
-DURATION_S = 60.0
+DURATION_S = 40.0  # vehicle seconds (Case 2 settles in ~10 s; judged over the last half)
+ENGAGE_S = 30.0
+SPOOF_RATE_HZ = 30.0  # each kind of attempt: > 200 of each in the ~14 s of wall time a run takes
 
 
 def spoofed_run(procs, tmp_path, signed: bool, expect_rc: int):
     base = free_udp_ports(24)
     out = tmp_path / "spoof.json"
-    spoofer = procs.spawn("spoofer", "-m", "tests.integration.spoofer", "--bus-port", str(base + 21), "--out", str(out))
-    t, states, log = run_swarm(procs, tmp_path, "case2", 4.0, duration_s=DURATION_S,
-                               extra=["--team-signing"] if signed else [], base=base, expect_rc=expect_rc)
+    spoofer = procs.spawn("spoofer", "-m", "tests.integration.spoofer", "--bus-port", str(base + 21), "--out", str(out),
+                          "--rate-hz", str(SPOOF_RATE_HZ))
+    # Unsigned, the phantoms hold the team's take-off (below): the swarm gives up on engaging after
+    # ENGAGE_S vehicle seconds, not its default 60 (the take-off is held from the first seconds on).
+    extra = ["--team-signing"] if signed else ["--engage-timeout-s", str(ENGAGE_S)]
+    t, states, log = run_swarm(procs, tmp_path, "case2", 4.0, duration_s=DURATION_S, extra=extra, base=base, expect_rc=expect_rc)
     assert spoofer.stop() == 0, spoofer.log()
     sent = json.loads(out.read_text())
     stats = tmp_path / "logs" / "stats.json"  # written when the run engaged
