@@ -72,16 +72,16 @@ def test_retarget_sequence_radius_rate_and_a_10_m_retarget_each_re_formed():
 
 
 def test_an_update_lost_to_one_vehicle_is_caught_up_from_a_re_broadcast():
-    """Vehicle 3 hears nothing on the team bus from 29.5 s to 32.3 s: it misses the radius change sent to
-    vehicle 1 at 30 s (and its teammates' shares: they leave its formation for a while), takes it from the
-    first re-broadcast it hears (33 s: team.mission_share_s after the change), and the team re-forms."""
+    """Vehicle 3 hears nothing on the team bus from 19.5 s to 22.3 s: it misses the radius change sent to
+    vehicle 1 at 20 s (and its teammates' shares: they leave its formation for a while), takes it from the
+    first re-broadcast it hears (23 s: team.mission_share_s after the change), and the team re-forms."""
     sc = load_scenario(SCENARIOS / "case2-retarget.yaml")
     v = list(sc.vehicles)
-    v[2] = dataclasses.replace(v[2], team_bus_rx=LinkFaults(blackouts=(Blackout(29.5, 32.3),)))
+    v[2] = dataclasses.replace(v[2], team_bus_rx=LinkFaults(blackouts=(Blackout(19.5, 22.3),)))
     sc = dataclasses.replace(sc, vehicles=tuple(v))
     res, series, rep = fly(sc)
-    assert res.taken[1][0] == res.taken[2][0] == (1, 30.0)
-    assert res.taken[3][0] == (1, pytest.approx(33.0))
+    assert res.taken[1][0] == res.taken[2][0] == (1, 20.0)
+    assert res.taken[3][0] == (1, pytest.approx(23.0))
     assert_reformed(rep, 3)
     assert_within(rep)
     clean = flown("case2-retarget")[2]

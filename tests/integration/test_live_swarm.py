@@ -90,12 +90,12 @@ def test_a_target_moving_in_a_line_over_mavlink(procs, tmp_path):
 
 
 def test_the_retarget_sequence_over_mavlink_every_change_acked(procs, tmp_path):
-    """Radius 2 -> 3 m (at 30 s, to vehicle 1: PARAM_SET ENC_RADIUS), rate 0.15 -> -0.1 rad/s (60 s, vehicle 2:
-    ENC_RATE), the target 10 m north (90 s, vehicle 3: DO_ORBIT): each answered ACCEPTED, the whole team on
+    """Radius 2 -> 3 m (at 20 s, to vehicle 1: PARAM_SET ENC_RADIUS), rate 0.15 -> -0.1 rad/s (40 s, vehicle 2:
+    ENC_RATE), the target 10 m north (60 s, vehicle 3: DO_ORBIT): each answered ACCEPTED, the whole team on
     the last mission, re-formed after each, within the bounds over the last 20 s."""
     out, t, states, stats = swarm(procs, tmp_path, "case2-retarget")
     sent = re.findall(r"^t +[0-9.]+ s \| (t \d+ s via \d): (.*)$", out, re.M)
-    assert [head for head, _ in sent] == ["t 30 s via 1", "t 60 s via 2", "t 90 s via 3"]
+    assert [head for head, _ in sent] == ["t 20 s via 1", "t 40 s via 2", "t 60 s via 3"]
     for _, answers in sent:
         # accepted, and what the companion's message panel said meanwhile (its first words to a new
         # ground station are the phase it is in: "phase encircle")
@@ -106,5 +106,5 @@ def test_the_retarget_sequence_over_mavlink_every_change_acked(procs, tmp_path):
     assert_judged_within(out)
     times = reform_times(out)
     assert len(times) == 3 and all(x is not None and x < REFORM_SANITY_S for x in times), times
-    print(f"retarget sequence over MAVLink: re-formed in {', '.join(f'{x:.1f} s' for x in times)}; worst after 120 s "
+    print(f"retarget sequence over MAVLink: re-formed in {', '.join(f'{x:.1f} s' for x in times)}; worst after 80 s "
           f"radius {worst_after(out)[0]:.4f} m, rate {worst_after(out)[1]:.5f} rad/s, gap {worst_after(out)[2]:.4f} rad")
