@@ -24,9 +24,43 @@ from companion import processes
 REPO = Path(__file__).resolve().parents[2]
 
 
-def free_udp_ports(n: int, start: int = 20000, stop: int = 60000) -> int:
-    """The first port of a block of ``n`` consecutive free UDP ports on 127.0.0.1."""
-    base = start + (os.getpid() * 37) % (stop - start - n)
+PORTS_LOW = 20000  # test ports start here (the well-known ones, 14540+, 14550, 14600+, 14660, lie below)
+
+
+def port_window(worker: str | None = None, workers: int | None = None) -> tuple[int, int]:
+    """[low, high) of the ports this test process picks from: below the kernel's ephemeral range
+    (/proc/sys/net/ipv4/ip_local_port_range: any socket bound to port 0 anywhere on the host,
+    another test's peer or emulator, may take one of those at any moment; ``free_udp_ports`` once
+    handed out a port there that a daemon then found taken, "Address already in use"), one slice
+    per pytest-xdist worker, so two workers never pick the same block between probing and binding."""
+    high = 32768
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            ephemeral_low = int(f.read().split()[0])
+        if ephemeral_low >= PORTS_LOW + 4000:
+            high = min(high, ephemeral_low)
+    except (OSError, ValueError, IndexError):
+        pass
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0") if worker is None else worker
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) if workers is None else workers
+    k = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
+    workers = max(workers, k + 1)
+    size = (high - PORTS_LOW) // workers
+    return PORTS_LOW + k * size, PORTS_LOW + (k + 1) * size
+
+
+_next_port: int | None = None  # where the next block is looked for: each call moves on past the last
+
+
+def free_udp_ports(n: int) -> int:
+    """The first port of a block of ``n`` consecutive free UDP ports on 127.0.0.1, from this
+    process's ``port_window``; successive calls go round the window, so a block a test just used
+    (its processes may still be closing) is not handed out again at once."""
+    global _next_port
+    low, high = port_window()
+    if high - low < 4 * n:
+        raise RuntimeError(f"the port window {low}-{high} is too small for a block of {n}")
+    base = _next_port if _next_port is not None and low <= _next_port <= high - n else low + (os.getpid() * 37) % (high - low - n)
     for _ in range(200):
         socks = []
         try:
@@ -34,9 +68,10 @@ def free_udp_ports(n: int, start: int = 20000, stop: int = 60000) -> int:
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 socks.append(s)
                 s.bind(("127.0.0.1", p))
+            _next_port = base + n if base + 2 * n <= high else low
             return base
         except OSError:
-            base = start + (base + n + 7 - start) % (stop - start - n)
+            base = base + n + 7 if base + 2 * n + 7 <= high else low
         finally:
             for s in socks:
                 s.close()
