@@ -14,7 +14,6 @@ import asyncio
 import json
 import math
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -30,6 +29,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, Offboa
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
 from companion import processes  # noqa: E402
+from tests.integration.harness import free_udp_ports  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -39,15 +39,6 @@ START_N, START_E = 1.0, 2.0
 HOVER_D = -2.0
 GOAL = (3.0, 0.0, HOVER_D)
 H_TOL_M, V_TOL_M = 0.10, 0.15
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
 
 
 class SimVehicle:
@@ -80,7 +71,7 @@ class SimVehicle:
 
 @pytest.fixture
 def sim_vehicle(tmp_path):
-    v = SimVehicle(free_udp_port(), tmp_path / "sim-vehicle.log")
+    v = SimVehicle(free_udp_ports(1), tmp_path / "sim-vehicle.log")
     try:
         yield v
     finally:
