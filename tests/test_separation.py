@@ -36,7 +36,13 @@ CASES = {
 }
 
 
-def team(case, law="slots", plant="qball", duration_s=40.0, min_separation_m=MIN_SEPARATION_M):
+# 30 s of flight: in every case above, on both laws and plants, the closest approach comes in the first
+# 13 s (the ring law's random20, the slowest to spread, at 12.2-12.9 s; the rest within 2 s), and from
+# 25 s to 40 s no two came closer than 1.345 m (measured when the runs were 40 s long).
+DURATION_S = 30.0
+
+
+def team(case, law="slots", plant="qball", duration_s=DURATION_S, min_separation_m=MIN_SEPARATION_M):
     base = load_scenario(SCENARIOS / "case2.yaml")
     control = dataclasses.replace(base.control, formation_law=law)
     sc = with_team(base, CASES[case], RADIUS_M, duration_s=duration_s, control=control, plant=plant,
