@@ -36,7 +36,7 @@ SPEEDUP = 4.0
 COUNT = 100_000
 # paced datagrams a second (floods come on top, at the socket's rate): the fuzz takes ~17 s of wall time
 RATE_PER_S = 5000
-SETTLE_S, AFTER_S = 10.0, 30.0  # vehicle seconds after the fuzz: allowed to settle, then judged
+SETTLE_S, AFTER_S = 10.0, 20.0  # vehicle seconds after the fuzz: allowed to settle, then judged (as the other 40 s team runs)
 RADIUS_TOL_M, RATE_TOL_RAD_S, GAP_TOL_RAD = 0.05, 0.01, 0.05  # Case 2 over MAVLink (its swarm_requirements)
 LIMIT_M = 5.0  # vehicle.max_setpoint_offset_m
 # PX4's offboard-loss timeout (COM_OF_LOSS_T, 1 s) on the emulators' clock, scaled with the speed-up: the
