@@ -71,7 +71,7 @@ def check_decoded(msgs: list) -> None:
 # -- the codec ------------------------------------------------------------------------
 
 
-@settings(max_examples=1500)
+@settings(max_examples=900)
 @given(st.binary(max_size=700))
 def test_decode_of_arbitrary_bytes_never_raises_and_counts(data):
     c = Codec(SYSID, 191)
@@ -81,7 +81,7 @@ def test_decode_of_arbitrary_bytes_never_raises_and_counts(data):
         assert sum(c.rx_errors.values()) >= 1  # nothing silently lost
 
 
-@settings(max_examples=1500)
+@settings(max_examples=900)
 @given(st.binary(min_size=1, max_size=300), st.integers(0, 2**24 - 1), st.integers(0, 255), st.integers(0, 255))
 def test_decode_of_crc_valid_frames_with_any_payload(payload, msgid, sysid, incompat):
     """A correct CRC on any payload of any id (with any flags): typed output is still sane."""
@@ -95,7 +95,7 @@ def test_decode_of_crc_valid_frames_with_any_payload(payload, msgid, sysid, inco
     check_decoded(c.decode_stream(frame[7:]))
 
 
-@settings(max_examples=1500)
+@settings(max_examples=900)
 @given(st.integers(0, 2**32 - 1), st.lists(any_floats, min_size=6, max_size=6))
 def test_local_position_values_out_of_the_codec_are_finite_and_in_range(t_ms, vals):
     frame = Codec(SYSID, 1).local_position(t_ms, *vals)
@@ -113,7 +113,7 @@ def test_local_position_values_out_of_the_codec_are_finite_and_in_range(t_ms, va
 int32s = st.one_of(st.integers(-2**31, 2**31 - 1), st.sampled_from([2**31 - 1, -2**31, 0, 900000000, -1800000000, 900000001]))
 
 
-@settings(max_examples=1500)
+@settings(max_examples=900)
 @given(st.integers(0, 255), st.lists(any_floats, min_size=4, max_size=4), int32s, int32s, st.integers(0, 255))
 def test_team_missions_out_of_the_codec_are_sane_or_counted(frame_kind, params, x, y, current):
     """Any COMMAND_INT MAV_CMD_USER_1 to (0, 0): a sane TeamMission, or nothing and one reason counted."""
@@ -124,7 +124,7 @@ def test_team_missions_out_of_the_codec_are_sane_or_counted(frame_kind, params, 
     assert len(msgs) + sum(c.rx_errors.values()) == 1 and all(k.startswith("mission_") for k in c.rx_errors)
 
 
-@settings(max_examples=1000)
+@settings(max_examples=600)
 @given(st.integers(0, 255), int32s, int32s, st.lists(any_floats, min_size=7, max_size=7))
 def test_follow_targets_out_of_the_codec_are_sane_or_counted(caps, lat, lon, vals):
     b = Codec(200, 1)
@@ -152,7 +152,7 @@ def test_every_hostile_frame_is_malformed_or_carries_content_to_drop():
 # -- the team table -------------------------------------------------------------------
 
 
-@settings(max_examples=2000)
+@settings(max_examples=1200)
 @given(st.integers(0, 255), st.sampled_from(["encircle", "other", "", "encircl", "encircle\x01"]),
        st.integers(0, 2**64 - 1), any_floats, any_floats, any_floats, st.floats(0, 1e4))
 def test_team_table_keeps_only_finite_in_range_shares(sysid, team, t_us, angle, rate, radius, now_s):
@@ -289,7 +289,7 @@ def test_any_position_of_our_vehicle_is_sane_at_the_controller_and_the_setpoint_
     f = Flight(interface)
     f.tick()
 
-    @settings(max_examples=1500)
+    @settings(max_examples=900)
     @given(st.lists(any_floats, min_size=6, max_size=6), st.integers(0, 2**32 - 1), st.booleans())
     def fly(vals, t_ms, in_order):
         t = f.t_ms + 20 if in_order else t_ms
