@@ -20,16 +20,6 @@ settings.register_profile("ci", deadline=None, suppress_health_check=[HealthChec
 settings.load_profile("ci")
 
 
-def pytest_collection_modifyitems(items: list) -> None:
-    """The team runs (``xdist_group("team")``, one after another on one worker) first: pytest-xdist
-    hands out work in collection order, so their ~215 s chain starts at once instead of after
-    whatever tests came before them (every worker collects the same order: the same hook)."""
-    def team(item) -> bool:
-        return any(m.args[:1] == ("team",) for m in item.iter_markers("xdist_group"))
-
-    items[:] = [i for i in items if team(i)] + [i for i in items if not team(i)]
-
-
 @pytest.fixture
 def repo() -> Path:
     return REPO
