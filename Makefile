@@ -31,8 +31,8 @@ demo: setup
 simulate: setup
 	$(BIN)/companion simulate configs/scenarios/case2.yaml --plot $(OUT)/case2-sim.png --csv $(OUT)/case2-sim.csv
 
-# Two workers: the team runs (three vehicles and three daemons each, xdist_group "team") go one after
-# another on one, everything else on the other.
+# Three workers: the team runs (three vehicles and three daemons each, xdist_group "team") go one after
+# another on one (loadgroup queues that group, the largest, first), everything else on the other two.
 test: setup
 	$(BIN)/python -m pytest -n 3 --dist loadgroup -m "not sitl and not systemd_boot"
 
