@@ -28,25 +28,31 @@ PORTS_LOW = 20000  # test ports start here (the well-known ones, 14540+, 14550, 
 
 
 def port_window(worker: str | None = None, workers: int | None = None) -> tuple[int, int]:
-    """[low, high) of the ports this test process picks from: below the kernel's ephemeral range
+    """[low, high) of the ports this test process picks from: outside the kernel's ephemeral range
     (/proc/sys/net/ipv4/ip_local_port_range: any socket bound to port 0 anywhere on the host,
     another test's peer or emulator, may take one of those at any moment; ``free_udp_ports`` once
     handed out a port there that a daemon then found taken, "Address already in use"), one slice
-    per pytest-xdist worker, so two workers never pick the same block between probing and binding."""
-    high = 32768
+    per pytest-xdist worker, so two workers never pick the same block between probing and binding.
+    Below the ephemeral range (20000 up to it, at most 32768); where that leaves too little, above it.
+    A replacement worker (xdist restarts a crashed one as gw3, gw4, ...) takes a dead one's slice."""
+    low, high = PORTS_LOW, 32768
     try:
         with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
-            ephemeral_low = int(f.read().split()[0])
-        if ephemeral_low >= PORTS_LOW + 4000:
-            high = min(high, ephemeral_low)
-    except (OSError, ValueError, IndexError):
-        pass
+            ephemeral = [int(v) for v in f.read().split()[:2]]
+    except (OSError, ValueError):
+        ephemeral = [32768, 60999]
+    if len(ephemeral) == 2:
+        if ephemeral[0] >= PORTS_LOW + 4000:
+            high = min(high, ephemeral[0])
+        elif 65536 - (ephemeral[1] + 1) >= 4000:
+            low, high = ephemeral[1] + 1, 65536
+        else:
+            raise RuntimeError(f"no room for test ports outside the ephemeral range {ephemeral[0]}-{ephemeral[1]}")
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0") if worker is None else worker
-    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) if workers is None else workers
-    k = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
-    workers = max(workers, k + 1)
-    size = (high - PORTS_LOW) // workers
-    return PORTS_LOW + k * size, PORTS_LOW + (k + 1) * size
+    workers = max(int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) if workers is None else workers, 1)
+    k = (int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0) % workers
+    size = (high - low) // workers
+    return low + k * size, low + (k + 1) * size
 
 
 _next_port: int | None = None  # where the next block is looked for: each call moves on past the last
@@ -60,7 +66,10 @@ def free_udp_ports(n: int) -> int:
     low, high = port_window()
     if high - low < 4 * n:
         raise RuntimeError(f"the port window {low}-{high} is too small for a block of {n}")
-    base = _next_port if _next_port is not None and low <= _next_port <= high - n else low + (os.getpid() * 37) % (high - low - n)
+    if _next_port is None:  # the first block: somewhere in the window (a pid's own place)
+        base = low + (os.getpid() * 37) % (high - low - n)
+    else:
+        base = _next_port if low <= _next_port <= high - n else low
     for _ in range(200):
         socks = []
         try:
