@@ -449,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     w = sub.add_parser("swarm", help="run a scenario as separate sim-vehicle + companion processes over MAVLink/UDP")
     w.add_argument("scenario", type=Path)
-    w.add_argument("--speedup", type=float, default=4.0, help="emulator clock rate relative to wall time (default 4)")
+    w.add_argument("--speedup", type=_positive, default=4.0, help="emulator clock rate relative to wall time (default 4)")
     w.add_argument("--duration-s", type=float, default=None, help="override the scenario's duration (after engagement)")
     w.add_argument("--csv", type=Path, default=None)
     w.add_argument("--plot", type=Path, default=None)
@@ -463,7 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--autopilot", choices=("px4", "ardupilot", "mixed"), default=None,
                    help="what the emulated vehicles speak (mixed: alternating PX4 and ArduCopter; default: the scenario's autopilot key)")
     w.add_argument("--engage-timeout-s", type=_positive, default=None,
-                   help="emulator seconds for every vehicle to be up, in OFFBOARD and at altitude (default: companion.lab.swarm.ENGAGE_TIMEOUT_S, 60)")
+                   help="how long every vehicle has to be up, in OFFBOARD and at altitude: wall seconds x speedup "
+                        "(emulator seconds while the emulators keep pace; default: companion.lab.swarm.ENGAGE_TIMEOUT_S, 60)")
     w.add_argument("--team-signing", action="store_true", help="sign the team bus (MAVLink 2) with a fresh key in the log dir")
     w.set_defaults(func=_cmd_swarm)
 

@@ -409,3 +409,18 @@ def test_bounds_live_next_to_their_fields_whoever_loads_them_first(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == f"{p}: sim_vehicle.disturbance.gust_std_m_s2: expected a number >= 0, got -1.0"
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf")])
+def test_swarm_options_refuse_a_speedup_or_engage_timeout_that_is_not_a_finite_positive_number(value):
+    from companion.lab.swarm import SwarmOptions
+
+    for name in ("speedup", "engage_timeout_s"):
+        with pytest.raises(ValueError, match=f"SwarmOptions.{name}: expected a finite number > 0"):
+            SwarmOptions(**{name: value})
+
+
+@pytest.mark.parametrize("flag", ["--speedup", "--engage-timeout-s"])
+def test_swarm_cli_refuses_a_zero_speedup_or_engage_timeout_naming_the_flag(flag):
+    r = run_companion("swarm", str(SCENARIOS / "case2.yaml"), flag, "0")
+    assert r.returncode == 2 and f"argument {flag}: expected a number > 0, got '0'" in r.stderr

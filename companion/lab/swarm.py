@@ -84,7 +84,15 @@ class SwarmOptions:
     tolerance_scale: float = 1.0
     autopilot: str | None = None  # px4 | ardupilot | mixed (alternating); default: the scenario's
     team_signing: bool = False  # sign the team bus with a fresh key written to log_dir/team.key
-    engage_timeout_s: float = ENGAGE_TIMEOUT_S  # emulator seconds for every vehicle to be up, in OFFBOARD and at altitude
+    # For every vehicle to be up, in OFFBOARD and at altitude: wall seconds x speedup (emulator seconds
+    # while the emulators keep pace).
+    engage_timeout_s: float = ENGAGE_TIMEOUT_S
+
+    def __post_init__(self) -> None:
+        for name in ("speedup", "engage_timeout_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SwarmOptions.{name}: expected a finite number > 0, got {v!r}")
 
 
 @dataclass
