@@ -116,10 +116,12 @@ def test_hostile_datagrams_break_nothing_and_the_formation_converges(procs, tmp_
 
         # -- the fuzz, while the team flies
         cpu0 = {p.name: cpu_seconds(p.popen.pid) for p in everyone}
+        status0 = {s: d.log().count("status: ") for s, d in daemons.items()}  # the status lines so far (one a wall second)
         os.kill(fz.popen.pid, signal.SIGUSR1)
         wall0, fuzz_start_s = time.monotonic(), world_ms(gcs) / 1000
         wait_for(lambda: "fuzz done" in fz.log(), 180, "the fuzzer to send its datagrams", poll_s=0.2, watch=everyone)
         fuzz_wall_s = time.monotonic() - wall0
+        status_during = {s: d.log().count("status: ") - status0[s] for s, d in daemons.items()}
         fuzz_end_s = max(latest_ms(gcs, s) for s in SYSIDS) / 1000
         cpu = {p.name: round(cpu_seconds(p.popen.pid) - cpu0[p.name], 2) for p in everyone}
         fuzz = json.loads(next(line for line in fz.log().splitlines() if line.startswith("fuzz stats "))[len("fuzz stats "):])
@@ -223,7 +225,7 @@ def test_hostile_datagrams_break_nothing_and_the_formation_converges(procs, tmp_
                     "vehicle_heartbeat_not_autopilot=", "vehicle_position_out_of_order=", "vehicle_ack_not_ours=", "bus_bad_crc=",
                     "non_finite=", "out_of_range=", "other_team=", "out_of_order=", "not_a_share="):
             assert key in lines[-1], (key, lines[-1])
-        assert len(lines) >= 0.8 * fuzz_wall_s  # the event loop never hung
+        assert status_during[s] >= 0.8 * fuzz_wall_s, (s, status_during, fuzz_wall_s)  # its event loop never hung during the fuzz
         assert not any(re.match(r"\s*" + re.escape(FORGED_LOG_LINE), line) for line in log.splitlines())
 
     # -- and the formation held its shape afterwards
