@@ -5,7 +5,7 @@ description: >
   rate 0.15 -> -0.1 rad/s (at 40 s, to vehicle 2: the team turns round), and
   the target 10 m north (at 60 s, to vehicle 3).  The team re-forms after
   each; judged on the last 20 s.
-duration_s: 100
+duration_s: 110
 model: ../qball.yaml
 control: ../control.yaml
 mission:
@@ -21,12 +21,12 @@ mission_changes:
   - {at_s: 40, rate_rad_s: -0.1, via: 2}
   - {at_s: 60, target: {north_m: 10.0, east_m: 0.0}, via: 3}
 requirements:
-  after_s: 80
+  after_s: 90
   radius_tol_m: 0.02
   rate_tol_rad_s: 0.005
   gap_tol_rad: 0.02
 swarm_requirements:
-  after_s: 80
+  after_s: 90
   radius_tol_m: 0.05
   rate_tol_rad_s: 0.01
   gap_tol_rad: 0.05

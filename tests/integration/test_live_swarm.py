@@ -106,5 +106,5 @@ def test_the_retarget_sequence_over_mavlink_every_change_acked(procs, tmp_path):
     assert_judged_within(out)
     times = reform_times(out)
     assert len(times) == 3 and all(x is not None and x < REFORM_SANITY_S for x in times), times
-    print(f"retarget sequence over MAVLink: re-formed in {', '.join(f'{x:.1f} s' for x in times)}; worst after 80 s "
+    print(f"retarget sequence over MAVLink: re-formed in {', '.join(f'{x:.1f} s' for x in times)}; worst after 90 s "
           f"radius {worst_after(out)[0]:.4f} m, rate {worst_after(out)[1]:.5f} rad/s, gap {worst_after(out)[2]:.4f} rad")
