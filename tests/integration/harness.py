@@ -27,6 +27,16 @@ REPO = Path(__file__).resolve().parents[2]
 PORTS_LOW = 20000  # test ports start here (the well-known ones, 14540+, 14550, 14600+, 14660, lie below)
 
 
+def ephemeral_range() -> tuple[int, int]:
+    """The kernel's ephemeral port range (first, last), where sockets bound to port 0 land (Linux's default if unreadable)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            first, last = (int(v) for v in f.read().split()[:2])
+        return first, last
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
 def port_window(worker: str | None = None, workers: int | None = None) -> tuple[int, int]:
     """[low, high) of the ports this test process picks from: outside the kernel's ephemeral range
     (/proc/sys/net/ipv4/ip_local_port_range: any socket bound to port 0 anywhere on the host,
@@ -36,18 +46,13 @@ def port_window(worker: str | None = None, workers: int | None = None) -> tuple[
     Below the ephemeral range (20000 up to it, at most 32768); where that leaves too little, above it.
     A replacement worker (xdist restarts a crashed one as gw3, gw4, ...) takes a dead one's slice."""
     low, high = PORTS_LOW, 32768
-    try:
-        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
-            ephemeral = [int(v) for v in f.read().split()[:2]]
-    except (OSError, ValueError):
-        ephemeral = [32768, 60999]
-    if len(ephemeral) == 2:
-        if ephemeral[0] >= PORTS_LOW + 4000:
-            high = min(high, ephemeral[0])
-        elif 65536 - (ephemeral[1] + 1) >= 4000:
-            low, high = ephemeral[1] + 1, 65536
-        else:
-            raise RuntimeError(f"no room for test ports outside the ephemeral range {ephemeral[0]}-{ephemeral[1]}")
+    first, last = ephemeral_range()
+    if first >= PORTS_LOW + 4000:
+        high = min(high, first)
+    elif 65536 - (last + 1) >= 4000:
+        low, high = last + 1, 65536
+    else:
+        raise RuntimeError(f"no room for test ports outside the ephemeral range {first}-{last}")
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0") if worker is None else worker
     workers = max(int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) if workers is None else workers, 1)
     k = (int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0) % workers

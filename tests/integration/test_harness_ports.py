@@ -10,12 +10,11 @@ import socket
 
 import pytest
 
-from tests.integration.harness import PORTS_LOW, free_udp_ports, port_window
+from tests.integration.harness import PORTS_LOW, ephemeral_range, free_udp_ports, port_window
 
 
 def ephemeral_low() -> int:
-    with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
-        return int(f.read().split()[0])
+    return ephemeral_range()[0]
 
 
 def test_each_workers_window_lies_below_the_ephemeral_range_and_apart_from_the_others():
